@@ -1,0 +1,6 @@
+//! The `ganglion` host library: everything the CLI does, callable from tests.
+#![deny(missing_docs)]
+
+pub mod logs;
+pub mod nn;
+pub mod socketcan;
