@@ -1,6 +1,7 @@
 //! The `ganglion` host library: everything the CLI does, callable from tests.
 #![deny(missing_docs)]
 
+pub mod cmd;
 pub mod logs;
 pub mod nn;
 pub mod socketcan;

@@ -147,6 +147,58 @@ impl HexapodDescription {
     pub fn leg_count(&self) -> usize {
         self.legs_present.iter().filter(|&&p| p).count()
     }
+
+    /// Side of a leg: +1 for the right legs (x > 0: legs 1, 3, 5), -1 for the left.
+    pub fn side(&self, leg: usize) -> f32 {
+        match self.shoulders.get(leg) {
+            Some(p) if p[0] < 0.0 => -1.0,
+            _ => 1.0,
+        }
+    }
+
+    /// Foot position in the body frame (m) for leg `leg` (0-based) at joint angles `q`.
+    ///
+    /// The kinematic model behind the authors' IK (SPEC B3), which every part of Ganglion
+    /// shares (controller estimator, simulator, tests):
+    /// - joint 1 turns the leg about the body's *downward* axis (-z); the leg's horizontal
+    ///   direction is `(s cos q1, -s sin q1)` with `s` = [`Self::side`], so q1 = -pi/3 points leg 1 forward
+    ///   and right, q1 = +pi/3 points leg 2 forward and left (the CPG's s1Off);
+    /// - joint 2 lifts the upper link (length `l1`) by q2 above the horizontal;
+    /// - joint 3 bends the lower link, a straight virtual link of length `l2` whose angle
+    ///   from the downward vertical is `alpha = q2 + q3 + pi/2 - THETA_E`.
+    ///
+    /// Horizontal reach `rho = l1 cos q2 + l2 sin alpha`, height `z = l1 sin q2 - l2 cos alpha`.
+    /// The IK `q3 = asin((r0s / cos q1 - l1 cos q2) / l2) - q2 - pi/2 + THETA_E` inverts it
+    /// for the lateral reach `rho cos q1 = r0s`.
+    pub fn foot_position(&self, leg: usize, q: [f32; 3]) -> [f32; 3] {
+        let p = self.shoulders.get(leg).copied().unwrap_or([0.0; 3]);
+        let s = self.side(leg);
+        let [q1, q2, q3] = q;
+        let alpha = q2 + q3 + core::f32::consts::FRAC_PI_2 - Self::THETA_E;
+        let rho = self.l1 * libm::cosf(q2) + self.l2 * libm::sinf(alpha);
+        let z = self.l1 * libm::sinf(q2) - self.l2 * libm::cosf(alpha);
+        [
+            p[0] + rho * s * libm::cosf(q1),
+            p[1] - rho * s * libm::sinf(q1),
+            p[2] + z,
+        ]
+    }
+
+    /// Knee position in the body frame (end of the upper link).
+    pub fn knee_position(&self, leg: usize, q: [f32; 3]) -> [f32; 3] {
+        let p = self.shoulders.get(leg).copied().unwrap_or([0.0; 3]);
+        let s = self.side(leg);
+        let [q1, q2, _] = q;
+        let rho = self.l1 * libm::cosf(q2);
+        [
+            p[0] + rho * s * libm::cosf(q1),
+            p[1] - rho * s * libm::sinf(q1),
+            p[2] + self.l1 * libm::sinf(q2),
+        ]
+    }
+
+    /// The lower link's bend: atan(0.185 / 0.075) (SPEC B1).
+    pub const THETA_E: f32 = 1.185_639;
 }
 
 impl Default for HexapodDescription {
@@ -169,5 +221,17 @@ mod tests {
         assert_eq!(h.module_id(5, 2), 18);
         assert_eq!(HexapodDescription::four_legged().leg_count(), 4);
         assert!((h.l2 - (0.075f32.hypot(0.185))).abs() < 1e-6);
+        // A standing pose of the CPG (q2 = s2Off, IK for the middle leg's reach 0.1 m) puts
+        // the foot 0.1 m out and about 0.17 m below the shoulder.
+        let q2 = core::f32::consts::PI / 16.0;
+        let q3 = libm::asinf((0.1 - h.l1 * libm::cosf(q2)) / h.l2) - q2 - core::f32::consts::FRAC_PI_2
+            + HexapodDescription::THETA_E;
+        let f = h.foot_position(2, [0.0, q2, q3]);
+        assert!((f[0] - (0.135 + 0.1)).abs() < 1e-5, "{f:?}");
+        assert!(f[1].abs() < 1e-6 && (f[2] + 0.174).abs() < 0.002, "{f:?}");
+        // Leg 1 at q1 = -pi/3 points forward-right, leg 2 at +pi/3 forward-left.
+        let f1 = h.foot_position(0, [-core::f32::consts::FRAC_PI_3, q2, q3]);
+        let f2 = h.foot_position(1, [core::f32::consts::FRAC_PI_3, q2, q3]);
+        assert!(f1[0] > 0.135 && f1[1] > 0.097 && f2[0] < -0.135 && f2[1] > 0.097);
     }
 }

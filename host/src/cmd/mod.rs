@@ -1,0 +1,1 @@
+//! One module per CLI command: each has an `Args` (clap) and a `run`.
