@@ -11,3 +11,4 @@ pub use ganglion_protocol as protocol;
 pub mod hexapod;
 pub mod nn;
 pub mod snake;
+pub mod node;
