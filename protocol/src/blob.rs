@@ -777,35 +777,7 @@ impl<'b> BlobBuilder<'b> {
     }
 }
 
-/// CRC-32 (IEEE 802.3: reflected, polynomial 0xEDB88320, init and final xor 0xFFFFFFFF).
-///
-/// Kept private to the blob module while `crate::crc` is being written by another part;
-/// the check value of "123456789" is 0xCBF43926 (tested).
-fn crc32(data: &[u8]) -> u32 {
-    // A 16-entry nibble table: small (64 B of flash) and fast enough for a 256 KiB blob.
-    const T: [u32; 16] = {
-        let mut t = [0u32; 16];
-        let mut i = 0;
-        while i < 16 {
-            let mut c = i as u32;
-            let mut k = 0;
-            while k < 4 {
-                c = if c & 1 != 0 { (c >> 1) ^ 0xEDB8_8320 } else { c >> 1 };
-                k += 1;
-            }
-            t[i] = c;
-            i += 1;
-        }
-        t
-    };
-    let mut crc = 0xFFFF_FFFFu32;
-    for b in data {
-        crc ^= *b as u32;
-        crc = (crc >> 4) ^ T[(crc & 0xF) as usize];
-        crc = (crc >> 4) ^ T[(crc & 0xF) as usize];
-    }
-    !crc
-}
+use crate::crc::crc32;
 
 #[cfg(test)]
 mod tests {
