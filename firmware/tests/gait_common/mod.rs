@@ -1,0 +1,129 @@
+//! CSV helpers for the gait tests: read the reference vectors (host-only, std).
+#![allow(
+    dead_code,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing
+)]
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+/// The reference-vector folder, relative to this crate.
+pub fn ref_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/reference-vectors")
+}
+
+/// The converted robot logs.
+pub fn snake_log_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/deep-sea-snake/converted")
+}
+
+/// A CSV table: header and string cells.
+pub struct Table {
+    pub cols: HashMap<String, usize>,
+    pub rows: Vec<Vec<String>>,
+}
+
+/// One row with typed access.
+pub struct Row<'a> {
+    t: &'a Table,
+    r: &'a [String],
+}
+
+impl Table {
+    pub fn load(path: PathBuf) -> Table {
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+        let mut lines = text.lines();
+        let header = lines.next().expect("header");
+        let cols = header
+            .split(',')
+            .enumerate()
+            .map(|(i, c)| (c.trim().to_string(), i))
+            .collect();
+        let rows = lines
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| l.split(',').map(|c| c.trim().to_string()).collect())
+            .collect();
+        Table { cols, rows }
+    }
+
+    pub fn reference(name: &str) -> Table {
+        Table::load(ref_dir().join(name))
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = Row<'_>> {
+        self.rows.iter().map(move |r| Row { t: self, r })
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    pub fn has(&self, col: &str) -> bool {
+        self.cols.contains_key(col)
+    }
+}
+
+impl Row<'_> {
+    pub fn s(&self, col: &str) -> &str {
+        let i = *self
+            .t
+            .cols
+            .get(col)
+            .unwrap_or_else(|| panic!("no column {col}"));
+        &self.r[i]
+    }
+    /// f64 value (NaN for an empty cell).
+    pub fn f(&self, col: &str) -> f64 {
+        let s = self.s(col);
+        if s.is_empty() {
+            f64::NAN
+        } else {
+            s.parse().unwrap_or_else(|e| panic!("{col}={s}: {e}"))
+        }
+    }
+    pub fn f32(&self, col: &str) -> f32 {
+        self.f(col) as f32
+    }
+    pub fn u(&self, col: &str) -> usize {
+        self.f(col) as usize
+    }
+    /// `N` consecutive columns named `{prefix}{start + i}`.
+    pub fn arr<const N: usize>(&self, prefix: &str, start: usize) -> [f32; N] {
+        core::array::from_fn(|i| self.f32(&format!("{prefix}{}", start + i)))
+    }
+}
+
+/// Track the largest absolute error of a quantity.
+#[derive(Default, Debug, Clone, Copy)]
+pub struct MaxErr(pub f64);
+
+impl MaxErr {
+    pub fn add(&mut self, got: f32, want: f64) {
+        let e = (got as f64 - want).abs();
+        assert!(!e.is_nan(), "NaN comparing {got} with {want}");
+        if e > self.0 {
+            self.0 = e;
+        }
+    }
+    pub fn add_all(&mut self, got: &[f32], want: &[f32]) {
+        for (&g, &w) in got.iter().zip(want) {
+            self.add(g, w as f64);
+        }
+    }
+    pub fn check(&self, what: &str, tol: f64) {
+        println!("max |err| {what}: {:.3e} (tolerance {tol:.1e})", self.0);
+        assert!(
+            self.0 <= tol,
+            "{what}: max error {:.3e} > {tol:.1e}",
+            self.0
+        );
+    }
+}
+
+/// Angle difference wrapped to [-π, π].
+pub fn wrap_pi(d: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    (d + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI
+}
