@@ -7,6 +7,9 @@
 /// Initial value of CRC-16/CCITT-FALSE.
 pub const CRC16_INIT: u16 = 0xFFFF;
 
+// Indexing in a const fn: `i < 256` by the loop bound, and the table is evaluated at
+// compile time, so an out-of-bounds index would be a build error, not a run-time panic.
+#[allow(clippy::indexing_slicing)]
 const fn crc16_table() -> [u16; 256] {
     let mut t = [0u16; 256];
     let mut i = 0;
@@ -14,7 +17,11 @@ const fn crc16_table() -> [u16; 256] {
         let mut c = (i as u16) << 8;
         let mut k = 0;
         while k < 8 {
-            c = if c & 0x8000 != 0 { (c << 1) ^ 0x1021 } else { c << 1 };
+            c = if c & 0x8000 != 0 {
+                (c << 1) ^ 0x1021
+            } else {
+                c << 1
+            };
             k += 1;
         }
         t[i] = c;
@@ -23,6 +30,9 @@ const fn crc16_table() -> [u16; 256] {
     t
 }
 
+// Indexing in a const fn: `i < 256` by the loop bound, and the table is evaluated at
+// compile time, so an out-of-bounds index would be a build error, not a run-time panic.
+#[allow(clippy::indexing_slicing)]
 const fn crc32_table() -> [u32; 256] {
     let mut t = [0u32; 256];
     let mut i = 0;
@@ -30,7 +40,11 @@ const fn crc32_table() -> [u32; 256] {
         let mut c = i as u32;
         let mut k = 0;
         while k < 8 {
-            c = if c & 1 != 0 { (c >> 1) ^ 0xEDB8_8320 } else { c >> 1 };
+            c = if c & 1 != 0 {
+                (c >> 1) ^ 0xEDB8_8320
+            } else {
+                c >> 1
+            };
             k += 1;
         }
         t[i] = c;

@@ -264,7 +264,9 @@ fn map_err(e: postcard::Error) -> MsgError {
 }
 
 fn encode<T: Serialize>(msg: &T, buf: &mut [u8]) -> Result<usize, MsgError> {
-    postcard::to_slice(msg, buf).map(|s| s.len()).map_err(map_err)
+    postcard::to_slice(msg, buf)
+        .map(|s| s.len())
+        .map_err(map_err)
 }
 
 fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, MsgError> {
@@ -354,7 +356,10 @@ mod tests {
             outputs: 9,
         };
         let host = [
-            HostMsg::Hello { protocol: 1, nonce: 7 },
+            HostMsg::Hello {
+                protocol: 1,
+                nonce: 7,
+            },
             HostMsg::SelectRobot {
                 robot: RobotKind::Hexapod,
                 mode: Mode::Learned,
@@ -367,7 +372,10 @@ mod tests {
                 arch,
                 chunk_size: 504,
             },
-            HostMsg::Chunk { index: 0, data: &[1, 2, 3] },
+            HostMsg::Chunk {
+                index: 0,
+                data: &[1, 2, 3],
+            },
             HostMsg::End,
             HostMsg::Commit,
             HostMsg::Abort,
@@ -431,7 +439,11 @@ mod tests {
         let mut small = [0u8; 4];
         let data = [0u8; 10];
         assert_eq!(
-            HostMsg::Chunk { index: 0, data: &data }.encode(&mut small),
+            HostMsg::Chunk {
+                index: 0,
+                data: &data
+            }
+            .encode(&mut small),
             Err(MsgError::BufferFull)
         );
         assert_eq!(HostMsg::decode(&[]), Err(MsgError::Truncated));

@@ -144,7 +144,11 @@ impl SegState {
         let mut buf = [0u8; 64];
         let mut n = 0usize;
         // Stream = payload (+ CRC when multi-frame).
-        let stream_len = if single { payload.len() } else { payload.len() + 2 };
+        let stream_len = if single {
+            payload.len()
+        } else {
+            payload.len() + 2
+        };
         let take = if last {
             stream_len.saturating_sub(self.pos)
         } else {
@@ -462,7 +466,9 @@ impl<const N: usize, const SESSIONS: usize> Reassembler<N, SESSIONS> {
             let (&p, rest) = body.split_last().ok_or(TransferError::BadPadding)?;
             let p = p as usize;
             let keep = rest.len().checked_sub(p).ok_or(TransferError::BadPadding)?;
-            let (stream, pad) = rest.split_at_checked(keep).ok_or(TransferError::BadPadding)?;
+            let (stream, pad) = rest
+                .split_at_checked(keep)
+                .ok_or(TransferError::BadPadding)?;
             if pad.iter().any(|&b| b != 0) {
                 return Err(TransferError::BadPadding);
             }
@@ -485,9 +491,7 @@ impl<const N: usize, const SESSIONS: usize> Reassembler<N, SESSIONS> {
                 // frame is fed); a single-frame newcomer is reported with the break and
                 // dropped, because one call can only return one outcome.
                 Self::begin(s, tid);
-                if end {
-                    s.reset();
-                } else if s.feed(body).is_err() {
+                if end || s.feed(body).is_err() {
                     s.reset();
                 }
                 return Err(TransferError::UnexpectedStart);
@@ -613,7 +617,10 @@ mod tests {
             Segmenter::new(Id::Standard(1), FrameKind::Fd { brs: false }, 0, &p).collect();
         assert_eq!(f.len(), 1);
         assert_eq!(f[0].len(), 24);
-        assert_eq!(&f[0].data()[20..], &[0, 0, 2, TAIL_START | TAIL_END | TAIL_TOGGLE]);
+        assert_eq!(
+            &f[0].data()[20..],
+            &[0, 0, 2, TAIL_START | TAIL_END | TAIL_TOGGLE]
+        );
     }
 
     #[test]
@@ -633,7 +640,10 @@ mod tests {
         for f in &frames[1..frames.len() - 1] {
             assert_eq!(r.push(f), Ok(None));
         }
-        assert_eq!(r.push(&frames[frames.len() - 1]).unwrap().unwrap().payload, &p);
+        assert_eq!(
+            r.push(&frames[frames.len() - 1]).unwrap().unwrap().payload,
+            &p
+        );
         // Restart in the middle.
         let frames2: std::vec::Vec<Frame> =
             Segmenter::new(id, FrameKind::Classic, 10, &p).collect();
@@ -681,6 +691,12 @@ mod tests {
                 out.push((t.source, t.payload.to_vec()));
             }
         }
-        assert_eq!(out, vec![(Id::Standard(0x101), a.to_vec()), (Id::Standard(0x102), b.to_vec())]);
+        assert_eq!(
+            out,
+            vec![
+                (Id::Standard(0x101), a.to_vec()),
+                (Id::Standard(0x102), b.to_vec())
+            ]
+        );
     }
 }

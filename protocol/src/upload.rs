@@ -260,7 +260,8 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
     /// are ignored. `bank` is the inactive weight bank.
     pub fn on_frame(&mut self, frame: &Frame, bank: &mut [u8]) -> Result<Received<'_>, LinkError> {
         let id = frame.id();
-        let mine = Some(id) == ids::host_to_ctrl(self.cfg.node) || Some(id) == ids::bulk(self.cfg.node);
+        let mine =
+            Some(id) == ids::host_to_ctrl(self.cfg.node) || Some(id) == ids::bulk(self.cfg.node);
         if !mine {
             return Ok(Received::Nothing);
         }
@@ -852,7 +853,9 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
     pub fn progress(&self) -> Progress {
         let mut p = self.progress;
         p.state = self.state;
-        p.chunks_confirmed = (0..self.chunks).filter(|&i| bit(&self.acked[..], i)).count() as u32;
+        p.chunks_confirmed = (0..self.chunks)
+            .filter(|&i| bit(&self.acked[..], i))
+            .count() as u32;
         p
     }
 
@@ -912,14 +915,20 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
                 missing,
                 active,
             } => {
-                let ours = policy_id == self.policy_id && version == self.version && total == self.chunks;
+                let ours =
+                    policy_id == self.policy_id && version == self.version && total == self.chunks;
                 let active_ours = active.is_some_and(|a| {
-                    a.policy_id == self.policy_id && a.version == self.version && a.crc32 == self.crc32
+                    a.policy_id == self.policy_id
+                        && a.version == self.version
+                        && a.crc32 == self.crc32
                 });
                 if !ours {
                     if active_ours && self.state == SenderState::Committing {
                         self.finish();
-                    } else if matches!(self.state, SenderState::Streaming | SenderState::Ending | SenderState::Committing) {
+                    } else if matches!(
+                        self.state,
+                        SenderState::Streaming | SenderState::Ending | SenderState::Committing
+                    ) {
                         // The controller lost our session (reset, abort): start again.
                         self.restart(now);
                     }
@@ -1051,7 +1060,12 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
             self.tid_ctrl = next_transfer_id(t);
             t
         };
-        self.seg = Some(SegState::new(id, self.cfg.kind, tid, self.msg.get(..n).unwrap_or(&[])));
+        self.seg = Some(SegState::new(
+            id,
+            self.cfg.kind,
+            tid,
+            self.msg.get(..n).unwrap_or(&[]),
+        ));
         true
     }
 
@@ -1265,7 +1279,9 @@ mod tests {
     fn lossy_session_commits() {
         let mut x = 99u64;
         let (bank, ev, p) = run(FrameKind::Classic, 20_000, move |_, _| {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (x >> 33) % 100 < 2
         });
         assert_eq!(bank, blob(20_000));
@@ -1278,7 +1294,8 @@ mod tests {
         let b = blob(5000);
         let mut tx: UploadSender<'_, 64> =
             UploadSender::new(&b, 1, 1, ARCH, SenderConfig::classic(0)).unwrap();
-        let mut rx: UploadReceiver<64> = UploadReceiver::new(ReceiverConfig::new(0, FrameKind::Classic));
+        let mut rx: UploadReceiver<64> =
+            UploadReceiver::new(ReceiverConfig::new(0, FrameKind::Classic));
         let mut bank = [0u8; 6000];
         for _ in 0..300 {
             if let Some(f) = tx.poll_transmit(0) {
@@ -1291,8 +1308,14 @@ mod tests {
         assert_eq!(rx.state(), UploadState::Receiving);
         assert!(rx.progress().0 > 0 && rx.progress().0 < rx.progress().1);
         // Commit before verification is refused; abort drops the session.
-        assert_eq!(rx.on_msg(&HostMsg::Commit, &mut bank), Some(UploadEvent::Refused(ErrorCode::NotVerified)));
-        assert_eq!(rx.on_msg(&HostMsg::Abort, &mut bank), Some(UploadEvent::Aborted));
+        assert_eq!(
+            rx.on_msg(&HostMsg::Commit, &mut bank),
+            Some(UploadEvent::Refused(ErrorCode::NotVerified))
+        );
+        assert_eq!(
+            rx.on_msg(&HostMsg::Abort, &mut bank),
+            Some(UploadEvent::Aborted)
+        );
         assert_eq!(rx.state(), UploadState::Idle);
         // Too large for the bank.
         let big = HostMsg::Begin {
@@ -1303,6 +1326,9 @@ mod tests {
             arch: ARCH,
             chunk_size: 504,
         };
-        assert_eq!(rx.on_msg(&big, &mut bank), Some(UploadEvent::Refused(ErrorCode::TooLarge)));
+        assert_eq!(
+            rx.on_msg(&big, &mut bank),
+            Some(UploadEvent::Refused(ErrorCode::TooLarge))
+        );
     }
 }
