@@ -735,7 +735,8 @@ mod tests {
         let bf = frame_bits(&fd);
         // SOF..BRS = 17 bits + 2 stuff bits (ten 0s: eight id bits, RRS, IDE), + ACK, EOF, IFS.
         assert_eq!(bf.nominal, 17 + 2 + 12);
-        assert!(bf.data >= 1 + 4 + 512 + 32 + 1);
+        // ESI + DLC + 512 data bits + 32-bit CRC field + CRC delimiter.
+        assert!(bf.data >= 550);
         let t = frame_time_ns(&fd, &BusConfig::FD_1M_5M);
         assert!(t > 130_000 && t < 160_000, "{t}");
     }
