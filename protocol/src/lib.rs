@@ -16,6 +16,7 @@ pub mod frame;
 pub mod ids;
 pub mod msg;
 pub mod robot;
+pub mod sensors;
 pub mod transfer;
 pub mod upload;
 
