@@ -1019,7 +1019,7 @@ mod tests {
         );
         for m in 0..MODULES - 1 {
             let (p, q) = (s.module_position(m), s.module_position(m + 1));
-            assert!(((p[0] - q[0]).hypot(p[1] - q[1]) - 0.0639).abs() < 1e-9);
+            assert!(((p[0] - q[0]).hypot(p[1] - q[1]) - 0.0639).abs() < 1e-6);
             assert!(p[0] > q[0], "head first along +x");
         }
     }

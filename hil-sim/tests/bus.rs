@@ -1,0 +1,78 @@
+//! The snake behind the in-memory bus: a minimal controller endpoint sends the serpenoid as
+//! MIT frames on every SYNC; the run must match the in-process world fed the same
+//! (quantised) commands bit for bit.
+
+use ganglion_hil_sim::node::{NodeConfig, SimNode};
+use ganglion_hil_sim::snake::*;
+use ganglion_hil_sim::wire;
+use ganglion_protocol::actuator::{Command, Feedback};
+use ganglion_protocol::frame::{CanBus, Frame};
+use ganglion_protocol::ids;
+use ganglion_protocol::mem::{BusConfig, MemBus};
+
+fn quantised(c: &[Command; JOINTS], l: &ganglion_protocol::actuator::Limits) -> [Command; JOINTS] {
+    c.map(|x| Command::decode(&x.encode(l), l).unwrap())
+}
+
+#[test]
+fn lockstep_over_mem_bus_matches_in_process() {
+    let params = SnakeParams::default();
+    let gait = Serpenoid::default();
+    let pegs = PegArray::generate(&PegArrayParams::default(), 4);
+    let pose = gait.pose(0.0, [0.0, 0.0], 0.0);
+    let limits = params.desc.limits;
+    let bus = MemBus::new(BusConfig::CLASSIC_1M);
+    let mut node = SimNode::new(
+        bus.endpoint("sim"),
+        SnakeWorld::new(params, pegs.clone(), pose, 3),
+        NodeConfig {
+            dead_modules: 1 << 5,
+            ..NodeConfig::default()
+        },
+    );
+    let mut ctrl = bus.endpoint("ctrl");
+    let mut reference = SnakeWorld::new(params, pegs, pose, 3);
+    reference.set_enabled(2, false); // module 5 is dead
+    let mut fb_seen = [0u32; 17];
+    let mut syncs = 0;
+    for tick in 0..60u32 {
+        // Controller: on SYNC (or at start) send the commands for the next tick.
+        let t = (tick + 1) as f64 * params.dt;
+        let cmds = gait.commands(t);
+        for (j, c) in cmds.iter().enumerate() {
+            let f = Frame::new(
+                ids::actuator_cmd((2 * j + 1) as u8).unwrap(),
+                &c.encode(&limits),
+            )
+            .unwrap();
+            ctrl.try_send(&f).unwrap();
+        }
+        bus.run_until_idle();
+        node.poll(bus.now_ns()).unwrap();
+        bus.run_until(bus.now_ns() + 100_000);
+        node.poll(bus.now_ns()).unwrap();
+        bus.run_until_idle();
+        node.tick(bus.now_ns()).unwrap();
+        bus.run_until_idle();
+        reference.step_with(&quantised(&cmds, &limits));
+        while let Some(f) = ctrl.try_recv().unwrap() {
+            if let Some(m) = ids::fb_module(f.id()) {
+                let fb = Feedback::decode(f.data(), &limits).unwrap();
+                assert_eq!(fb.module, m);
+                fb_seen[m as usize] += 1;
+            } else if f.id() == ganglion_protocol::Id::Standard(ids::SYNC) {
+                syncs += 1;
+                assert_eq!(wire::decode_sync(f.data()).unwrap(), tick + 1);
+            } else if f.id() == ganglion_protocol::Id::Standard(ids::MOCAP) {
+                let m = wire::decode_mocap(f.data()).unwrap();
+                let r = reference.mocap();
+                assert!((m[0] - r[0]).abs() < 2e-5 && (m[1] - r[1]).abs() < 2e-5);
+            }
+        }
+    }
+    assert_eq!(syncs, 60);
+    assert_eq!(fb_seen[1], 60);
+    assert_eq!(fb_seen[5], 0, "dead module answers nothing");
+    assert_eq!(node.robot().mocap(), reference.mocap());
+    assert_eq!(node.robot().joint_angles(), reference.joint_angles());
+}
