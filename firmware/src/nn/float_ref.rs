@@ -358,7 +358,7 @@ impl FloatNet {
     /// The hexapod network of DESIGN.md §3 with seeded Glorot-uniform weights and zero biases
     /// (LSTM forget-gate bias 1): 7 -> dense 128 -> 3 x (dense 128, ReLU) -> dense 128 -> add
     /// the first layer's output, ReLU -> dense 128 ReLU -> LSTM 128 -> heads policy (3,
-    /// softmax), value (1, linear), auxiliary (2, sigmoid).
+    /// softmax), value (1, linear, int16 weights), auxiliary (2, sigmoid).
     pub fn hexapod(seed: u64) -> FloatNet {
         let mut rng = super::Rng::new(seed);
         let mut glorot = |fan_in: usize, fan_out: usize, n: usize| -> Vec<f32> {
@@ -392,8 +392,9 @@ impl FloatNet {
         let w = glorot(d, 3, 3 * d);
         dense(&mut ops, 8, d, 3, Activation::None, w); // t9
         ops.push(FloatOp::Softmax { input: 9 }); // t10
+        // The value head keeps int16 weights: 128 of them cost 256 bytes and halve its error.
         let w = glorot(d, 1, d);
-        dense(&mut ops, 8, d, 1, Activation::None, w); // t11
+        ops.push(FloatOp::Dense { input: 8, out_dim: 1, weights: w, bias: vec![0.0], act: Activation::None, weight_type: WeightType::I16 }); // t11
         ops.push(FloatOp::Linear { input: 11 }); // t12
         let w = glorot(d, 2, 2 * d);
         dense(&mut ops, 8, d, 2, Activation::None, w); // t13
