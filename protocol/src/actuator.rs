@@ -126,7 +126,8 @@ impl std::error::Error for CodecError {}
 pub fn float_to_uint(x: f32, min: f32, max: f32, bits: u32) -> u16 {
     let full = ((1u32 << bits) - 1) as f32;
     let span = max - min;
-    if !(span > 0.0) {
+    // Also catches a NaN span.
+    if span.is_nan() || span <= 0.0 {
         return 0;
     }
     // NaN maps to the middle of the range rather than to an extreme.

@@ -77,10 +77,9 @@ pub struct Sync {
 impl Sync {
     /// The frame on [`ids::SYNC`].
     pub fn to_frame(&self) -> Result<Frame, FrameError> {
-        let mut b = [0u8; 8];
-        b[..4].copy_from_slice(&self.tick.to_le_bytes());
-        b[4..].copy_from_slice(&self.time_us.to_le_bytes());
-        Frame::new(Id::Standard(ids::SYNC), &b)
+        let [a, b, c, d] = self.tick.to_le_bytes();
+        let [e, f, g, h] = self.time_us.to_le_bytes();
+        Frame::new(Id::Standard(ids::SYNC), &[a, b, c, d, e, f, g, h])
     }
     /// Decode the 8 data bytes.
     pub fn decode(data: &[u8]) -> Result<Sync, SensorError> {
@@ -142,10 +141,10 @@ impl ImuRates {
     /// The frame.
     pub fn to_frame(&self) -> Result<Frame, FrameError> {
         let mut b = [0u8; 8];
-        for (c, v) in b.chunks_exact_mut(2).zip(self.gyro) {
-            c.copy_from_slice(&q(v, 1000.0).to_le_bytes());
+        let words = [self.gyro[0], self.gyro[1], self.gyro[2]].map(|v| q(v, 1000.0).to_le_bytes());
+        for (c, v) in b.chunks_exact_mut(2).zip(words.iter().chain([self.seq.to_le_bytes()].iter())) {
+            c.copy_from_slice(v);
         }
-        b[6..].copy_from_slice(&self.seq.to_le_bytes());
         Frame::new(Id::Standard(ids::IMU_RATES), &b)
     }
     /// Decode.

@@ -1,8 +1,540 @@
-//! The controller node: sans-IO state machine that turns frames and `now` into frames.
+//! The controller node: a sans-IO state machine that turns frames and `now` into frames.
 //!
-//! (The tick pipeline — gaits, policies, weight banks — is assembled here from the
-//! `snake`, `hexapod` and `nn` modules; see [`ticker`] and [`joints`] for scheduling and the
-//! watchdog.)
+//! ```text
+//!  on_frame(now, frame)  ── actuator feedback ─> joints table (newest value per joint)
+//!                        ── IMU / mocap ───────> latest sensor values
+//!                        ── SYNC ──────────────> ticker (lockstep)
+//!                        ── host link / bulk ──> upload receiver -> INACTIVE bank
+//!  poll(now)             ── tick due? ─> [swap banks if committed] -> watchdog ->
+//!                           gait + policy for every agent -> actuator commands,
+//!                           telemetry, heartbeat  ──> pop_tx()
+//! ```
+//!
+//! Two weight banks: the live one is only ever read; transfers write the other; a commit
+//! swaps them at the start of the next tick, before any agent runs, so one tick never mixes
+//! the two. The watchdog holds the robot (position hold with damping) when feedback of any
+//! joint is more than 3 ticks old or a tick overran, and releases it when feedback is back.
 
+pub mod body;
 pub mod joints;
 pub mod ticker;
+
+use ganglion_protocol::actuator::Command;
+use ganglion_protocol::frame::Frame;
+use ganglion_protocol::ids;
+use ganglion_protocol::msg::{CtrlMsg, ErrorCode, HostMsg, Mode, Param, PolicyInfo, TelemetryRecord};
+use ganglion_protocol::robot::RobotKind;
+use ganglion_protocol::sensors::{ImuAttitude, Mocap, Sync};
+use ganglion_protocol::transfer::{next_transfer_id, FrameKind, SegState};
+use ganglion_protocol::upload::{ReceiverConfig, Received, UploadEvent, UploadReceiver};
+
+use crate::nn::{PolicyBank, Rng};
+pub use body::{Body, BodyConfig, Sensors};
+use joints::{Joints, Watchdog, WatchdogEvent};
+pub use ticker::{TickSource, Ticker};
+
+/// Frames the node can hold for transmission.
+pub const TX_QUEUE: usize = 192;
+
+/// Heartbeat flag: the robot is held in the safe state.
+pub const FLAG_SAFE: u16 = 1 << 0;
+/// Heartbeat flag: a learned policy is loaded in the live bank.
+pub const FLAG_POLICY: u16 = 1 << 1;
+/// Heartbeat flag: a committed policy waits for the next tick boundary.
+pub const FLAG_SWAP_PENDING: u16 = 1 << 2;
+/// Heartbeat flag: ticking on SYNC frames.
+pub const FLAG_SYNC: u16 = 1 << 3;
+
+/// Node settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NodeConfig {
+    /// Controller node number (0..=15): selects its link ids.
+    pub node: u8,
+    /// What drives the tick.
+    pub tick: TickSource,
+    /// Frames the link messages are cut into.
+    pub link: FrameKind,
+    /// Mode at start-up.
+    pub mode: Mode,
+    /// Send telemetry every n-th tick (0 = never).
+    pub telemetry_every: u32,
+    /// Heartbeat every n-th tick (0 = never).
+    pub heartbeat_every: u32,
+    /// Feedback older than this many ticks trips the watchdog.
+    pub watchdog_ticks: u32,
+    /// Greedy (argmax) actions instead of sampling.
+    pub greedy: bool,
+    /// Sampling seed.
+    pub seed: u64,
+    /// The robot.
+    pub body: BodyConfig,
+}
+
+impl NodeConfig {
+    /// Defaults for a robot: timer ticks, classic CAN, baseline mode, telemetry every tick,
+    /// heartbeat every 10 ticks, watchdog at 3 ticks, sampling.
+    pub fn new(body: BodyConfig) -> NodeConfig {
+        NodeConfig {
+            node: 0,
+            tick: TickSource::Timer,
+            link: FrameKind::Classic,
+            mode: Mode::Baseline,
+            telemetry_every: 1,
+            heartbeat_every: 10,
+            watchdog_ticks: 3,
+            greedy: false,
+            seed: 1,
+            body,
+        }
+    }
+}
+
+/// Counters for tests and status displays.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NodeStats {
+    /// Ticks run.
+    pub ticks: u32,
+    /// Tick index of the last tick run.
+    pub last_tick: u32,
+    /// Deadlines missed (overruns and lost SYNCs).
+    pub overruns: u32,
+    /// Watchdog trips.
+    pub trips: u32,
+    /// Bank swaps.
+    pub swaps: u32,
+    /// Tick at which the last swap happened.
+    pub last_swap_tick: u32,
+    /// Frames dropped because the transmit queue was full.
+    pub tx_dropped: u32,
+    /// Link frames that failed to decode.
+    pub link_errors: u32,
+    /// Policy evaluations that failed (the agent then took the no-op action).
+    pub policy_errors: u32,
+}
+
+/// The controller node.
+pub struct Node<'a> {
+    cfg: NodeConfig,
+    banks: [&'a mut PolicyBank; 2],
+    live: usize,
+    rx: UploadReceiver,
+    ticker: Ticker,
+    joints: Joints,
+    watchdog: Watchdog,
+    body: Body,
+    sensors: Sensors,
+    mode: Mode,
+    rng: Rng,
+    tx: heapless::Deque<Frame, TX_QUEUE>,
+    tid: u8,
+    tick: u32,
+    stats: NodeStats,
+    hold: [f32; joints::MAX_JOINTS],
+    in_tick: bool,
+}
+
+fn blob_len(bytes: &[u8]) -> usize {
+    match bytes.get(16..20) {
+        Some([a, b, c, d]) => u32::from_le_bytes([*a, *b, *c, *d]) as usize,
+        _ => 0,
+    }
+}
+
+impl<'a> Node<'a> {
+    /// A node over two weight banks (bank A is live first; either may already hold a
+    /// loaded policy, e.g. from flash).
+    pub fn new(cfg: NodeConfig, bank_a: &'a mut PolicyBank, bank_b: &'a mut PolicyBank) -> Node<'a> {
+        let body = Body::new(&cfg.body);
+        let (first, count, limits) = body.joint_layout();
+        let mut rx = UploadReceiver::new(ReceiverConfig::new(cfg.node, cfg.link));
+        let mut watchdog = Watchdog::new(cfg.watchdog_ticks);
+        // Modules answer the first command only: allow the first ticks without feedback.
+        watchdog.set_grace(cfg.watchdog_ticks + 1);
+        let period = body.period_ns();
+        let info = bank_a.policy().map(|p| PolicyInfo {
+            policy_id: p.plan().header().policy_id,
+            version: p.plan().header().policy_version,
+            length: p.plan().blob_len() as u32,
+            crc32: p.plan().crc(),
+        });
+        rx.set_active(info);
+        Node {
+            ticker: Ticker::new(cfg.tick, period),
+            joints: Joints::new(first, count, limits),
+            watchdog,
+            body,
+            sensors: Sensors::default(),
+            mode: cfg.mode,
+            rng: Rng::new(cfg.seed),
+            tx: heapless::Deque::new(),
+            tid: 0,
+            tick: 0,
+            stats: NodeStats::default(),
+            hold: [0.0; joints::MAX_JOINTS],
+            in_tick: false,
+            banks: [bank_a, bank_b],
+            live: 0,
+            rx,
+            cfg,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &NodeConfig {
+        &self.cfg
+    }
+
+    /// Current mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Set the mode (the host does this with SelectRobot).
+    pub fn set_mode(&mut self, mode: Mode) {
+        if mode != self.mode {
+            self.mode = mode;
+            self.body.reset_agents();
+        }
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> NodeStats {
+        let mut s = self.stats;
+        s.overruns = self.ticker.overruns();
+        s.trips = self.watchdog.trips();
+        s
+    }
+
+    /// True while the watchdog holds the robot.
+    pub fn is_safe_state(&self) -> bool {
+        self.watchdog.is_tripped().is_some()
+    }
+
+    /// The live policy's identity, if a policy is loaded.
+    pub fn live_policy(&self) -> Option<PolicyInfo> {
+        self.banks.get(self.live).and_then(|b| b.policy()).map(|p| PolicyInfo {
+            policy_id: p.plan().header().policy_id,
+            version: p.plan().header().policy_version,
+            length: p.plan().blob_len() as u32,
+            crc32: p.plan().crc(),
+        })
+    }
+
+    /// The robot-specific state (gaits, estimator).
+    pub fn body(&self) -> &Body {
+        &self.body
+    }
+
+    /// Latest sensor values.
+    pub fn sensors(&self) -> &Sensors {
+        &self.sensors
+    }
+
+    /// Period of the control tick.
+    pub fn period_ns(&self) -> u64 {
+        self.ticker.period_ns()
+    }
+
+    /// Next timer deadline (timer mode), for the board's timer or the soft controller's sleep.
+    pub fn next_deadline(&self) -> Option<u64> {
+        self.ticker.next_deadline()
+    }
+
+    /// Offer a received frame.
+    pub fn on_frame(&mut self, _now_ns: u64, frame: &Frame) {
+        if self.joints.on_frame(frame) {
+            return;
+        }
+        let raw = frame.id().raw() as u16;
+        if frame.id().is_extended() {
+            return;
+        }
+        match raw {
+            ids::SYNC => {
+                if let Ok(s) = Sync::decode(frame.data()) {
+                    self.ticker.on_sync(s.tick);
+                }
+            }
+            ids::IMU => {
+                if let Ok(a) = ImuAttitude::decode(frame.data()) {
+                    self.sensors.imu = Some(a.quat);
+                    self.sensors.imu_tick = self.tick;
+                }
+            }
+            ids::MOCAP => {
+                if let Ok(m) = Mocap::decode(frame.data()) {
+                    self.sensors.mocap = Some(m.xy);
+                }
+            }
+            ids::ESTOP => self.set_mode(Mode::Idle),
+            _ => self.on_link_frame(frame),
+        }
+    }
+
+    fn inactive(&mut self) -> Option<&mut PolicyBank> {
+        let i = 1 - self.live.min(1);
+        self.banks.get_mut(i).map(|b| &mut **b)
+    }
+
+    fn on_link_frame(&mut self, frame: &Frame) {
+        let inactive = 1 - self.live.min(1);
+        let Some(bank) = self.banks.get_mut(inactive) else {
+            return;
+        };
+        let mut other: Option<(u8, Option<Param>, f32, u32, Option<(RobotKind, Mode)>)> = None;
+        let event = match self.rx.on_frame(frame, bank.buffer_mut()) {
+            Ok(Received::Nothing) => None,
+            Ok(Received::Event(e)) => e,
+            Ok(Received::Other(msg)) => {
+                other = Some(match msg {
+                    HostMsg::Hello { .. } => (0, None, 0.0, 0, None),
+                    HostMsg::SelectRobot { robot, mode } => (1, None, 0.0, 0, Some((robot, mode))),
+                    HostMsg::SetParam { param, value } => (2, Some(param), value, 0, None),
+                    HostMsg::Ping { nonce } => (3, None, 0.0, nonce, None),
+                    _ => (255, None, 0.0, 0, None),
+                });
+                None
+            }
+            Err(_) => {
+                self.stats.link_errors = self.stats.link_errors.saturating_add(1);
+                None
+            }
+        };
+        if let Some(ev) = event {
+            self.on_upload_event(ev);
+        }
+        if let Some((kind, param, value, nonce, sel)) = other {
+            match kind {
+                0 => self.send_heartbeat(),
+                1 => {
+                    if let Some((robot, mode)) = sel {
+                        if robot == self.body.kind() {
+                            self.set_mode(mode);
+                        } else {
+                            self.send_msg(&CtrlMsg::Error { code: ErrorCode::UnsupportedArch });
+                        }
+                    }
+                    self.send_heartbeat();
+                }
+                2 => self.set_param(param, value),
+                3 => self.send_msg(&CtrlMsg::Pong { nonce }),
+                _ => {}
+            }
+        }
+    }
+
+    fn set_param(&mut self, param: Option<Param>, value: f32) {
+        match param {
+            Some(Param::Greedy) => self.cfg.greedy = value != 0.0,
+            Some(Param::Seed) => self.rng = Rng::new(value as u64),
+            Some(Param::TelemetryEvery) => self.cfg.telemetry_every = value.max(0.0) as u32,
+            Some(Param::WatchdogMs) => {
+                let period_ms = (self.ticker.period_ns() / 1_000_000).max(1) as f32;
+                let ticks = libm::ceilf(value.max(0.0) / period_ms) as u32;
+                self.cfg.watchdog_ticks = ticks.max(1);
+                self.watchdog = Watchdog::new(self.cfg.watchdog_ticks);
+            }
+            _ => self.send_msg(&CtrlMsg::Error { code: ErrorCode::Other(1) }),
+        }
+    }
+
+    fn on_upload_event(&mut self, ev: UploadEvent) {
+        if let UploadEvent::Verified = ev {
+            // Check the architecture now, before anything can commit to it.
+            let kind = self.body.kind();
+            let ok = match self.inactive() {
+                Some(bank) => {
+                    let len = blob_len(bank.buffer_mut());
+                    match bank.load(len) {
+                        Ok(plan) => body::accepts(kind, plan),
+                        Err(_) => false,
+                    }
+                }
+                None => false,
+            };
+            if !ok {
+                if let Some(bank) = self.inactive() {
+                    bank.clear();
+                }
+                let inactive = 1 - self.live.min(1);
+                if let Some(bank) = self.banks.get_mut(inactive) {
+                    let _ = self.rx.on_msg(&HostMsg::Abort, bank.buffer_mut());
+                }
+                self.send_msg(&CtrlMsg::Error { code: ErrorCode::UnsupportedArch });
+            }
+        }
+        // Committed: the swap happens at the next tick boundary (see `run_tick`).
+    }
+
+    /// Run a tick if one is due at `now`; frames produced wait in [`Self::pop_tx`].
+    pub fn poll(&mut self, now_ns: u64) {
+        if self.in_tick {
+            return;
+        }
+        if let Some(due) = self.ticker.poll(now_ns) {
+            self.in_tick = true;
+            self.run_tick(due.tick, due.missed > 0);
+            self.in_tick = false;
+        }
+        self.drain_rx_tx();
+    }
+
+    /// Next frame to transmit.
+    pub fn pop_tx(&mut self) -> Option<Frame> {
+        self.drain_rx_tx();
+        self.tx.pop_front()
+    }
+
+    /// Frames waiting for transmission.
+    pub fn tx_len(&self) -> usize {
+        self.tx.len() + self.rx.pending_frames()
+    }
+
+    fn drain_rx_tx(&mut self) {
+        while self.tx.len() < TX_QUEUE {
+            match self.rx.poll_transmit() {
+                Some(f) => {
+                    let _ = self.tx.push_back(f);
+                }
+                None => break,
+            }
+        }
+    }
+
+    fn push(&mut self, f: Frame) {
+        if self.tx.push_back(f).is_err() {
+            self.stats.tx_dropped = self.stats.tx_dropped.saturating_add(1);
+        }
+    }
+
+    fn send_msg(&mut self, msg: &CtrlMsg<'_>) {
+        let Some(id) = ids::ctrl_to_host(self.cfg.node) else {
+            return;
+        };
+        let mut buf = [0u8; 128];
+        let Ok(n) = msg.encode(&mut buf) else {
+            return;
+        };
+        let payload = buf.get(..n).unwrap_or(&[]);
+        let mut seg = SegState::new(id, self.cfg.link, self.tid, payload);
+        if TX_QUEUE - self.tx.len() < seg.remaining() {
+            self.stats.tx_dropped = self.stats.tx_dropped.saturating_add(1);
+            return;
+        }
+        self.tid = next_transfer_id(self.tid);
+        while let Some(f) = seg.next_frame(payload) {
+            self.push(f);
+        }
+    }
+
+    fn flags(&self) -> u16 {
+        let mut f = 0;
+        if self.is_safe_state() {
+            f |= FLAG_SAFE;
+        }
+        if self.banks.get(self.live).is_some_and(|b| b.plan().is_some()) {
+            f |= FLAG_POLICY;
+        }
+        if self.rx.swap_pending() {
+            f |= FLAG_SWAP_PENDING;
+        }
+        if self.ticker.source() == TickSource::Sync {
+            f |= FLAG_SYNC;
+        }
+        f
+    }
+
+    fn send_heartbeat(&mut self) {
+        let msg = CtrlMsg::Heartbeat {
+            tick: self.tick,
+            mode: self.mode,
+            flags: self.flags(),
+        };
+        self.send_msg(&msg);
+    }
+
+    fn run_tick(&mut self, tick: u32, overrun: bool) {
+        self.tick = tick;
+        // 1. Tick boundary: make a committed policy live before any agent runs.
+        if self.rx.swap_pending() {
+            let inactive = 1 - self.live.min(1);
+            if self.banks.get(inactive).is_some_and(|b| b.plan().is_some()) {
+                self.live = inactive;
+                self.body.reset_agents();
+                self.stats.swaps = self.stats.swaps.saturating_add(1);
+                self.stats.last_swap_tick = tick;
+            }
+            self.rx.bank_swapped();
+        }
+        // 2. Watchdog on the feedback gathered since the last tick.
+        let event = self.watchdog.check(&self.joints, tick, overrun);
+        self.joints.begin_tick(tick.wrapping_add(1));
+        if let WatchdogEvent::Tripped(_) = event {
+            // Hold where the joints are now.
+            let n = self.joints.count();
+            if let Some(h) = self.hold.get_mut(..n) {
+                self.joints.positions(h);
+            }
+            self.send_msg(&CtrlMsg::Error { code: ErrorCode::Watchdog });
+            self.send_heartbeat();
+        }
+        if let WatchdogEvent::Recovered = event {
+            self.body.reset_agents();
+            self.send_heartbeat();
+        }
+        // 3. Commands.
+        let n = self.joints.count();
+        let mut targets = [0.0f32; joints::MAX_JOINTS];
+        let (kp, kd);
+        let safe = self.watchdog.is_tripped().is_some() || self.mode == Mode::Idle;
+        let mut telemetry = [None::<TelemetryRecord>; body::MAX_AGENTS];
+        if safe {
+            targets = self.hold;
+            (kp, kd) = self.body.hold_gains();
+        } else {
+            let policy = match self.mode {
+                Mode::Learned => self.banks.get(self.live).and_then(|b| b.policy()),
+                _ => None,
+            };
+            let out = self.body.tick(
+                tick,
+                &self.joints,
+                &self.sensors,
+                policy.as_ref(),
+                self.cfg.greedy,
+                &mut self.rng,
+                &mut targets,
+                &mut telemetry,
+            );
+            self.stats.policy_errors = self.stats.policy_errors.saturating_add(out.policy_errors);
+            (kp, kd) = self.body.gains();
+            if let Some(h) = self.hold.get_mut(..n) {
+                h.copy_from_slice(targets.get(..n).unwrap_or(&[]));
+            }
+        }
+        let limits = *self.joints.limits();
+        for i in 0..n {
+            let id = ids::actuator_cmd(self.joints.module_id(i));
+            let p = targets.get(i).copied().unwrap_or(0.0);
+            let cmd = Command { p_des: p, v_des: 0.0, kp, kd, t_ff: 0.0 };
+            if let Some(id) = id {
+                if let Ok(f) = Frame::new(id, &cmd.encode(&limits)) {
+                    self.push(f);
+                }
+            }
+        }
+        // 4. Telemetry and heartbeat.
+        let every = self.cfg.telemetry_every;
+        if every > 0 && tick % every == 0 && !safe {
+            for rec in telemetry.iter().flatten() {
+                self.send_msg(&CtrlMsg::Telemetry(*rec));
+            }
+        }
+        let hb = self.cfg.heartbeat_every;
+        if hb > 0 && tick % hb == 0 {
+            self.send_heartbeat();
+        }
+        self.stats.ticks = self.stats.ticks.saturating_add(1);
+        self.stats.last_tick = tick;
+    }
+}
