@@ -1,0 +1,252 @@
+//! The layer kernels: hand-written loops over contiguous row-major buffers with a batch
+//! dimension. Nothing here allocates; callers own the buffers (see the networks'
+//! workspaces).
+//!
+//! Dense kernels are stored `[in, out]` row-major (TensorFlow's layout, and the authors'
+//! JSON export): the forward pass is a sequence of `y_row += x_i * K_row_i` updates (axpy),
+//! which the compiler vectorises; the input gradient is a dot product of contiguous rows.
+//! Backward functions ADD into their outputs (`dx`, `dw`, `db`), so gradients from several
+//! consumers (residual connections, several heads, batches) accumulate without copies.
+
+use super::Float;
+
+/// Element-wise activation functions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    /// y = x.
+    Identity,
+    /// y = max(x, 0).
+    Relu,
+    /// y = min(max(x, 0), 6) (the authors' snake networks).
+    Relu6,
+    /// y = 1 / (1 + e^-x).
+    Sigmoid,
+    /// y = tanh x.
+    Tanh,
+}
+
+impl Activation {
+    /// Short name (used in layer descriptions).
+    pub fn name(self) -> &'static str {
+        match self {
+            Activation::Identity => "identity",
+            Activation::Relu => "relu",
+            Activation::Relu6 => "relu6",
+            Activation::Sigmoid => "sigmoid",
+            Activation::Tanh => "tanh",
+        }
+    }
+}
+
+/// Numerically safe logistic function.
+#[inline(always)]
+pub fn sigmoid<T: Float>(x: T) -> T {
+    if x >= T::ZERO {
+        T::ONE / (T::ONE + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (T::ONE + e)
+    }
+}
+
+/// Applies `act` in place.
+pub fn activate<T: Float>(act: Activation, v: &mut [T]) {
+    let six = T::from_f64(6.0);
+    match act {
+        Activation::Identity => {}
+        Activation::Relu => v.iter_mut().for_each(|x| *x = x.max(T::ZERO)),
+        Activation::Relu6 => v.iter_mut().for_each(|x| *x = x.max(T::ZERO).min(six)),
+        Activation::Sigmoid => v.iter_mut().for_each(|x| *x = sigmoid(*x)),
+        Activation::Tanh => v.iter_mut().for_each(|x| *x = x.tanh()),
+    }
+}
+
+/// Turns `d` (gradient w.r.t. the activation's output `y`) into the gradient w.r.t. its
+/// input, in place, using only the output (every supported activation's derivative is a
+/// function of its output). ReLU/ReLU6 have derivative 0 at their kinks.
+pub fn activate_backward<T: Float>(act: Activation, y: &[T], d: &mut [T]) {
+    let six = T::from_f64(6.0);
+    match act {
+        Activation::Identity => {}
+        Activation::Relu => d.iter_mut().zip(y).for_each(|(g, &y)| {
+            if y <= T::ZERO {
+                *g = T::ZERO
+            }
+        }),
+        Activation::Relu6 => d.iter_mut().zip(y).for_each(|(g, &y)| {
+            if y <= T::ZERO || y >= six {
+                *g = T::ZERO
+            }
+        }),
+        Activation::Sigmoid => d
+            .iter_mut()
+            .zip(y)
+            .for_each(|(g, &y)| *g *= y * (T::ONE - y)),
+        Activation::Tanh => d.iter_mut().zip(y).for_each(|(g, &y)| *g *= T::ONE - y * y),
+    }
+}
+
+/// Dot product with eight independent accumulators (lets the compiler use SIMD despite
+/// floating-point non-associativity; the summation order is fixed, so results are
+/// deterministic).
+#[inline]
+pub fn dot<T: Float>(a: &[T], b: &[T]) -> T {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [T::ZERO; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for (x, y) in ra.iter().zip(rb) {
+        s += *x * *y;
+    }
+    s
+}
+
+/// y += a * x.
+#[inline]
+pub fn axpy<T: Float>(a: T, x: &[T], y: &mut [T]) {
+    for (yv, xv) in y.iter_mut().zip(x) {
+        *yv += a * *xv;
+    }
+}
+
+/// Dense forward for `batch` rows: `y[b] = x[b] K + bias` (overwrites `y`).
+///
+/// `x`: `[batch, n_in]`, `k`: `[n_in, n_out]`, `bias`: `[n_out]`, `y`: `[batch, n_out]`.
+pub fn dense_forward<T: Float>(
+    x: &[T],
+    k: &[T],
+    bias: &[T],
+    y: &mut [T],
+    batch: usize,
+    n_in: usize,
+    n_out: usize,
+) {
+    debug_assert!(x.len() >= batch * n_in && y.len() >= batch * n_out);
+    debug_assert!(k.len() == n_in * n_out && bias.len() == n_out);
+    for (xr, yr) in x
+        .chunks_exact(n_in)
+        .zip(y.chunks_exact_mut(n_out))
+        .take(batch)
+    {
+        yr.copy_from_slice(bias);
+        for (&xi, kr) in xr.iter().zip(k.chunks_exact(n_out)) {
+            if xi != T::ZERO {
+                axpy(xi, kr, yr);
+            }
+        }
+    }
+}
+
+/// `y[b] += x[b] K` without bias (the LSTM's recurrent half).
+pub fn matmul_acc<T: Float>(
+    x: &[T],
+    k: &[T],
+    y: &mut [T],
+    batch: usize,
+    n_in: usize,
+    n_out: usize,
+) {
+    for (xr, yr) in x
+        .chunks_exact(n_in)
+        .zip(y.chunks_exact_mut(n_out))
+        .take(batch)
+    {
+        for (&xi, kr) in xr.iter().zip(k.chunks_exact(n_out)) {
+            if xi != T::ZERO {
+                axpy(xi, kr, yr);
+            }
+        }
+    }
+}
+
+/// Dense backward: given `dy = dL/dy` (`[batch, n_out]`), ADDS `x^T dy` into `dk`,
+/// `sum_b dy[b]` into `db` (if given) and `dy K^T` into `dx` (if given).
+#[allow(clippy::too_many_arguments)]
+pub fn dense_backward<T: Float>(
+    x: &[T],
+    k: &[T],
+    dy: &[T],
+    dk: &mut [T],
+    db: Option<&mut [T]>,
+    dx: Option<&mut [T]>,
+    batch: usize,
+    n_in: usize,
+    n_out: usize,
+) {
+    for (xr, dyr) in x.chunks_exact(n_in).zip(dy.chunks_exact(n_out)).take(batch) {
+        for (&xi, dkr) in xr.iter().zip(dk.chunks_exact_mut(n_out)) {
+            if xi != T::ZERO {
+                axpy(xi, dyr, dkr);
+            }
+        }
+    }
+    if let Some(db) = db {
+        for dyr in dy.chunks_exact(n_out).take(batch) {
+            for (b, &g) in db.iter_mut().zip(dyr) {
+                *b += g;
+            }
+        }
+    }
+    if let Some(dx) = dx {
+        for (dxr, dyr) in dx
+            .chunks_exact_mut(n_in)
+            .zip(dy.chunks_exact(n_out))
+            .take(batch)
+        {
+            if dyr.iter().all(|&g| g == T::ZERO) {
+                continue;
+            }
+            for (d, kr) in dxr.iter_mut().zip(k.chunks_exact(n_out)) {
+                *d += dot(kr, dyr);
+            }
+        }
+    }
+}
+
+/// Row-wise softmax of `[rows, n]` logits into `p` (max-subtracted, so large logits are safe).
+pub fn softmax_rows<T: Float>(logits: &[T], p: &mut [T], n: usize) {
+    for (zr, pr) in logits.chunks_exact(n).zip(p.chunks_exact_mut(n)) {
+        softmax(zr, pr);
+    }
+}
+
+/// Softmax of one row.
+pub fn softmax<T: Float>(z: &[T], p: &mut [T]) {
+    let m = z
+        .iter()
+        .fold(z.first().copied().unwrap_or(T::ZERO), |a, &b| a.max(b));
+    let mut s = T::ZERO;
+    for (pv, &zv) in p.iter_mut().zip(z) {
+        *pv = (zv - m).exp();
+        s += *pv;
+    }
+    let inv = T::ONE / s;
+    p.iter_mut().for_each(|v| *v *= inv);
+}
+
+/// Log-softmax of one row.
+pub fn log_softmax<T: Float>(z: &[T], lp: &mut [T]) {
+    let m = z
+        .iter()
+        .fold(z.first().copied().unwrap_or(T::ZERO), |a, &b| a.max(b));
+    let s = z.iter().fold(T::ZERO, |s, &v| s + (v - m).exp());
+    let lse = m + s.ln();
+    for (o, &v) in lp.iter_mut().zip(z) {
+        *o = v - lse;
+    }
+}
+
+/// Residual add: `y += r` (its backward passes the gradient unchanged to both inputs).
+pub fn residual_add<T: Float>(y: &mut [T], r: &[T]) {
+    for (a, &b) in y.iter_mut().zip(r) {
+        *a += b;
+    }
+}

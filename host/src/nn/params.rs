@@ -1,0 +1,137 @@
+//! Named flat parameter tensors and seeded initialisation.
+//!
+//! Every network keeps all its parameters in ONE contiguous `Vec<T>`; a [`Layout`] names the
+//! tensors inside it (name, shape, offset). Optimizers, gradient clipping and the A3C
+//! gradient push work on the flat vector; checkpoints (safetensors) and the quantizing
+//! exporter walk [`Layout::specs`]. Gradients use the same layout (a `Vec<T>` of
+//! [`Layout::len`] elements).
+
+use super::Float;
+
+/// One named tensor inside a flat parameter vector.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ParamSpec {
+    /// Dotted name, e.g. `actor.dense0.kernel`.
+    pub name: String,
+    /// Shape; dense kernels are `[in, out]` row-major (y = x K + b), biases `[out]`.
+    pub shape: Vec<usize>,
+    /// Offset of the first element in the flat vector.
+    pub offset: usize,
+}
+
+impl ParamSpec {
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+    /// Whether the tensor has no elements.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Index range inside the flat vector.
+    pub fn range(&self) -> core::ops::Range<usize> {
+        self.offset..self.offset + self.len()
+    }
+}
+
+/// The names, shapes and offsets of every tensor of a network, in a fixed order.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Layout {
+    specs: Vec<ParamSpec>,
+    len: usize,
+}
+
+impl Layout {
+    /// An empty layout.
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Appends a tensor and returns its offset.
+    pub fn push(&mut self, name: impl Into<String>, shape: &[usize]) -> usize {
+        let offset = self.len;
+        let spec = ParamSpec {
+            name: name.into(),
+            shape: shape.to_vec(),
+            offset,
+        };
+        self.len += spec.len();
+        self.specs.push(spec);
+        offset
+    }
+    /// All tensors, in storage order.
+    pub fn specs(&self) -> &[ParamSpec] {
+        &self.specs
+    }
+    /// The tensor called `name`.
+    pub fn get(&self, name: &str) -> Option<&ParamSpec> {
+        self.specs.iter().find(|s| s.name == name)
+    }
+    /// Total number of scalars.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    /// Whether there are no parameters.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+    /// The slice of `flat` holding tensor `name`.
+    pub fn tensor<'a, T>(&self, flat: &'a [T], name: &str) -> Option<&'a [T]> {
+        self.get(name).and_then(|s| flat.get(s.range()))
+    }
+    /// The mutable slice of `flat` holding tensor `name`.
+    pub fn tensor_mut<'a, T>(&self, flat: &'a mut [T], name: &str) -> Option<&'a mut [T]> {
+        let r = self.get(name)?.range();
+        flat.get_mut(r)
+    }
+}
+
+/// Something with a flat parameter vector described by a [`Layout`].
+pub trait Parameterized<T: Float> {
+    /// Names and shapes.
+    fn layout(&self) -> &Layout;
+    /// The flat parameters.
+    fn params(&self) -> &[T];
+    /// The flat parameters, mutable (optimizer steps, weight pulls).
+    fn params_mut(&mut self) -> &mut [T];
+    /// A zeroed gradient buffer of the right length.
+    fn zero_grads(&self) -> Vec<T> {
+        vec![T::ZERO; self.layout().len()]
+    }
+}
+
+/// SplitMix64: a tiny, seedable, platform-independent PRNG for weight initialisation, so a
+/// seed gives bit-identical initial weights everywhere.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SplitMix64(pub u64);
+
+impl SplitMix64 {
+    /// A generator from a seed.
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1) with 53 random bits.
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+    /// Uniform in [lo, hi).
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_f64()
+    }
+}
+
+/// Glorot/Xavier-uniform fill (TensorFlow's default dense initialiser, which the authors used):
+/// U(-a, a) with a = sqrt(6 / (fan_in + fan_out)).
+pub fn glorot_uniform<T: Float>(w: &mut [T], fan_in: usize, fan_out: usize, rng: &mut SplitMix64) {
+    let a = (6.0 / (fan_in + fan_out) as f64).sqrt();
+    for v in w {
+        *v = T::from_f64(rng.uniform(-a, a));
+    }
+}

@@ -1,0 +1,613 @@
+//! The hexapod network (and the centralized baselines built from the same trunk):
+//! a residual MLP trunk, one LSTM layer trained with (truncated) backprop through time, and
+//! linear heads.
+//!
+//! ```text
+//! x ─ dense0 (linear) ─ a0 ─ dense1 relu ─ dense2 relu ─ dense3 relu ─ dense4 (linear) ─(+a0)─ relu ─ r
+//! r ─ dense5 relu ─ lstm ─ h ─┬─ policy  (logits; softmax per head in the loss)
+//!                             ├─ value   (linear, 1)
+//!                             └─ aux     (logits; sigmoid + BCE in the loss)
+//! ```
+//!
+//! The LSTM is TensorFlow's `BasicLSTMCell`: z = [x, h_prev] K + b with K `[in + n, 4n]`,
+//! gate blocks in the order i, g (TF's "j"), f, o;
+//! c = σ(f) c_prev + σ(i) tanh(g); h = σ(o) tanh(c). TF adds a constant forget bias of 1
+//! inside the cell; here it is folded into the initial value of the f block of `lstm.bias`
+//! (so the stored bias is the whole bias, and the firmware needs no extra constant).
+//!
+//! One forward pass runs a sequence of `steps` ticks of ONE agent from a given initial state;
+//! the trunk and the LSTM's input projection are computed for all ticks at once (a
+//! `[steps, 128] x [128, 512]` product), the recurrence tick by tick.
+
+use super::layers::{
+    activate, activate_backward, dense_backward, dense_forward, dot, matmul_acc, sigmoid,
+    Activation,
+};
+use super::params::{glorot_uniform, Layout, Parameterized, SplitMix64};
+use super::Float;
+
+/// Shape of a [`RecurrentNet`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RecurrentConfig {
+    /// Observation size (7 per leg; 42 for the centralized baselines).
+    pub inputs: usize,
+    /// Trunk width (128).
+    pub hidden: usize,
+    /// LSTM width (128).
+    pub lstm: usize,
+    /// Sizes of the categorical policy heads, whose logits are concatenated in the policy
+    /// output: `[3]` per leg, `[729]` joint, `[3; 6]` factored.
+    pub policy_heads: Vec<usize>,
+    /// Number of auxiliary sigmoid outputs (2 per leg: too-high, on-ground; 0 = none).
+    pub aux: usize,
+}
+
+impl RecurrentConfig {
+    /// The paper's per-leg hexapod network: 7 inputs, 128 wide, one 3-way head, 2 aux.
+    pub fn hexapod() -> Self {
+        Self {
+            inputs: 7,
+            hidden: 128,
+            lstm: 128,
+            policy_heads: vec![3],
+            aux: 2,
+        }
+    }
+    /// Centralized baseline with one 3^6 = 729-way joint-action head (and the 12 auxiliary
+    /// outputs of the six legs, so it learns from the same signals).
+    pub fn centralized_joint() -> Self {
+        Self {
+            inputs: 42,
+            hidden: 128,
+            lstm: 128,
+            policy_heads: vec![729],
+            aux: 12,
+        }
+    }
+    /// Centralized baseline with six factored 3-way heads (one per leg), 12 aux outputs.
+    pub fn centralized_factored() -> Self {
+        Self {
+            inputs: 42,
+            hidden: 128,
+            lstm: 128,
+            policy_heads: vec![3; 6],
+            aux: 12,
+        }
+    }
+    /// Total policy logits per tick.
+    pub fn policy_outputs(&self) -> usize {
+        self.policy_heads.iter().sum()
+    }
+}
+
+const N_DENSE: usize = 6;
+const DENSE_ACTS: [Activation; N_DENSE] = [
+    Activation::Identity,
+    Activation::Relu,
+    Activation::Relu,
+    Activation::Relu,
+    Activation::Identity,
+    Activation::Relu,
+];
+
+/// Recurrent state of the LSTM (one agent).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LstmState<T: Float = f32> {
+    /// Hidden output h.
+    pub h: Vec<T>,
+    /// Cell c.
+    pub c: Vec<T>,
+}
+
+impl<T: Float> LstmState<T> {
+    /// The zero state of width `n`.
+    pub fn zeros(n: usize) -> Self {
+        Self {
+            h: vec![T::ZERO; n],
+            c: vec![T::ZERO; n],
+        }
+    }
+}
+
+/// The residual-MLP + LSTM network with policy, value and auxiliary heads.
+///
+/// Parameters, in order: `dense{0..5}.kernel/bias`, `lstm.kernel` `[hidden + lstm, 4 lstm]`,
+/// `lstm.bias` `[4 lstm]`, `policy.kernel/bias` `[lstm, Σheads]`, `value.kernel/bias`
+/// `[lstm, 1]`, `aux.kernel/bias` `[lstm, aux]` (absent when aux = 0).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecurrentNet<T: Float = f32> {
+    cfg: RecurrentConfig,
+    layout: Layout,
+    /// Flat parameters.
+    pub params: Vec<T>,
+    dense: [(usize, usize); N_DENSE],
+    lstm_k: usize,
+    lstm_b: usize,
+    heads: [(usize, usize); 3],
+}
+
+/// Preallocated buffers for one sequence of up to `max_steps` ticks.
+#[derive(Clone, Debug)]
+pub struct RecurrentWorkspace<T: Float = f32> {
+    steps: usize,
+    max_steps: usize,
+    x: Vec<T>,
+    /// a[i] = output of dense i (post-activation); a[6] = r (relu of the residual sum).
+    a: Vec<Vec<T>>,
+    /// Post-activation gates [steps, 4n] (i, g, f, o).
+    gates: Vec<T>,
+    /// c[t] for t = 0..=steps (c[0] = initial).
+    c: Vec<T>,
+    /// h[t] for t = 0..=steps (h[0] = initial).
+    h: Vec<T>,
+    tanh_c: Vec<T>,
+    /// Head outputs.
+    policy: Vec<T>,
+    value: Vec<T>,
+    aux: Vec<T>,
+    // Backward scratch.
+    dh: Vec<T>,
+    dz: Vec<T>,
+    d1: Vec<T>,
+    d2: Vec<T>,
+    d_a0: Vec<T>,
+    dh_next: Vec<T>,
+    dc_next: Vec<T>,
+}
+
+/// Views of the head outputs of a forward pass.
+#[derive(Clone, Copy, Debug)]
+pub struct RecurrentOutput<'a, T: Float = f32> {
+    /// Policy logits `[steps, Σheads]`.
+    pub policy_logits: &'a [T],
+    /// Values `[steps]`.
+    pub value: &'a [T],
+    /// Auxiliary logits `[steps, aux]` (apply a sigmoid for probabilities).
+    pub aux_logits: &'a [T],
+}
+
+impl<T: Float> RecurrentWorkspace<T> {
+    /// Ticks of the last forward pass.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+    /// The LSTM state after the last tick of the last forward pass.
+    pub fn final_state(&self) -> LstmState<T> {
+        let n = self.h.len() / (self.max_steps + 1);
+        let t = self.steps;
+        LstmState {
+            h: self.h[t * n..(t + 1) * n].to_vec(),
+            c: self.c[t * n..(t + 1) * n].to_vec(),
+        }
+    }
+    /// Head outputs of the last forward pass.
+    pub fn output(&self) -> RecurrentOutput<'_, T> {
+        let s = self.steps;
+        let np = self.policy.len() / self.max_steps.max(1);
+        let na = self.aux.len() / self.max_steps.max(1);
+        RecurrentOutput {
+            policy_logits: &self.policy[..s * np],
+            value: &self.value[..s],
+            aux_logits: &self.aux[..s * na],
+        }
+    }
+}
+
+impl<T: Float> RecurrentNet<T> {
+    /// A network of shape `cfg`: Glorot-uniform kernels, zero biases except the forget-gate
+    /// bias (1, TensorFlow's `forget_bias`).
+    pub fn new(cfg: RecurrentConfig, rng: &mut SplitMix64) -> Self {
+        assert!(cfg.inputs > 0 && cfg.hidden > 0 && cfg.lstm > 0 && !cfg.policy_heads.is_empty());
+        let (hd, n) = (cfg.hidden, cfg.lstm);
+        let mut layout = Layout::new();
+        let mut dense = [(0, 0); N_DENSE];
+        for (i, d) in dense.iter_mut().enumerate() {
+            let n_in = if i == 0 { cfg.inputs } else { hd };
+            let k = layout.push(format!("dense{i}.kernel"), &[n_in, hd]);
+            let b = layout.push(format!("dense{i}.bias"), &[hd]);
+            *d = (k, b);
+        }
+        let lstm_k = layout.push("lstm.kernel", &[hd + n, 4 * n]);
+        let lstm_b = layout.push("lstm.bias", &[4 * n]);
+        let mut heads = [(0, 0); 3];
+        let np = cfg.policy_outputs();
+        heads[0] = (
+            layout.push("policy.kernel", &[n, np]),
+            layout.push("policy.bias", &[np]),
+        );
+        heads[1] = (
+            layout.push("value.kernel", &[n, 1]),
+            layout.push("value.bias", &[1]),
+        );
+        if cfg.aux > 0 {
+            heads[2] = (
+                layout.push("aux.kernel", &[n, cfg.aux]),
+                layout.push("aux.bias", &[cfg.aux]),
+            );
+        }
+        let mut params = vec![T::ZERO; layout.len()];
+        for (i, &(k, _)) in dense.iter().enumerate() {
+            let n_in = if i == 0 { cfg.inputs } else { hd };
+            glorot_uniform(&mut params[k..k + n_in * hd], n_in, hd, rng);
+        }
+        glorot_uniform(
+            &mut params[lstm_k..lstm_k + (hd + n) * 4 * n],
+            hd + n,
+            4 * n,
+            rng,
+        );
+        params[lstm_b + 2 * n..lstm_b + 3 * n]
+            .iter_mut()
+            .for_each(|v| *v = T::ONE);
+        let head_sizes = [np, 1, cfg.aux];
+        for (&(k, _), &m) in heads.iter().zip(&head_sizes) {
+            if m > 0 {
+                glorot_uniform(&mut params[k..k + n * m], n, m, rng);
+            }
+        }
+        Self {
+            cfg,
+            layout,
+            params,
+            dense,
+            lstm_k,
+            lstm_b,
+            heads,
+        }
+    }
+
+    /// The paper's per-leg hexapod network ([`RecurrentConfig::hexapod`]).
+    pub fn hexapod(rng: &mut SplitMix64) -> Self {
+        Self::new(RecurrentConfig::hexapod(), rng)
+    }
+
+    /// Its shape.
+    pub fn config(&self) -> &RecurrentConfig {
+        &self.cfg
+    }
+
+    /// The zero initial LSTM state.
+    pub fn zero_state(&self) -> LstmState<T> {
+        LstmState::zeros(self.cfg.lstm)
+    }
+
+    fn dense_dims(&self, i: usize) -> (usize, usize) {
+        (
+            if i == 0 {
+                self.cfg.inputs
+            } else {
+                self.cfg.hidden
+            },
+            self.cfg.hidden,
+        )
+    }
+
+    /// Kernel and bias of trunk layer `i` (0..6).
+    pub fn dense_layer(&self, i: usize) -> (&[T], &[T]) {
+        let (k, b) = self.dense[i];
+        let (n_in, n_out) = self.dense_dims(i);
+        (
+            &self.params[k..k + n_in * n_out],
+            &self.params[b..b + n_out],
+        )
+    }
+
+    /// A workspace for sequences of up to `max_steps` ticks.
+    pub fn workspace(&self, max_steps: usize) -> RecurrentWorkspace<T> {
+        let (hd, n, z) = (self.cfg.hidden, self.cfg.lstm, T::ZERO);
+        let s = max_steps;
+        RecurrentWorkspace {
+            steps: 0,
+            max_steps,
+            x: vec![z; s * self.cfg.inputs],
+            a: (0..=N_DENSE).map(|_| vec![z; s * hd]).collect(),
+            gates: vec![z; s * 4 * n],
+            c: vec![z; (s + 1) * n],
+            h: vec![z; (s + 1) * n],
+            tanh_c: vec![z; s * n],
+            policy: vec![z; s * self.cfg.policy_outputs()],
+            value: vec![z; s],
+            aux: vec![z; s * self.cfg.aux],
+            dh: vec![z; s * n],
+            dz: vec![z; s * 4 * n],
+            d1: vec![z; s * hd],
+            d2: vec![z; s * hd],
+            d_a0: vec![z; s * hd],
+            dh_next: vec![z; n],
+            dc_next: vec![z; n],
+        }
+    }
+
+    /// Runs `steps` ticks of one agent: `x` is `[steps, inputs]`, `init` the LSTM state
+    /// before the first tick. Keeps everything [`RecurrentNet::backward`] needs in `ws`.
+    /// For step-by-step inference call it with `steps = 1` and feed
+    /// [`RecurrentWorkspace::final_state`] back.
+    pub fn forward<'w>(
+        &self,
+        x: &[T],
+        steps: usize,
+        init: &LstmState<T>,
+        ws: &'w mut RecurrentWorkspace<T>,
+    ) -> RecurrentOutput<'w, T> {
+        assert!(
+            steps <= ws.max_steps,
+            "sequence {steps} > workspace {}",
+            ws.max_steps
+        );
+        let cfg = &self.cfg;
+        let (ni, hd, n) = (cfg.inputs, cfg.hidden, cfg.lstm);
+        assert!(x.len() >= steps * ni && init.h.len() == n && init.c.len() == n);
+        ws.steps = steps;
+        ws.x[..steps * ni].copy_from_slice(&x[..steps * ni]);
+        // Trunk, batched over time.
+        for i in 0..N_DENSE {
+            let (n_in, n_out) = self.dense_dims(i);
+            let (k, b) = self.dense_layer(i);
+            let (lo, hi) = ws.a.split_at_mut(i);
+            let input: &[T] = if i == 0 {
+                &ws.x[..steps * ni]
+            } else {
+                &lo[i - 1][..steps * n_in]
+            };
+            // dense5 reads r = a[6], not a[4].
+            let (y0, y_rest) = hi.split_at_mut(1);
+            let input = if i == 5 {
+                &y_rest[0][..steps * hd]
+            } else {
+                input
+            };
+            let y = &mut y0[0][..steps * n_out];
+            dense_forward(input, k, b, y, steps, n_in, n_out);
+            activate(DENSE_ACTS[i], y);
+            if i == 4 {
+                // r = relu(a4 + a0), stored in a[6].
+                let (a4, rest) = hi.split_at_mut(2);
+                let r = &mut rest[0][..steps * hd];
+                r.copy_from_slice(&a4[0][..steps * hd]);
+                for (rv, &a0) in r.iter_mut().zip(&lo[0][..steps * hd]) {
+                    *rv = (*rv + a0).max(T::ZERO);
+                }
+            }
+        }
+        // LSTM: input projection for all ticks, then the recurrence.
+        let n4 = 4 * n;
+        let kx = &self.params[self.lstm_k..self.lstm_k + hd * n4];
+        let kh = &self.params[self.lstm_k + hd * n4..self.lstm_k + (hd + n) * n4];
+        let lb = &self.params[self.lstm_b..self.lstm_b + n4];
+        dense_forward(
+            &ws.a[5][..steps * hd],
+            kx,
+            lb,
+            &mut ws.gates[..steps * n4],
+            steps,
+            hd,
+            n4,
+        );
+        ws.h[..n].copy_from_slice(&init.h);
+        ws.c[..n].copy_from_slice(&init.c);
+        for t in 0..steps {
+            let g = &mut ws.gates[t * n4..(t + 1) * n4];
+            matmul_acc(&ws.h[t * n..(t + 1) * n], kh, g, 1, n, n4);
+            let (gi, rest) = g.split_at_mut(n);
+            let (gg, rest) = rest.split_at_mut(n);
+            let (gf, go) = rest.split_at_mut(n);
+            let (c_prev, c_next) = ws.c[t * n..(t + 2) * n].split_at_mut(n);
+            let h_next = &mut ws.h[(t + 1) * n..(t + 2) * n];
+            let tc = &mut ws.tanh_c[t * n..(t + 1) * n];
+            for j in 0..n {
+                let i_ = sigmoid(gi[j]);
+                let g_ = gg[j].tanh();
+                let f_ = sigmoid(gf[j]);
+                let o_ = sigmoid(go[j]);
+                let c = f_ * c_prev[j] + i_ * g_;
+                let th = c.tanh();
+                gi[j] = i_;
+                gg[j] = g_;
+                gf[j] = f_;
+                go[j] = o_;
+                c_next[j] = c;
+                tc[j] = th;
+                h_next[j] = o_ * th;
+            }
+        }
+        // Heads, batched over time, reading h[1..=steps].
+        let hs = &ws.h[n..(steps + 1) * n];
+        let outs: [&mut [T]; 3] = [&mut ws.policy, &mut ws.value, &mut ws.aux];
+        let sizes = [cfg.policy_outputs(), 1, cfg.aux];
+        for ((&(k, b), out), &m) in self.heads.iter().zip(outs).zip(&sizes) {
+            if m > 0 {
+                let kk = &self.params[k..k + n * m];
+                let bb = &self.params[b..b + m];
+                dense_forward(hs, kk, bb, &mut out[..steps * m], steps, n, m);
+            }
+        }
+        ws.output()
+    }
+
+    /// Backward pass of the last forward (backprop through time over the whole sequence).
+    ///
+    /// `d_policy` `[steps, Σheads]`, `d_value` `[steps]`, `d_aux` `[steps, aux]` are the
+    /// gradients of the loss w.r.t. the head outputs (logits / value). ADDS dL/dθ into
+    /// `grads`. `truncate = Some(k)` cuts the gradient flowing through the recurrent state
+    /// at every k-th tick boundary (truncated BPTT in chunks of k ticks; the forward pass
+    /// is unchanged); `None` backpropagates through the whole sequence.
+    pub fn backward(
+        &self,
+        ws: &mut RecurrentWorkspace<T>,
+        d_policy: &[T],
+        d_value: &[T],
+        d_aux: &[T],
+        grads: &mut [T],
+        truncate: Option<usize>,
+    ) {
+        assert_eq!(
+            grads.len(),
+            self.layout.len(),
+            "gradient buffer has the wrong length"
+        );
+        let cfg = &self.cfg;
+        let (ni, hd, n) = (cfg.inputs, cfg.hidden, cfg.lstm);
+        let n4 = 4 * n;
+        let s = ws.steps;
+        let z = T::ZERO;
+        // Heads -> dh[t] (gradient w.r.t. h_{t+1} from the heads).
+        ws.dh[..s * n].iter_mut().for_each(|v| *v = z);
+        let sizes = [cfg.policy_outputs(), 1, cfg.aux];
+        let douts = [d_policy, d_value, d_aux];
+        for ((&(k, b), dout), &m) in self.heads.iter().zip(douts).zip(&sizes) {
+            if m == 0 {
+                continue;
+            }
+            assert!(dout.len() >= s * m, "head gradient too short");
+            let (gk, gb) = grads.split_at_mut(b);
+            dense_backward(
+                &ws.h[n..(s + 1) * n],
+                &self.params[k..k + n * m],
+                &dout[..s * m],
+                &mut gk[k..k + n * m],
+                Some(&mut gb[..m]),
+                Some(&mut ws.dh[..s * n]),
+                s,
+                n,
+                m,
+            );
+        }
+        // LSTM, backward through time.
+        let kh_off = self.lstm_k + hd * n4;
+        let kh = &self.params[kh_off..kh_off + n * n4];
+        ws.dh_next.iter_mut().for_each(|v| *v = z);
+        ws.dc_next.iter_mut().for_each(|v| *v = z);
+        for t in (0..s).rev() {
+            let g = &ws.gates[t * n4..(t + 1) * n4];
+            let (gi, rest) = g.split_at(n);
+            let (gg, rest) = rest.split_at(n);
+            let (gf, go) = rest.split_at(n);
+            let c_prev = &ws.c[t * n..(t + 1) * n];
+            let tc = &ws.tanh_c[t * n..(t + 1) * n];
+            let dht = &ws.dh[t * n..(t + 1) * n];
+            let dz = &mut ws.dz[t * n4..(t + 1) * n4];
+            let (dzi, rest) = dz.split_at_mut(n);
+            let (dzg, rest) = rest.split_at_mut(n);
+            let (dzf, dzo) = rest.split_at_mut(n);
+            for j in 0..n {
+                let dh = dht[j] + ws.dh_next[j];
+                let (i_, g_, f_, o_) = (gi[j], gg[j], gf[j], go[j]);
+                let th = tc[j];
+                let dc = ws.dc_next[j] + dh * o_ * (T::ONE - th * th);
+                dzo[j] = dh * th * o_ * (T::ONE - o_);
+                dzi[j] = dc * g_ * i_ * (T::ONE - i_);
+                dzg[j] = dc * i_ * (T::ONE - g_ * g_);
+                dzf[j] = dc * c_prev[j] * f_ * (T::ONE - f_);
+                ws.dc_next[j] = dc * f_;
+            }
+            let cut = truncate.is_some_and(|k| k > 0 && t % k == 0);
+            if cut || t == 0 {
+                ws.dh_next.iter_mut().for_each(|v| *v = z);
+                ws.dc_next.iter_mut().for_each(|v| *v = z);
+            } else {
+                let dz = &ws.dz[t * n4..(t + 1) * n4];
+                for (d, kr) in ws.dh_next.iter_mut().zip(kh.chunks_exact(n4)) {
+                    *d = dot(kr, dz);
+                }
+            }
+        }
+        // LSTM parameter gradients: dKx = r5^T dz, dKh = h_prev^T dz, db = Σ dz; and d a5.
+        {
+            let (gk, gb) = grads.split_at_mut(self.lstm_b);
+            let (gkx, gkh) = gk[self.lstm_k..].split_at_mut(hd * n4);
+            let d_a5 = &mut ws.d1[..s * hd];
+            d_a5.iter_mut().for_each(|v| *v = z);
+            dense_backward(
+                &ws.a[5][..s * hd],
+                &self.params[self.lstm_k..self.lstm_k + hd * n4],
+                &ws.dz[..s * n4],
+                gkx,
+                Some(&mut gb[..n4]),
+                Some(d_a5),
+                s,
+                hd,
+                n4,
+            );
+            dense_backward(
+                &ws.h[..s * n],
+                kh,
+                &ws.dz[..s * n4],
+                &mut gkh[..n * n4],
+                None,
+                None,
+                s,
+                n,
+                n4,
+            );
+        }
+        // Trunk, backward. ws.d1 holds dL/d a5 (post-activation).
+        let RecurrentWorkspace {
+            x, a, d1, d2, d_a0, ..
+        } = ws;
+        let mut cur = &mut d1[..s * hd];
+        let mut nxt = &mut d2[..s * hd];
+        for i in (0..N_DENSE).rev() {
+            let (n_in, n_out) = self.dense_dims(i);
+            let y = &a[i][..s * n_out];
+            if i == 4 {
+                // cur = dL/d r (post-relu residual sum): through the relu, then to a4 and a0.
+                activate_backward(Activation::Relu, &a[6][..s * hd], cur);
+                d_a0[..s * hd].copy_from_slice(cur);
+            } else {
+                activate_backward(DENSE_ACTS[i], y, cur);
+            }
+            let (ko, bo) = self.dense[i];
+            let (gk, gb) = grads.split_at_mut(bo);
+            let input: &[T] = match i {
+                0 => &x[..s * ni],
+                5 => &a[6][..s * hd],
+                _ => &a[i - 1][..s * hd],
+            };
+            if i == 0 {
+                dense_backward(
+                    input,
+                    &self.params[ko..ko + n_in * n_out],
+                    cur,
+                    &mut gk[ko..ko + n_in * n_out],
+                    Some(&mut gb[..n_out]),
+                    None,
+                    s,
+                    n_in,
+                    n_out,
+                );
+            } else {
+                nxt.iter_mut().for_each(|v| *v = z);
+                dense_backward(
+                    input,
+                    &self.params[ko..ko + n_in * n_out],
+                    cur,
+                    &mut gk[ko..ko + n_in * n_out],
+                    Some(&mut gb[..n_out]),
+                    Some(&mut *nxt),
+                    s,
+                    n_in,
+                    n_out,
+                );
+                if i == 1 {
+                    // nxt = dL/d a0 from the main path; add the residual path.
+                    for (v, &r) in nxt.iter_mut().zip(&d_a0[..s * hd]) {
+                        *v += r;
+                    }
+                }
+                core::mem::swap(&mut cur, &mut nxt);
+            }
+        }
+    }
+}
+
+impl<T: Float> Parameterized<T> for RecurrentNet<T> {
+    fn layout(&self) -> &Layout {
+        &self.layout
+    }
+    fn params(&self) -> &[T] {
+        &self.params
+    }
+    fn params_mut(&mut self) -> &mut [T] {
+        &mut self.params
+    }
+}
