@@ -1,1 +1,143 @@
-//! (being written)
+//! Run logs (the authors' converted snake logs and our simulator logs, which share column
+//! names) and the paper's metric computed from them: gait cycles per metre.
+//!
+//! Definition (reproduces the paper's forward runs: compliant 3.217, learned 2.457):
+//! for every tick t with a valid position p_t and a valid p_{t+177} (177 ticks = one gait
+//! cycle at dt = pi/160 s), take the 3-D distance |p_{t+177} − p_t| (sliding windows, one per
+//! start tick, on the ORIGINAL tick index: a window whose start or end position is missing
+//! (NaN) is skipped; missing samples are not closed up). Cycles per metre of a file =
+//! 1 / mean of those distances; the summary is the plain mean over files.
+//!
+//! Alternatives checked against the logs and rejected: non-overlapping consecutive windows
+//! (3.296 / 3.175), 2-D x-y distance (the runs move mostly along the
+//! Optitrack frame's z axis; 8.23 / 6.48), dropping NaN rows before windowing (learned 2.420), pooling
+//! all windows of all files before inverting (3.263 / 2.467).
+
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+
+/// Ticks per gait cycle at the snake's control period pi/160 s.
+pub const GAIT_CYCLE_TICKS: usize = 177;
+
+/// Position columns read from a log.
+pub const POSITION_COLUMNS: [&str; 3] = ["currentpos_x", "currentpos_y", "currentpos_z"];
+
+/// Reads the `currentpos_x/y/z` columns of a CSV log; missing values (`nan`, empty) are NaN.
+pub fn read_positions(path: &Path) -> Result<Vec<[f64; 3]>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    parse_positions(&text).with_context(|| format!("in {}", path.display()))
+}
+
+/// [`read_positions`] on CSV text.
+pub fn parse_positions(text: &str) -> Result<Vec<[f64; 3]>> {
+    let mut lines = text.lines();
+    let header = lines.next().context("empty file: no CSV header")?;
+    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    let mut idx = [0usize; 3];
+    for (slot, name) in idx.iter_mut().zip(POSITION_COLUMNS) {
+        *slot = match cols.iter().position(|c| *c == name) {
+            Some(i) => i,
+            None => bail!(
+                "no `{name}` column (a log needs columns {}; found: {})",
+                POSITION_COLUMNS.join(", "),
+                cols.join(",")
+            ),
+        };
+    }
+    let mut out = Vec::new();
+    for (n, line) in lines.enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').collect();
+        let mut p = [f64::NAN; 3];
+        for (v, &i) in p.iter_mut().zip(&idx) {
+            let f = fields.get(i).map(|s| s.trim()).unwrap_or("");
+            *v = if f.is_empty() || f.eq_ignore_ascii_case("nan") {
+                f64::NAN
+            } else {
+                f.parse()
+                    .with_context(|| format!("row {}: bad number {f:?}", n + 2))?
+            };
+        }
+        out.push(p);
+    }
+    Ok(out)
+}
+
+/// Mean 3-D displacement over all sliding `window`-tick windows whose two end positions are
+/// present, and the number of such windows (None if there are none).
+pub fn mean_window_displacement(pos: &[[f64; 3]], window: usize) -> Option<(f64, usize)> {
+    let valid = |p: &[f64; 3]| p.iter().all(|v| v.is_finite());
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (a, b) in pos.iter().zip(pos.iter().skip(window)) {
+        if valid(a) && valid(b) {
+            sum += ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2)).sqrt();
+            n += 1;
+        }
+    }
+    (n > 0 && window > 0).then(|| (sum / n as f64, n))
+}
+
+/// Gait cycles per metre of one run: 1 / mean displacement per gait cycle.
+pub fn cycles_per_metre(pos: &[[f64; 3]]) -> Option<f64> {
+    mean_window_displacement(pos, GAIT_CYCLE_TICKS).map(|(d, _)| 1.0 / d)
+}
+
+/// [`cycles_per_metre`] of a log file; an error if it has no position columns or too few
+/// valid positions for one window.
+pub fn file_cycles_per_metre(path: &Path) -> Result<f64> {
+    let pos = read_positions(path)?;
+    cycles_per_metre(&pos).with_context(|| {
+        format!(
+            "{}: no pair of valid positions {GAIT_CYCLE_TICKS} ticks apart ({} rows)",
+            path.display(),
+            pos.len()
+        )
+    })
+}
+
+/// Per-file values and their mean, as `ganglion log cycles` prints them.
+pub fn cycles_report(paths: &[impl AsRef<Path>]) -> Result<(Vec<f64>, f64)> {
+    if paths.is_empty() {
+        bail!("no log files given");
+    }
+    let v = paths
+        .iter()
+        .map(|p| file_cycles_per_metre(p.as_ref()))
+        .collect::<Result<Vec<_>>>()?;
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    Ok((v, mean))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn straight_line_at_constant_speed() {
+        // 0.5 m per 177 ticks along z => 2 cycles per metre, NaN rows are skipped.
+        let mut pos: Vec<[f64; 3]> = (0..600)
+            .map(|t| [0.1, 0.0, t as f64 * 0.5 / 177.0])
+            .collect();
+        pos[10] = [f64::NAN; 3];
+        pos[400][1] = f64::NAN;
+        let (d, n) = mean_window_displacement(&pos, 177).unwrap();
+        assert!((d - 0.5).abs() < 1e-12);
+        assert_eq!(n, 600 - 177 - 3);
+        assert!((cycles_per_metre(&pos).unwrap() - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn missing_column_is_a_clear_error() {
+        let e = parse_positions("step,currentpos_x,currentpos_y\n0,1,2\n").unwrap_err();
+        assert!(e.to_string().contains("currentpos_z"), "{e}");
+    }
+
+    #[test]
+    fn too_short_has_no_value() {
+        let pos = vec![[0.0; 3]; 100];
+        assert!(cycles_per_metre(&pos).is_none());
+    }
+}

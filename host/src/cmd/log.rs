@@ -1,0 +1,41 @@
+//! `ganglion log ...`: metrics computed from run logs.
+
+use crate::logs;
+use clap::{Args as ClapArgs, Subcommand};
+use std::path::PathBuf;
+
+/// Arguments of `ganglion log`.
+#[derive(Debug, ClapArgs)]
+pub struct Args {
+    /// What to compute.
+    #[command(subcommand)]
+    pub command: LogCommand,
+}
+
+/// `ganglion log` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum LogCommand {
+    /// Gait cycles per metre (the paper's metric) of each snake log, then their mean.
+    ///
+    /// Reads the currentpos_x/y/z columns; 1 / mean 3-D displacement over sliding 177-tick
+    /// windows (one gait cycle), skipping windows with a missing (NaN) end.
+    Cycles {
+        /// CSV logs (the authors' converted logs or ours).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+}
+
+/// Runs `ganglion log`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match args.command {
+        LogCommand::Cycles { files } => {
+            let (per_file, mean) = logs::cycles_report(&files)?;
+            for (f, v) in files.iter().zip(&per_file) {
+                println!("{} {v:.3}", f.display());
+            }
+            println!("mean {mean:.3}");
+        }
+    }
+    Ok(())
+}
