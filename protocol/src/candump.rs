@@ -183,7 +183,7 @@ impl std::error::Error for ParseError {}
 
 fn hex_bytes(s: &str) -> Result<Vec<u8>, ParseError> {
     let s = s.replace('.', "");
-    if s.len() % 2 != 0 {
+    if !s.len().is_multiple_of(2) {
         return Err(ParseError::Data);
     }
     (0..s.len())

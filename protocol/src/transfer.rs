@@ -17,7 +17,9 @@
 //! self-delimiting); Ganglion gives back *exactly* the payload that was sent, so the last FD
 //! frame of every transfer carries one *pad count* byte `p` just before the tail:
 //! `[stream bytes][p zero bytes][p][tail]`. Classic frames need no padding and carry no pad
-//! byte. The padding is not covered by the CRC, but it must be zero and is checked.
+//! byte. The padding bytes must be zero and are checked; in multi-frame FD transfers the
+//! CRC is computed over the payload followed by one byte `0xF0 | p`, so a corrupted pad
+//! count is caught by the CRC like any other corrupted byte.
 //!
 //! Everything here is sans-IO and allocation-free: [`Segmenter`] is an iterator of frames
 //! over a borrowed payload, [`Reassembler`] keeps one bounded session per source id.
@@ -71,6 +73,11 @@ impl FrameKind {
     }
 }
 
+/// Multi-frame FD transfers fold `PAD_CRC_TAG | pad count` into the CRC after the payload,
+/// so a corrupted pad count cannot shift the end of the payload unnoticed (zero padding
+/// would otherwise extend a payload whose CRC residue is zero).
+pub const PAD_CRC_TAG: u8 = 0xF0;
+
 /// The next 5-bit transfer id.
 pub const fn next_transfer_id(tid: u8) -> u8 {
     (tid + 1) & TID_MASK
@@ -111,13 +118,21 @@ impl SegState {
     pub fn new(id: Id, kind: FrameKind, transfer_id: u8, payload: &[u8]) -> SegState {
         let mut c = Crc16::new();
         c.update(payload);
+        let frames = frame_count(kind, payload.len());
+        if kind.is_fd() && frames > 1 {
+            // The CRC also covers the last frame's pad count (see the module docs).
+            let last = payload.len() + 2 - kind.per_frame() * (frames - 1);
+            let need = last + 2;
+            let pad = fd_round_up(need).map_or(0, |l| l - need);
+            c.update(&[PAD_CRC_TAG | pad as u8]);
+        }
         SegState {
             id,
             kind,
             tid: transfer_id & TID_MASK,
             pos: 0,
             frame: 0,
-            frames: frame_count(kind, payload.len()),
+            frames,
             toggle: true,
             crc: c.finish().to_be_bytes(),
         }
@@ -343,7 +358,6 @@ impl<const N: usize> Session<N> {
 
     /// Append stream bytes of a multi-frame transfer, holding back the last two.
     fn feed(&mut self, d: &[u8]) -> Result<(), TransferError> {
-        self.crc.update(d);
         let total = self.held_len + d.len();
         if total <= 2 {
             for &b in d {
@@ -358,11 +372,16 @@ impl<const N: usize> Session<N> {
         let from_held = self.held_len.min(emit);
         let from_d = emit - from_held;
         let held = self.held;
+        let a = held.get(..from_held).unwrap_or(&[]);
+        let b = d.get(..from_d).unwrap_or(&[]);
+        // The CRC runs over payload bytes only; the held-back pair is compared at the end.
+        self.crc.update(a);
+        self.crc.update(b);
         self.buf
-            .extend_from_slice(held.get(..from_held).unwrap_or(&[]))
+            .extend_from_slice(a)
             .map_err(|_| TransferError::Overlong)?;
         self.buf
-            .extend_from_slice(d.get(..from_d).unwrap_or(&[]))
+            .extend_from_slice(b)
             .map_err(|_| TransferError::Overlong)?;
         let mut new_held = [0u8; 2];
         let mut k = 0;
@@ -462,6 +481,7 @@ impl<const N: usize, const SESSIONS: usize> Reassembler<N, SESSIONS> {
         let toggle = tail & TAIL_TOGGLE != 0;
         let tid = tail & TID_MASK;
         // Strip FD padding from an end frame.
+        let mut pad_byte = None;
         let body = if end && frame.is_fd() {
             let (&p, rest) = body.split_last().ok_or(TransferError::BadPadding)?;
             let p = p as usize;
@@ -472,6 +492,7 @@ impl<const N: usize, const SESSIONS: usize> Reassembler<N, SESSIONS> {
             if pad.iter().any(|&b| b != 0) {
                 return Err(TransferError::BadPadding);
             }
+            pad_byte = Some(p as u8);
             stream
         } else {
             body
@@ -547,7 +568,10 @@ impl<const N: usize, const SESSIONS: usize> Reassembler<N, SESSIONS> {
             return Ok(None);
         }
         let ok_len = s.held_len == 2;
-        let ok_crc = s.crc.finish() == 0;
+        if let Some(p) = pad_byte {
+            s.crc.update(&[PAD_CRC_TAG | p]);
+        }
+        let ok_crc = s.crc.finish().to_be_bytes() == s.held;
         s.active = false;
         if !ok_len {
             s.reset();

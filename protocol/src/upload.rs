@@ -13,8 +13,9 @@
 //!                                             <-  STATUS{Committed, active = new policy}
 //! ```
 //!
-//! Control messages travel on `host_to_ctrl(node)`, chunks on `bulk(node)` (lowest priority),
-//! answers on `ctrl_to_host(node)`. Every step is idempotent, and every wait has a timeout
+//! BEGIN, COMMIT and ABORT travel on `host_to_ctrl(node)`; chunks and END on `bulk(node)`
+//! (lowest priority; END shares the chunks' id so it cannot overtake them in a transmit
+//! queue); answers on `ctrl_to_host(node)`. Every step is idempotent, and every wait has a timeout
 //! after which the sender repeats itself, so lost frames, lost answers and a restarted host
 //! all converge: a BEGIN equal to the session in progress resumes it. The live bank is never
 //! passed to the receiver, so no failure at any moment can touch the running policy.
@@ -1070,7 +1071,14 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
     }
 
     fn load_ctrl(&mut self, now: u64, c: Ctrl) -> bool {
-        let Some(id) = ids::host_to_ctrl(self.cfg.node) else {
+        // END travels on the bulk id, behind the chunks: frames of one id leave a node in
+        // order, while the higher-priority control id would overtake chunks still queued.
+        let id = if c == Ctrl::End {
+            ids::bulk(self.cfg.node)
+        } else {
+            ids::host_to_ctrl(self.cfg.node)
+        };
+        let Some(id) = id else {
             return false;
         };
         let msg = match c {
@@ -1089,7 +1097,7 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
         if c != Ctrl::Abort {
             self.deadline = Some(now + self.cfg.reply_timeout_ns);
         }
-        self.load(&msg, id, false)
+        self.load(&msg, id, c == Ctrl::End)
     }
 
     fn load_next_chunk(&mut self) -> bool {
