@@ -27,6 +27,9 @@ pub const SYNC: u16 = 0x090;
 pub const HEARTBEAT_BASE: u16 = 0x0A0;
 /// Link messages controller `n` -> host (status, telemetry, errors): `CTRL_TO_HOST_BASE + n`.
 pub const CTRL_TO_HOST_BASE: u16 = 0x100;
+/// Telemetry records controller `n` -> host: `TELEMETRY_BASE + n`. Apart from the link id so
+/// the two streams' transfer ids never share a reassembly session.
+pub const TELEMETRY_BASE: u16 = 0x140;
 /// Link messages host -> controller `n` (hello, mode, begin/end/commit/abort): `HOST_TO_CTRL_BASE + n`.
 pub const HOST_TO_CTRL_BASE: u16 = 0x180;
 /// Bulk weight chunks host -> controller `n`: `BULK_BASE + n`. Lowest priority on the bus.
@@ -158,6 +161,10 @@ pub const fn heartbeat(n: u8) -> Option<Id> {
 /// Controller `n` -> host link id.
 pub const fn ctrl_to_host(n: u8) -> Option<Id> {
     node_id(CTRL_TO_HOST_BASE, n)
+}
+/// Controller `n` telemetry id.
+pub const fn telemetry(n: u8) -> Option<Id> {
+    node_id(TELEMETRY_BASE, n)
 }
 /// Host -> controller `n` link id.
 pub const fn host_to_ctrl(n: u8) -> Option<Id> {

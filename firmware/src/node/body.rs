@@ -64,7 +64,12 @@ impl Default for SnakeConfig {
             learned: SnakeOptions::deployment(),
             compliant: SnakeOptions::data_collection(),
             admittance: AdmittanceGains::CODE,
-            gains: Gains { kp: 20.0, kd: 0.5, hold_kp: 5.0, hold_kd: 1.0 },
+            gains: Gains {
+                kp: 20.0,
+                kd: 0.5,
+                hold_kp: 5.0,
+                hold_kd: 1.0,
+            },
         }
     }
 }
@@ -82,7 +87,12 @@ impl Default for HexapodConfig {
     fn default() -> Self {
         HexapodConfig {
             gait: HexapodOptions::deployment(HexapodDescription::PAPER),
-            gains: Gains { kp: 40.0, kd: 1.0, hold_kp: 20.0, hold_kd: 2.0 },
+            gains: Gains {
+                kp: 40.0,
+                kd: 1.0,
+                hold_kp: 20.0,
+                hold_kd: 2.0,
+            },
         }
     }
 }
@@ -130,7 +140,11 @@ impl Infer {
     ) -> Option<(u8, f32)> {
         let state = self.agents.get_mut(agent)?;
         policy.run(&mut self.ws, state, obs, &mut self.out).ok()?;
-        let a = if greedy { self.out.argmax } else { sample(&self.out, rng) };
+        let a = if greedy {
+            self.out.argmax
+        } else {
+            sample(&self.out, rng)
+        };
         let p = self.out.probs.get(a).copied().unwrap_or(0.0);
         Some((a as u8, p))
     }
@@ -203,7 +217,11 @@ impl Body {
     /// (first module id, joint count, actuator ranges).
     pub fn joint_layout(&self) -> (u8, usize, Limits) {
         match self {
-            Body::Snake(s) => (s.cfg.robot.first_module_id, s.cfg.robot.modules, s.cfg.robot.limits),
+            Body::Snake(s) => (
+                s.cfg.robot.first_module_id,
+                s.cfg.robot.modules,
+                s.cfg.robot.limits,
+            ),
             Body::Hexapod(h) => (
                 h.cfg.gait.robot.first_module_id,
                 hexapod::JOINTS,

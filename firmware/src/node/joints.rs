@@ -237,7 +237,13 @@ mod tests {
 
     fn fb(module: u8, p: f32) -> Frame {
         let l = Limits::default();
-        let bytes = Feedback { module, p, v: 0.0, t: 0.5 }.encode(&l);
+        let bytes = Feedback {
+            module,
+            p,
+            v: 0.0,
+            t: 0.5,
+        }
+        .encode(&l);
         Frame::new(ids::actuator_fb(module).unwrap(), &bytes).unwrap()
     }
 
@@ -265,7 +271,10 @@ mod tests {
         j.begin_tick(5);
         j.on_frame(&fb(1, 0.1));
         assert_eq!(w.check(&j, 5, false), WatchdogEvent::Recovered);
-        assert!(matches!(w.check(&j, 5, true), WatchdogEvent::Tripped(Trip { overrun: true, .. })));
+        assert!(matches!(
+            w.check(&j, 5, true),
+            WatchdogEvent::Tripped(Trip { overrun: true, .. })
+        ));
         assert_eq!(w.trips(), 2);
     }
 }

@@ -17,16 +17,19 @@
 
 pub mod body;
 pub mod joints;
+pub mod script;
 pub mod ticker;
 
 use ganglion_protocol::actuator::Command;
 use ganglion_protocol::frame::Frame;
 use ganglion_protocol::ids;
-use ganglion_protocol::msg::{CtrlMsg, ErrorCode, HostMsg, Mode, Param, PolicyInfo, TelemetryRecord};
+use ganglion_protocol::msg::{
+    CtrlMsg, ErrorCode, HostMsg, Mode, Param, PolicyInfo, TelemetryRecord,
+};
 use ganglion_protocol::robot::RobotKind;
 use ganglion_protocol::sensors::{ImuAttitude, Mocap, Sync};
 use ganglion_protocol::transfer::{next_transfer_id, FrameKind, SegState};
-use ganglion_protocol::upload::{ReceiverConfig, Received, UploadEvent, UploadReceiver};
+use ganglion_protocol::upload::{Received, ReceiverConfig, UploadEvent, UploadReceiver};
 
 use crate::nn::{PolicyBank, Rng};
 pub use body::{Body, BodyConfig, Sensors};
@@ -126,11 +129,13 @@ pub struct Node<'a> {
     mode: Mode,
     rng: Rng,
     tx: heapless::Deque<Frame, TX_QUEUE>,
-    tid: u8,
+    /// Transfer ids of the node's own streams: heartbeat id, telemetry id.
+    tids: [u8; 2],
     tick: u32,
     stats: NodeStats,
     hold: [f32; joints::MAX_JOINTS],
     in_tick: bool,
+    last_telemetry: [Option<TelemetryRecord>; body::MAX_AGENTS],
 }
 
 fn blob_len(bytes: &[u8]) -> usize {
@@ -140,13 +145,29 @@ fn blob_len(bytes: &[u8]) -> usize {
     }
 }
 
+/// Large status windows: on a lossy bus the host picks small chunks, thousands of them.
+fn receiver_config(cfg: &NodeConfig) -> ReceiverConfig {
+    let mut r = ReceiverConfig::new(cfg.node, cfg.link);
+    r.window_bytes = 32;
+    r.max_windows = 32;
+    r
+}
+
 impl<'a> Node<'a> {
+    fn rx_config(&self) -> ReceiverConfig {
+        receiver_config(&self.cfg)
+    }
+
     /// A node over two weight banks (bank A is live first; either may already hold a
     /// loaded policy, e.g. from flash).
-    pub fn new(cfg: NodeConfig, bank_a: &'a mut PolicyBank, bank_b: &'a mut PolicyBank) -> Node<'a> {
+    pub fn new(
+        cfg: NodeConfig,
+        bank_a: &'a mut PolicyBank,
+        bank_b: &'a mut PolicyBank,
+    ) -> Node<'a> {
         let body = Body::new(&cfg.body);
         let (first, count, limits) = body.joint_layout();
-        let mut rx = UploadReceiver::new(ReceiverConfig::new(cfg.node, cfg.link));
+        let mut rx = UploadReceiver::new(receiver_config(&cfg));
         let mut watchdog = Watchdog::new(cfg.watchdog_ticks);
         // Modules answer the first command only: allow the first ticks without feedback.
         watchdog.set_grace(cfg.watchdog_ticks + 1);
@@ -155,7 +176,7 @@ impl<'a> Node<'a> {
             policy_id: p.plan().header().policy_id,
             version: p.plan().header().policy_version,
             length: p.plan().blob_len() as u32,
-            crc32: p.plan().crc(),
+            crc32: ganglion_protocol::crc::crc32(bank_a.blob_bytes()),
         });
         rx.set_active(info);
         Node {
@@ -167,11 +188,12 @@ impl<'a> Node<'a> {
             mode: cfg.mode,
             rng: Rng::new(cfg.seed),
             tx: heapless::Deque::new(),
-            tid: 0,
+            tids: [0; 2],
             tick: 0,
             stats: NodeStats::default(),
             hold: [0.0; joints::MAX_JOINTS],
             in_tick: false,
+            last_telemetry: [None; body::MAX_AGENTS],
             banks: [bank_a, bank_b],
             live: 0,
             rx,
@@ -211,13 +233,17 @@ impl<'a> Node<'a> {
     }
 
     /// The live policy's identity, if a policy is loaded.
+    /// (CRC-32 over the whole blob, as the upload session reports it.)
     pub fn live_policy(&self) -> Option<PolicyInfo> {
-        self.banks.get(self.live).and_then(|b| b.policy()).map(|p| PolicyInfo {
-            policy_id: p.plan().header().policy_id,
-            version: p.plan().header().policy_version,
-            length: p.plan().blob_len() as u32,
-            crc32: p.plan().crc(),
-        })
+        if self
+            .banks
+            .get(self.live)
+            .is_some_and(|b| b.plan().is_some())
+        {
+            self.rx.active()
+        } else {
+            None
+        }
     }
 
     /// The robot-specific state (gaits, estimator).
@@ -228,6 +254,11 @@ impl<'a> Node<'a> {
     /// Latest sensor values.
     pub fn sensors(&self) -> &Sensors {
         &self.sensors
+    }
+
+    /// The per-agent records of the last tick (what telemetry sends, whether sent or not).
+    pub fn last_telemetry(&self) -> &[Option<TelemetryRecord>; body::MAX_AGENTS] {
+        &self.last_telemetry
     }
 
     /// Period of the control tick.
@@ -311,7 +342,9 @@ impl<'a> Node<'a> {
                         if robot == self.body.kind() {
                             self.set_mode(mode);
                         } else {
-                            self.send_msg(&CtrlMsg::Error { code: ErrorCode::UnsupportedArch });
+                            self.send_msg(&CtrlMsg::Error {
+                                code: ErrorCode::UnsupportedArch,
+                            });
                         }
                     }
                     self.send_heartbeat();
@@ -334,7 +367,9 @@ impl<'a> Node<'a> {
                 self.cfg.watchdog_ticks = ticks.max(1);
                 self.watchdog = Watchdog::new(self.cfg.watchdog_ticks);
             }
-            _ => self.send_msg(&CtrlMsg::Error { code: ErrorCode::Other(1) }),
+            _ => self.send_msg(&CtrlMsg::Error {
+                code: ErrorCode::Other(1),
+            }),
         }
     }
 
@@ -360,7 +395,9 @@ impl<'a> Node<'a> {
                 if let Some(bank) = self.banks.get_mut(inactive) {
                     let _ = self.rx.on_msg(&HostMsg::Abort, bank.buffer_mut());
                 }
-                self.send_msg(&CtrlMsg::Error { code: ErrorCode::UnsupportedArch });
+                self.send_msg(&CtrlMsg::Error {
+                    code: ErrorCode::UnsupportedArch,
+                });
             }
         }
         // Committed: the swap happens at the next tick boundary (see `run_tick`).
@@ -407,8 +444,15 @@ impl<'a> Node<'a> {
         }
     }
 
+    /// Queue a message of the node's own (the upload receiver answers on `ctrl_to_host`):
+    /// telemetry on the telemetry id, everything else (heartbeat, errors, pongs) on the
+    /// heartbeat id. Each stream keeps its own transfer ids.
     fn send_msg(&mut self, msg: &CtrlMsg<'_>) {
-        let Some(id) = ids::ctrl_to_host(self.cfg.node) else {
+        let (stream, id) = match msg {
+            CtrlMsg::Telemetry(_) => (1, ids::telemetry(self.cfg.node)),
+            _ => (0, ids::heartbeat(self.cfg.node)),
+        };
+        let Some(id) = id else {
             return;
         };
         let mut buf = [0u8; 128];
@@ -416,12 +460,15 @@ impl<'a> Node<'a> {
             return;
         };
         let payload = buf.get(..n).unwrap_or(&[]);
-        let mut seg = SegState::new(id, self.cfg.link, self.tid, payload);
+        let tid = self.tids.get(stream).copied().unwrap_or(0);
+        let mut seg = SegState::new(id, self.cfg.link, tid, payload);
         if TX_QUEUE - self.tx.len() < seg.remaining() {
             self.stats.tx_dropped = self.stats.tx_dropped.saturating_add(1);
             return;
         }
-        self.tid = next_transfer_id(self.tid);
+        if let Some(t) = self.tids.get_mut(stream) {
+            *t = next_transfer_id(tid);
+        }
         while let Some(f) = seg.next_frame(payload) {
             self.push(f);
         }
@@ -432,7 +479,11 @@ impl<'a> Node<'a> {
         if self.is_safe_state() {
             f |= FLAG_SAFE;
         }
-        if self.banks.get(self.live).is_some_and(|b| b.plan().is_some()) {
+        if self
+            .banks
+            .get(self.live)
+            .is_some_and(|b| b.plan().is_some())
+        {
             f |= FLAG_POLICY;
         }
         if self.rx.swap_pending() {
@@ -455,16 +506,35 @@ impl<'a> Node<'a> {
 
     fn run_tick(&mut self, tick: u32, overrun: bool) {
         self.tick = tick;
-        // 1. Tick boundary: make a committed policy live before any agent runs.
+        // 1. Tick boundary: make a committed policy live before any agent runs. The bank is
+        //    validated again here (the receiver's writes unload it), so what goes live is
+        //    exactly a blob that parses, matches its CRC and fits this robot.
         if self.rx.swap_pending() {
             let inactive = 1 - self.live.min(1);
-            if self.banks.get(inactive).is_some_and(|b| b.plan().is_some()) {
+            let kind = self.body.kind();
+            let ok = match self.banks.get_mut(inactive) {
+                Some(bank) => {
+                    let len = blob_len(bank.buffer_mut());
+                    bank.load(len).is_ok_and(|plan| body::accepts(kind, plan))
+                }
+                None => false,
+            };
+            if ok {
                 self.live = inactive;
                 self.body.reset_agents();
                 self.stats.swaps = self.stats.swaps.saturating_add(1);
                 self.stats.last_swap_tick = tick;
+                self.rx.bank_swapped();
+            } else {
+                // Cannot happen short of memory corruption: start the receiver over, keep
+                // the old policy.
+                let live = self.live_policy();
+                self.rx = UploadReceiver::new(self.rx_config());
+                self.rx.set_active(live);
+                self.send_msg(&CtrlMsg::Error {
+                    code: ErrorCode::UnsupportedArch,
+                });
             }
-            self.rx.bank_swapped();
         }
         // 2. Watchdog on the feedback gathered since the last tick.
         let event = self.watchdog.check(&self.joints, tick, overrun);
@@ -475,7 +545,9 @@ impl<'a> Node<'a> {
             if let Some(h) = self.hold.get_mut(..n) {
                 self.joints.positions(h);
             }
-            self.send_msg(&CtrlMsg::Error { code: ErrorCode::Watchdog });
+            self.send_msg(&CtrlMsg::Error {
+                code: ErrorCode::Watchdog,
+            });
             self.send_heartbeat();
         }
         if let WatchdogEvent::Recovered = event {
@@ -516,13 +588,20 @@ impl<'a> Node<'a> {
         for i in 0..n {
             let id = ids::actuator_cmd(self.joints.module_id(i));
             let p = targets.get(i).copied().unwrap_or(0.0);
-            let cmd = Command { p_des: p, v_des: 0.0, kp, kd, t_ff: 0.0 };
+            let cmd = Command {
+                p_des: p,
+                v_des: 0.0,
+                kp,
+                kd,
+                t_ff: 0.0,
+            };
             if let Some(id) = id {
                 if let Ok(f) = Frame::new(id, &cmd.encode(&limits)) {
                     self.push(f);
                 }
             }
         }
+        self.last_telemetry = telemetry;
         // 4. Telemetry and heartbeat.
         let every = self.cfg.telemetry_every;
         if every > 0 && tick % every == 0 && !safe {

@@ -90,12 +90,18 @@ impl Ticker {
                 let master = self.sync_pending.take()?;
                 // Lost SYNC frames show up as gaps in the master's counter.
                 let missed = match self.last_master {
-                    Some(last) => master.wrapping_sub(last).saturating_sub(1).min(u32::MAX / 2),
+                    Some(last) => master
+                        .wrapping_sub(last)
+                        .saturating_sub(1)
+                        .min(u32::MAX / 2),
                     None => 0,
                 };
                 self.last_master = Some(master);
                 self.tick = master.wrapping_add(1);
-                Some(Due { tick: master, missed })
+                Some(Due {
+                    tick: master,
+                    missed,
+                })
             }
             TickSource::Timer => {
                 let next = *self.next_ns.get_or_insert(now_ns);

@@ -1,0 +1,350 @@
+//! The controller node over the in-memory bus: weight transfers under faults swap at a tick
+//! boundary and never mix banks; a transfer cut short leaves the old policy running and a
+//! retry completes; the watchdog trips and recovers.
+
+use std::collections::VecDeque;
+
+use ganglion_firmware::nn::{
+    quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Workspace,
+};
+use ganglion_firmware::node::body::{BodyConfig, HexapodConfig};
+use ganglion_firmware::node::script::ScriptedModules;
+use ganglion_firmware::node::{Node, NodeConfig, TickSource};
+use ganglion_protocol::blob::Blob;
+use ganglion_protocol::crc::crc32;
+use ganglion_protocol::fault::{FaultConfig, FaultInjector};
+use ganglion_protocol::frame::{CanBus, Frame, TxError};
+use ganglion_protocol::ids;
+use ganglion_protocol::mem::{BusConfig, MemBus, MemEndpoint};
+use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, Mode, TelemetryRecord};
+use ganglion_protocol::transfer::Reassembler;
+use ganglion_protocol::upload::{SenderConfig, UploadSender};
+
+/// A hexapod-shaped policy blob with seeded weights.
+fn hexapod_blob(seed: u64, version: u32) -> Vec<u8> {
+    let net = FloatNet::hexapod(seed);
+    let mut rng = ganglion_firmware::nn::Rng::new(seed ^ 0xABCD);
+    let calib: Vec<Vec<Vec<f32>>> = (0..4)
+        .map(|_| {
+            (0..40)
+                .map(|_| (0..7).map(|_| (rng.uniform() as f32 - 0.5) * 2.0).collect())
+                .collect()
+        })
+        .collect();
+    let opts = QuantOptions {
+        policy_id: 7,
+        policy_version: version,
+        ..Default::default()
+    };
+    quantize(&net, &calib, &opts).expect("quantize").0
+}
+
+fn arch(blob: &[u8]) -> ArchDescriptor {
+    let b = Blob::parse(blob).expect("blob");
+    let n = b.n_ops();
+    ArchDescriptor {
+        hash: crc32(blob.get(32..32 + 16 * n).unwrap_or(&[])),
+        layers: n as u8,
+        inputs: b.header().input_dim,
+        outputs: 3,
+    }
+}
+
+struct Outbox(VecDeque<Frame>);
+
+impl Outbox {
+    fn flush(&mut self, ep: &mut impl CanBus) {
+        while let Some(f) = self.0.front() {
+            match ep.try_send(f) {
+                Ok(()) => {
+                    self.0.pop_front();
+                }
+                Err(TxError::Full) => break,
+                Err(TxError::Bus(_)) => {
+                    // Bus-off: the frame is lost, as on a real controller.
+                    self.0.pop_front();
+                }
+            }
+        }
+    }
+}
+
+struct Rig {
+    bus: MemBus,
+    ctrl: MemEndpoint,
+    mods: MemEndpoint,
+    host: MemEndpoint,
+    node: Node<'static>,
+    script: ScriptedModules,
+    out_ctrl: Outbox,
+    out_mods: Outbox,
+    out_host: Outbox,
+    host_reasm: Reassembler<256, 2>,
+    telemetry: Vec<TelemetryRecord>,
+    node_telemetry: Vec<TelemetryRecord>,
+    live_per_tick: Vec<(u32, Option<u32>)>,
+    commands: Vec<(u32, Frame)>,
+    now: u64,
+}
+
+impl Rig {
+    fn new(bank_a_blob: Option<&[u8]>) -> Rig {
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let ctrl = bus.endpoint("ctrl");
+        let mods = bus.endpoint("modules");
+        let host = bus.endpoint("host");
+        let a: &'static mut PolicyBank = Box::leak(Box::new(PolicyBank::new()));
+        let b: &'static mut PolicyBank = Box::leak(Box::new(PolicyBank::new()));
+        if let Some(blob) = bank_a_blob {
+            a.load_from(blob).expect("load bank A");
+        }
+        let mut cfg = NodeConfig::new(BodyConfig::Hexapod(HexapodConfig::default()));
+        cfg.tick = TickSource::Timer;
+        cfg.mode = Mode::Learned;
+        cfg.greedy = true;
+        let node = Node::new(cfg, a, b);
+        let limits = ganglion_protocol::robot::HexapodDescription::PAPER.limits;
+        Rig {
+            bus,
+            ctrl,
+            mods,
+            host,
+            node,
+            script: ScriptedModules::new(1, 18, limits, true, false),
+            out_ctrl: Outbox(VecDeque::new()),
+            out_mods: Outbox(VecDeque::new()),
+            out_host: Outbox(VecDeque::new()),
+            host_reasm: Reassembler::new(),
+            telemetry: Vec::new(),
+            node_telemetry: Vec::new(),
+            live_per_tick: Vec::new(),
+            commands: Vec::new(),
+            now: 0,
+        }
+    }
+
+    /// Run until `until` ns, with an optional sender on the host.
+    fn run(&mut self, until: u64, mut sender: Option<&mut UploadSender<'_>>) {
+        const STEP: u64 = 200_000;
+        while self.now < until {
+            let ticks_before = self.node.stats().ticks;
+            self.node.poll(self.now);
+            if self.node.stats().ticks != ticks_before {
+                let st = self.node.stats();
+                self.live_per_tick
+                    .push((st.last_tick, self.node.live_policy().map(|p| p.version)));
+                self.node_telemetry
+                    .extend(self.node.last_telemetry().iter().flatten().copied());
+                for f in self.script.end_tick().into_iter().flatten() {
+                    self.out_mods.0.push_back(f);
+                }
+            }
+            while let Some(f) = self.node.pop_tx() {
+                if ids::cmd_module(f.id()).is_some() {
+                    self.commands.push((self.node.stats().last_tick, f));
+                }
+                self.out_ctrl.0.push_back(f);
+            }
+            if let Some(s) = sender.as_deref_mut() {
+                while self.out_host.0.len() < 8 {
+                    match s.poll_transmit(self.now) {
+                        Some(f) => self.out_host.0.push_back(f),
+                        None => break,
+                    }
+                }
+            }
+            self.out_ctrl.flush(&mut self.ctrl);
+            self.out_mods.flush(&mut self.mods);
+            self.out_host.flush(&mut self.host);
+            self.now += STEP;
+            self.bus.run_until(self.now);
+            while let Ok(Some(f)) = self.mods.try_recv() {
+                if let Some(fb) = self.script.on_frame(&f) {
+                    self.out_mods.0.push_back(fb);
+                }
+            }
+            while let Ok(Some(f)) = self.ctrl.try_recv() {
+                self.node.on_frame(self.now, &f);
+            }
+            while let Ok(Some(f)) = self.host.try_recv() {
+                if Some(f.id()) == ids::telemetry(0) {
+                    if let Ok(Some(t)) = self.host_reasm.push(&f) {
+                        if let Ok(CtrlMsg::Telemetry(rec)) = CtrlMsg::decode(t.payload) {
+                            self.telemetry.push(rec);
+                        }
+                    }
+                }
+                if let Some(s) = sender.as_deref_mut() {
+                    let _ = s.on_frame(self.now, &f);
+                }
+            }
+        }
+    }
+}
+
+/// Replay the telemetry of ticks `from..to` through `blob` from a fresh LSTM state (greedy),
+/// and count the ticks whose 6 actions all match.
+fn replay_matches(blob: &[u8], tel: &[TelemetryRecord], from: u32, to: u32) -> (usize, usize) {
+    let mut bank = Box::new(PolicyBank::new());
+    bank.load_from(blob).expect("load");
+    let policy = bank.policy().expect("policy");
+    let mut ws = Box::new(Workspace::new());
+    let mut states: Vec<AgentState> = (0..6).map(|_| AgentState::new()).collect();
+    let mut out = Output::new();
+    let (mut ok, mut n) = (0, 0);
+    for tick in from..to {
+        let recs: Vec<&TelemetryRecord> = tel.iter().filter(|r| r.tick == tick).collect();
+        if recs.len() != 6 {
+            continue;
+        }
+        n += 1;
+        let mut all = true;
+        for r in recs {
+            policy
+                .run(&mut ws, &mut states[r.agent as usize], &r.obs, &mut out)
+                .expect("run");
+            all &= out.argmax as u8 == r.action;
+        }
+        if !all && std::env::var("NODE_DEBUG").is_ok() {
+            println!("mismatch at tick {tick}");
+        }
+        ok += all as usize;
+    }
+    (ok, n)
+}
+
+#[test]
+fn transfer_under_faults_goes_live_at_a_tick_boundary_never_mixed() {
+    let v1 = hexapod_blob(1, 1);
+    let v2 = hexapod_blob(2, 2);
+    let mut rig = Rig::new(Some(&v1));
+    // 5 % loss and 1 % bit flips on everything the controller receives.
+    rig.bus.set_rx_fault(
+        &rig.ctrl,
+        Some(FaultInjector::new(FaultConfig::lossy(0.05, 0.01), 99)),
+    );
+    rig.run(200_000_000, None);
+    // Small chunks: at 5 % loss a 73-frame chunk would survive only 1 time in 90.
+    let mut cfg = SenderConfig::classic(0);
+    cfg.chunk_size = 48;
+    let mut sender = UploadSender::new(&v2, 7, 2, arch(&v2), cfg).expect("sender");
+    rig.run(60_000_000_000, Some(&mut sender));
+    assert!(
+        sender.is_done(),
+        "upload did not finish: {:?}",
+        sender.progress()
+    );
+    let st = rig.node.stats();
+    assert_eq!(st.swaps, 1);
+    assert_eq!(
+        rig.node.live_policy().map(|p| (p.version, p.crc32)),
+        Some((2, crc32(&v2)))
+    );
+    let swap = st.last_swap_tick;
+    // The live version flips exactly once, at the swap tick.
+    let flips: Vec<_> = rig
+        .live_per_tick
+        .windows(2)
+        .filter(|w| w[0].1 != w[1].1)
+        .map(|w| w[1].0)
+        .collect();
+    assert_eq!(flips, vec![swap]);
+    // Every tick before the swap is exactly policy v1's, every tick from it on exactly v2's.
+    // What crossed the bus is what the node computed.
+    let received: std::collections::HashMap<(u32, u8), &TelemetryRecord> = rig
+        .telemetry
+        .iter()
+        .map(|r| ((r.tick, r.agent), r))
+        .collect();
+    let mut compared = 0;
+    for r in &rig.node_telemetry {
+        if let Some(h) = received.get(&(r.tick, r.agent)) {
+            assert_eq!(*h, r, "telemetry changed on the way");
+            compared += 1;
+        }
+    }
+    assert_eq!(
+        compared,
+        rig.node_telemetry.len(),
+        "telemetry lost on a loss-free path"
+    );
+    let (ok1, n1) = replay_matches(&v1, &rig.node_telemetry, 0, swap);
+    let (bus1, busn) = replay_matches(&v1, &rig.telemetry, 0, swap);
+    println!("replayed from the bus's telemetry: {bus1}/{busn}");
+    assert_eq!(bus1, busn);
+    let (ok2, n2) = replay_matches(&v2, &rig.node_telemetry, swap, st.last_tick);
+    println!(
+        "swap at tick {swap}; upload {:?}; v1 ticks matching {ok1}/{n1}, v2 {ok2}/{n2}; stats {st:?}",
+        sender.progress()
+    );
+    assert!(n1 > 5 && n2 > 5);
+    // Watchdog trips from the lost feedback reset the LSTM states, which the offline replay
+    // does not model: the mismatch budget is those ticks only.
+    assert_eq!(
+        st.trips, 0,
+        "no trips expected: modules' frames are not faulted"
+    );
+    assert_eq!((ok1, ok2), (n1, n2));
+}
+
+#[test]
+fn cut_transfer_keeps_old_policy_and_retry_completes() {
+    let v1 = hexapod_blob(1, 1);
+    let v2 = hexapod_blob(2, 2);
+    let mut rig = Rig::new(Some(&v1));
+    rig.run(100_000_000, None);
+    {
+        let mut sender =
+            UploadSender::new(&v2, 7, 2, arch(&v2), SenderConfig::classic(0)).expect("sender");
+        // Long enough for part of the blob only, then the host "dies".
+        rig.run(1_200_000_000, Some(&mut sender));
+        let p = sender.progress();
+        assert!(
+            p.chunks_sent > 10 && p.chunks_sent < p.chunks_total,
+            "{p:?}"
+        );
+    }
+    let ticks_before = rig.node.stats().ticks;
+    rig.run(2_000_000_000, None);
+    assert!(rig.node.stats().ticks > ticks_before + 30);
+    assert_eq!(rig.node.live_policy().map(|p| p.version), Some(1));
+    assert_eq!(rig.node.stats().swaps, 0);
+    let t = rig.node.stats().last_tick;
+    let (ok, n) = replay_matches(&v1, &rig.telemetry, 0, t);
+    assert!(n > 50 && ok == n, "{ok}/{n}");
+    // The host restarts: the same BEGIN resumes the transfer and it completes.
+    let mut sender =
+        UploadSender::new(&v2, 7, 2, arch(&v2), SenderConfig::classic(0)).expect("sender");
+    rig.run(12_000_000_000, Some(&mut sender));
+    assert!(sender.is_done(), "{:?}", sender.progress());
+    assert_eq!(rig.node.live_policy().map(|p| p.version), Some(2));
+    println!("retry: {:?}", sender.progress());
+}
+
+#[test]
+fn watchdog_trips_on_a_silent_module_and_recovers() {
+    let mut rig = Rig::new(None);
+    rig.node.set_mode(Mode::Baseline);
+    rig.run(400_000_000, None);
+    assert!(!rig.node.is_safe_state());
+    rig.script.silent = 1 << 4; // joint 5 stops answering
+    let t0 = rig.node.stats().last_tick;
+    rig.run(600_000_000, None);
+    assert!(rig.node.is_safe_state(), "watchdog did not trip");
+    assert_eq!(rig.node.stats().trips, 1);
+    // In the safe state every joint is commanded to hold with the hold gains.
+    let held: Vec<_> = rig.commands.iter().filter(|(t, _)| *t > t0 + 4).collect();
+    assert!(!held.is_empty());
+    let limits = ganglion_protocol::robot::HexapodDescription::PAPER.limits;
+    for (_, f) in &held {
+        let c = ganglion_protocol::actuator::Command::decode(f.data(), &limits).unwrap();
+        assert!(
+            (c.kp - 20.0).abs() < 0.2 && (c.kd - 2.0).abs() < 0.01,
+            "{c:?}"
+        );
+    }
+    rig.script.silent = 0;
+    rig.run(800_000_000, None);
+    assert!(!rig.node.is_safe_state(), "did not recover");
+    assert_eq!(rig.node.stats().trips, 1);
+}
