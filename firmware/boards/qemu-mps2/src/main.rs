@@ -1,0 +1,158 @@
+//! Ganglion's fixed-point kernels on an emulated Cortex-M7 (QEMU mps2-an500).
+//!
+//! Every measured function is `#[inline(never)]` and named `measure_*`, so
+//! `../shared/tools/qemu-insn/count-insns.sh ELF measure_dense128` finds it. Which one runs
+//! (and how often) is chosen at build time (`GANGLION_MEASURE`, `GANGLION_REPS`, see build.rs);
+//! the image always does the same set-up, so the difference of two runs' totals is the
+//! inclusive cost of the measured calls. To add a measured function: write a `measure_*` fn,
+//! add a `cfg(measure = "...")` arm in `main`, and its name to build.rs and
+//! scripts/count-insns.sh. The run prints a checksum of the outputs and exits with status 0
+//! (1 on a load failure or panic).
+#![no_std]
+#![no_main]
+
+use core::hint::black_box;
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use ganglion_firmware::nn::dense::{dense_i8, Clamp, MAX_ROWS};
+use ganglion_firmware::nn::lstm::{lstm_step, LstmParams, LstmScratch};
+use ganglion_firmware::nn::{AgentState, Output, Plan, Policy, Workspace};
+use ganglion_firmware::protocol::blob::Blob;
+
+mod reps {
+    include!(concat!(env!("OUT_DIR"), "/reps.rs"));
+}
+
+/// Word-aligned blob bytes in flash.
+#[repr(C, align(8))]
+struct Aligned<const N: usize>([u8; N]);
+
+static HEX: &[u8] = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/hexapod.blob"))).0;
+static SNAKE: &[u8] = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/snake.blob"))).0;
+
+/// One int8 x int16 dense 128x128 layer (the hexapod's second layer: 16,384 MACs).
+#[inline(never)]
+fn measure_dense128(p: &Policy<'_>, blob: &Blob<'_>, x: &[i16], acc: &mut [i32; MAX_ROWS], y: &mut [i16]) {
+    let _ = p;
+    let s = |k| blob.section(1, k).unwrap_or(&[]);
+    dense_i8(s(3), s(0), s(1), s(2), x, 128, Clamp { lo: 0, hi: i16::MAX }, acc, y);
+}
+
+/// One LSTM-128 step (input 128, 4 x 128 gate rows: 131,072 MACs).
+#[inline(never)]
+fn measure_lstm128(blob: &Blob<'_>, x: &[i16], st: &mut AgentState, scratch: &mut LstmScratch) {
+    let s = |k| blob.section(7, k).unwrap_or(&[]);
+    let cell = blob.op(7).map_or(12, |o| o.desc.aux);
+    let p = LstmParams { bias: s(0), mult_x: s(1), shift_x: s(2), mult_h: s(3), shift_h: s(4), wx: s(5), wh: s(6) };
+    lstm_step(&p, x, 128, 128, cell, &mut st.h, &mut st.c, scratch);
+}
+
+/// The whole hexapod network for 6 legs (each its own recurrent state).
+#[inline(never)]
+fn measure_hexapod_6legs(p: &Policy<'_>, ws: &mut Workspace, legs: &mut [AgentState; 6], obs: &[[f32; 7]; 6], out: &mut Output) -> u32 {
+    let mut sum = 0u32;
+    for (s, x) in legs.iter_mut().zip(obs) {
+        if p.run(ws, s, x, out).is_ok() {
+            sum = sum.wrapping_mul(31).wrapping_add(out.argmax as u32).wrapping_add(out.probs_q15[0] as u32);
+        }
+    }
+    sum
+}
+
+/// The snake actor for 6 windows.
+#[inline(never)]
+fn measure_snake_6windows(p: &Policy<'_>, ws: &mut Workspace, st: &mut AgentState, obs: &[[f32; 7]; 6], out: &mut Output) -> u32 {
+    let mut sum = 0u32;
+    for x in obs {
+        if p.run(ws, st, x, out).is_ok() {
+            sum = sum.wrapping_mul(31).wrapping_add(out.argmax as u32).wrapping_add(out.probs_q15[0] as u32);
+        }
+    }
+    sum
+}
+
+fn fail(msg: &str) -> ! {
+    hprintln!("error: {}", msg);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let Ok(hb) = Blob::parse(HEX) else { fail("hexapod blob") };
+    let Ok(sb) = Blob::parse(SNAKE) else { fail("snake blob") };
+    let Ok(hplan) = Plan::new(&hb) else { fail("hexapod plan") };
+    let Ok(splan) = Plan::new(&sb) else { fail("snake plan") };
+    let hp = Policy::new_unchecked(HEX, &hplan);
+    let sp = Policy::new_unchecked(SNAKE, &splan);
+    let mut ws = Workspace::new();
+    let mut legs: [AgentState; 6] = core::array::from_fn(|_| AgentState::new());
+    let mut snake_state = AgentState::new();
+    let mut out = Output::new();
+    let mut acc = [0i32; MAX_ROWS];
+    let mut scratch = LstmScratch::new();
+    #[repr(C, align(8))]
+    struct X([i16; 128]);
+    let mut x = X([0; 128]);
+    for (k, v) in x.0.iter_mut().enumerate() {
+        *v = ((k as i32 * 2654435761u32 as i32) >> 20) as i16;
+    }
+    let mut y = [0i16; 128];
+    let hex_obs: [[f32; 7]; 6] = core::array::from_fn(|l| core::array::from_fn(|k| 0.1 * (l as f32) - 0.05 * k as f32));
+    let snake_obs: [[f32; 7]; 6] = core::array::from_fn(|w| [0.1 * w as f32, 1.5708, 9.4248, 3.5 - 0.3 * w as f32, 0.4, 0.7854, 9.4248]);
+    let mut check = 0u32;
+    let _ = (&mut acc, &mut scratch, &mut y, &mut legs, &mut snake_state, &hex_obs, &snake_obs);
+    for _ in 0..black_box(reps::REPS) {
+        #[cfg(measure = "dense")]
+        {
+            measure_dense128(&hp, &hb, &x.0, &mut acc, &mut y);
+            check = check.wrapping_add(y[3] as u32);
+        }
+        #[cfg(measure = "lstm")]
+        {
+            measure_lstm128(&hb, &x.0, &mut legs[0], &mut scratch);
+            check = check.wrapping_add(legs[0].h[5] as u32);
+        }
+        #[cfg(measure = "hexapod")]
+        {
+            check = check.wrapping_add(measure_hexapod_6legs(&hp, &mut ws, &mut legs, &hex_obs, &mut out));
+        }
+        #[cfg(measure = "snake")]
+        {
+            check = check.wrapping_add(measure_snake_6windows(&sp, &mut ws, &mut snake_state, &snake_obs, &mut out));
+        }
+    }
+    // Keep every measured function in the image whatever the build measures.
+    if black_box(false) {
+        measure_dense128(&hp, &hb, &x.0, &mut acc, &mut y);
+        measure_lstm128(&hb, &x.0, &mut legs[0], &mut scratch);
+        check ^= measure_hexapod_6legs(&hp, &mut ws, &mut legs, &hex_obs, &mut out);
+        check ^= measure_snake_6windows(&sp, &mut ws, &mut snake_state, &snake_obs, &mut out);
+    }
+    hprintln!("measure={} reps={} checksum={:#010x}", MEASURE, reps::REPS, check);
+    debug::exit(debug::EXIT_SUCCESS);
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+#[cfg(measure = "none")]
+const MEASURE: &str = "none";
+#[cfg(measure = "dense")]
+const MEASURE: &str = "dense";
+#[cfg(measure = "lstm")]
+const MEASURE: &str = "lstm";
+#[cfg(measure = "hexapod")]
+const MEASURE: &str = "hexapod";
+#[cfg(measure = "snake")]
+const MEASURE: &str = "snake";
+
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::nop();
+    }
+}

@@ -1,0 +1,41 @@
+#!/bin/bash
+# Instruction counts of the fixed-point kernels on an emulated Cortex-M7 (QEMU mps2-an500).
+#
+# Builds firmware/boards/qemu-mps2 in release once per measured kernel (GANGLION_MEASURE picks
+# it, GANGLION_REPS calls of it) plus a baseline image that does only the common set-up, runs
+# each under ../shared/tools/qemu-insn/count-insns.sh, and prints
+#   - inclusive instructions per call = (whole run - baseline run) / REPS (callees included),
+#   - instructions per MAC for the kernels with a known MAC count,
+#   - the self count inside the measured symbol (what count-insns.sh reports for the range).
+# Needs: qemu-system-arm, gcc, binutils-arm-none-eabi, the thumbv7em-none-eabihf rustup target.
+set -euo pipefail
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+TOOL=${QEMU_INSN_TOOL:-$ROOT/../shared/tools/qemu-insn/count-insns.sh}
+BOARD=$ROOT/firmware/boards/qemu-mps2
+export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$BOARD/target}
+REPS=${GANGLION_REPS:-10}
+ELF=$CARGO_TARGET_DIR/thumbv7em-none-eabihf/release/ganglion-qemu-mps2
+
+build() { (cd "$BOARD" && GANGLION_MEASURE=$1 GANGLION_REPS=$REPS cargo build --release --quiet); cp "$ELF" "$CARGO_TARGET_DIR/$1.elf"; }
+total() { "$TOOL" "$1" "$2" | sed -n 's/.*whole run \([0-9]*\).*/\1/p'; }
+
+build none
+BASE=$(total "$CARGO_TARGET_DIR/none.elf" main)
+echo "baseline (set-up only): $BASE instructions"
+# kernel  symbol  MACs per call
+while read -r kind sym macs; do
+    build "$kind"
+    line=$("$TOOL" "$CARGO_TARGET_DIR/$kind.elf" "$sym")
+    whole=$(echo "$line" | sed -n 's/.*whole run \([0-9]*\).*/\1/p')
+    self=$(echo "$line" | sed -n 's/.*(\([0-9.]*\) per call).*/\1/p')
+    awk -v k="$kind" -v s="$sym" -v w="$whole" -v b="$BASE" -v r="$REPS" -v m="$macs" -v self="$self" 'BEGIN {
+        per = (w - b) / r;
+        printf "%-8s %-26s %12.0f insns/call", k, s, per;
+        if (m > 0) printf "  %6.3f insns/MAC (%d MACs)", per / m, m;
+        printf "  [self %s/call]\n", self }'
+done <<'LIST'
+dense measure_dense128 16384
+lstm measure_lstm128 131072
+hexapod measure_hexapod_6legs 1287936
+snake measure_snake_6windows 1836
+LIST
