@@ -1,1 +1,39 @@
-fn main() {}
+//! Steps per second and real-time factor of the snake, in process and over the in-memory bus.
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use ganglion_hil_sim::run::{run_snake_mem, SnakeRun};
+use ganglion_hil_sim::snake::*;
+
+fn snake(c: &mut Criterion) {
+    let params = SnakeParams::default();
+    let gait = Serpenoid::default();
+    let pegs = PegArray::generate(&PegArrayParams::default(), 1);
+    let mut g = c.benchmark_group("snake");
+    g.throughput(Throughput::Elements(1));
+    let mut w = SnakeWorld::new(params, pegs, gait.pose(0.0, [0.0, 0.0], 0.0), 1);
+    let cmds: Vec<_> = (0..178)
+        .map(|k| gait.commands((k + 1) as f64 * params.dt))
+        .collect();
+    let mut k = 0;
+    g.bench_function("in_process_tick", |b| {
+        b.iter(|| {
+            w.step_with(&cmds[k % 178]);
+            k += 1;
+        })
+    });
+    let spec = SnakeRun {
+        seconds: 100.0 * params.dt,
+        ..SnakeRun::default()
+    };
+    g.throughput(Throughput::Elements(100));
+    g.bench_function("mem_bus_100_ticks", |b| {
+        b.iter(|| run_snake_mem(&spec, &mut std::io::sink()).unwrap())
+    });
+    g.finish();
+    println!(
+        "control tick = {:.4} s: real-time factor = {:.4} s / (time per tick)",
+        params.dt, params.dt
+    );
+}
+
+criterion_group!(benches, snake);
+criterion_main!(benches);

@@ -13,6 +13,7 @@
 mod linalg;
 pub mod node;
 pub mod rng;
+pub mod run;
 pub mod snake;
 pub mod wire;
 
