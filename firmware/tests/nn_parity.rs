@@ -1,7 +1,9 @@
 //! Fixed-point vs float64 parity: the authors' snake actor on every window state of the real
 //! ExperienceReplay logs, and a seeded hexapod-shaped network over a 250-step LSTM roll-out.
 
-use ganglion_firmware::nn::{quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Rng, Workspace};
+use ganglion_firmware::nn::{
+    quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Rng, Workspace,
+};
 use std::path::PathBuf;
 
 fn data_dir() -> PathBuf {
@@ -19,8 +21,14 @@ fn snake_states() -> Vec<Vec<f32>> {
         })
         .collect();
     files.sort();
-    assert_eq!(files.len(), 5, "expected the 5 forward ExperienceReplay logs");
-    let fields = ["tau", "amp", "spfreq", "tau_amp", "tau_spf", "amp_nom", "spf_nom"];
+    assert_eq!(
+        files.len(),
+        5,
+        "expected the 5 forward ExperienceReplay logs"
+    );
+    let fields = [
+        "tau", "amp", "spfreq", "tau_amp", "tau_spf", "amp_nom", "spf_nom",
+    ];
     let mut out = Vec::new();
     for f in files {
         let text = std::fs::read_to_string(&f).expect("read csv");
@@ -30,14 +38,22 @@ fn snake_states() -> Vec<Vec<f32>> {
             .map(|w| {
                 fields
                     .iter()
-                    .map(|k| head.iter().position(|h| *h == format!("state_w{w}_{k}")).expect("state column"))
+                    .map(|k| {
+                        head.iter()
+                            .position(|h| *h == format!("state_w{w}_{k}"))
+                            .expect("state column")
+                    })
                     .collect()
             })
             .collect();
         for line in lines.filter(|l| !l.trim().is_empty()) {
             let v: Vec<&str> = line.split(',').collect();
             for c in &cols {
-                out.push(c.iter().map(|i| v[*i].parse::<f32>().expect("number")).collect());
+                out.push(
+                    c.iter()
+                        .map(|i| v[*i].parse::<f32>().expect("number"))
+                        .collect(),
+                );
             }
         }
     }
@@ -46,10 +62,12 @@ fn snake_states() -> Vec<Vec<f32>> {
 
 #[test]
 fn snake_actor_parity_on_real_logs() {
-    let json = std::fs::read_to_string(data_dir().join("model-50000.weights.json")).expect("weights json");
+    let json =
+        std::fs::read_to_string(data_dir().join("model-50000.weights.json")).expect("weights json");
     let net = FloatNet::from_paper_snake_json(&json).expect("actor");
     let states = snake_states();
-    let (blob, report) = quantize(&net, &[states.clone()], &QuantOptions::default()).expect("quantize");
+    let (blob, report) =
+        quantize(&net, &[states.clone()], &QuantOptions::default()).expect("quantize");
     let mut bank = Box::new(PolicyBank::new());
     bank.load_from(&blob).expect("load");
     let policy = bank.policy().expect("policy");
@@ -112,16 +130,27 @@ fn hexapod_network_parity_over_a_250_step_rollout() {
     let net = FloatNet::hexapod(2019);
     let mut rng = Rng::new(7);
     // Calibration on other episodes than the evaluation ones.
-    let calib: Vec<Vec<Vec<f32>>> = (0..6).map(|leg| hexapod_inputs(leg, 250, &mut rng)).collect();
+    let calib: Vec<Vec<Vec<f32>>> = (0..6)
+        .map(|leg| hexapod_inputs(leg, 250, &mut rng))
+        .collect();
     let (blob, report) = quantize(&net, &calib, &QuantOptions::default()).expect("quantize");
     let mut bank = Box::new(PolicyBank::new());
     let plan = bank.load_from(&blob).expect("load");
-    assert_eq!((plan.n_actions(), plan.n_values(), plan.n_aux(), plan.lstm_hidden()), (3, 1, 2, 128));
+    assert_eq!(
+        (
+            plan.n_actions(),
+            plan.n_values(),
+            plan.n_aux(),
+            plan.lstm_hidden()
+        ),
+        (3, 1, 2, 128)
+    );
     let policy = bank.policy().expect("policy");
     let mut ws = Box::new(Workspace::new());
     let mut out = Output::new();
     let (mut agree, mut total) = (0usize, 0usize);
-    let (mut vmax_err, mut vmin, mut vmax, mut pmax_err, mut amax_err) = (0f64, f64::MAX, f64::MIN, 0f64, 0f64);
+    let (mut vmax_err, mut vmin, mut vmax, mut pmax_err, mut amax_err) =
+        (0f64, f64::MAX, f64::MIN, 0f64, 0f64);
     for leg in 0..6 {
         let inputs = hexapod_inputs(leg, 250, &mut rng);
         let mut st = AgentState::new();
@@ -159,5 +188,8 @@ fn hexapod_network_parity_over_a_250_step_rollout() {
     );
     assert!(blob.len() < ganglion_firmware::nn::MAX_BLOB_LEN);
     assert!(rate >= 0.99, "argmax agreement {rate}");
-    assert!(vmax_err <= 0.01 * range, "value error {vmax_err} over range {range}");
+    assert!(
+        vmax_err <= 0.01 * range,
+        "value error {vmax_err} over range {range}"
+    );
 }

@@ -106,22 +106,35 @@ impl core::fmt::Display for BlobError {
                 write!(f, "policy blob: header says {declared} bytes, got {actual}")
             }
             BlobError::CrcMismatch { stored, computed } => {
-                write!(f, "policy blob: CRC {stored:#010x} stored, {computed:#010x} computed")
+                write!(
+                    f,
+                    "policy blob: CRC {stored:#010x} stored, {computed:#010x} computed"
+                )
             }
             BlobError::ReservedNotZero => write!(f, "policy blob: reserved field not zero"),
             BlobError::BadOpCount(n) => write!(f, "policy blob: bad op count {n}"),
             BlobError::BadInputDim(n) => write!(f, "policy blob: bad input dimension {n}"),
             BlobError::BadScale(None) => write!(f, "policy blob: bad input scale"),
             BlobError::BadScale(Some(op)) => write!(f, "policy blob: op {op}: bad output scale"),
-            BlobError::UnknownOp { op, kind } => write!(f, "policy blob: op {op}: unknown kind {kind}"),
+            BlobError::UnknownOp { op, kind } => {
+                write!(f, "policy blob: op {op}: unknown kind {kind}")
+            }
             BlobError::BadActivation(op) => write!(f, "policy blob: op {op}: bad activation"),
             BlobError::BadWeightType(op) => write!(f, "policy blob: op {op}: bad weight type"),
             BlobError::BadInputRef(op) => write!(f, "policy blob: op {op}: bad input tensor"),
             BlobError::BadShape(op) => write!(f, "policy blob: op {op}: bad shape"),
-            BlobError::UnusedFieldNotZero(op) => write!(f, "policy blob: op {op}: unused field set"),
-            BlobError::BadHeads(op) => write!(f, "policy blob: op {op}: head or LSTM not allowed here"),
-            BlobError::ParamLengthMismatch => write!(f, "policy blob: parameter bytes do not add up"),
-            BlobError::BadQuantParam(op) => write!(f, "policy blob: op {op}: bad requantization parameter"),
+            BlobError::UnusedFieldNotZero(op) => {
+                write!(f, "policy blob: op {op}: unused field set")
+            }
+            BlobError::BadHeads(op) => {
+                write!(f, "policy blob: op {op}: head or LSTM not allowed here")
+            }
+            BlobError::ParamLengthMismatch => {
+                write!(f, "policy blob: parameter bytes do not add up")
+            }
+            BlobError::BadQuantParam(op) => {
+                write!(f, "policy blob: op {op}: bad requantization parameter")
+            }
             BlobError::BufferTooSmall => write!(f, "policy blob: output buffer too small"),
             BlobError::SectionLength(op) => write!(f, "policy blob: op {op}: section length wrong"),
         }
@@ -294,12 +307,9 @@ impl OpDesc {
     pub fn sections(&self, in_dim: usize) -> SectionLayout {
         let m = self.out_dim as usize;
         match self.kind {
-            OpKind::Dense => SectionLayout::of(&[
-                4 * m,
-                4 * m,
-                m,
-                matrix_bytes(m, in_dim, self.wtype),
-            ]),
+            OpKind::Dense => {
+                SectionLayout::of(&[4 * m, 4 * m, m, matrix_bytes(m, in_dim, self.wtype)])
+            }
             OpKind::Lstm => {
                 let g = 4 * m;
                 SectionLayout::of(&[
@@ -397,7 +407,10 @@ impl<'a> Blob<'a> {
         }
         let declared = u32_at(bytes, 16).ok_or(BlobError::Truncated)?;
         if declared as usize != bytes.len() {
-            return Err(BlobError::LengthMismatch { declared, actual: bytes.len() });
+            return Err(BlobError::LengthMismatch {
+                declared,
+                actual: bytes.len(),
+            });
         }
         let body_len = bytes.len() - CRC_LEN;
         let body = bytes.get(..body_len).ok_or(BlobError::Truncated)?;
@@ -445,7 +458,10 @@ impl<'a> Blob<'a> {
                 .ok_or(BlobError::Truncated)?;
             let field = |k: usize| rec.get(k).copied().ok_or(BlobError::Truncated);
             let kind_b = field(0)?;
-            let kind = OpKind::from_u8(kind_b).ok_or(BlobError::UnknownOp { op: idx, kind: kind_b })?;
+            let kind = OpKind::from_u8(kind_b).ok_or(BlobError::UnknownOp {
+                op: idx,
+                kind: kind_b,
+            })?;
             let act = Activation::from_u8(field(1)?).ok_or(BlobError::BadActivation(idx))?;
             let wtype = WeightType::from_u8(field(2)?).ok_or(BlobError::BadWeightType(idx))?;
             let input = field(3)?;
@@ -456,13 +472,28 @@ impl<'a> Blob<'a> {
             if u32_at(rec, 12) != Some(0) {
                 return Err(BlobError::ReservedNotZero);
             }
-            let desc = OpDesc { kind, act, wtype, input, input2, aux, out_dim, out_scale };
+            let desc = OpDesc {
+                kind,
+                act,
+                wtype,
+                input,
+                input2,
+                aux,
+                out_dim,
+                out_scale,
+            };
             // Inputs must be earlier tensors: tensor i+1 is this op's own output.
             if input as usize > i {
                 return Err(BlobError::BadInputRef(idx));
             }
-            let in_dim = dims.get(input as usize).copied().ok_or(BlobError::BadInputRef(idx))?;
-            let in_scale = scales.get(input as usize).copied().ok_or(BlobError::BadInputRef(idx))?;
+            let in_dim = dims
+                .get(input as usize)
+                .copied()
+                .ok_or(BlobError::BadInputRef(idx))?;
+            let in_scale = scales
+                .get(input as usize)
+                .copied()
+                .ok_or(BlobError::BadInputRef(idx))?;
             if !good_scale(out_scale) {
                 return Err(BlobError::BadScale(Some(idx)));
             }
@@ -502,7 +533,10 @@ impl<'a> Blob<'a> {
                     if input2 as usize > i {
                         return Err(BlobError::BadInputRef(idx));
                     }
-                    let d2 = dims.get(input2 as usize).copied().ok_or(BlobError::BadInputRef(idx))?;
+                    let d2 = dims
+                        .get(input2 as usize)
+                        .copied()
+                        .ok_or(BlobError::BadInputRef(idx))?;
                     if out_dim != in_dim || d2 != in_dim {
                         return Err(BlobError::BadShape(idx));
                     }
@@ -527,7 +561,7 @@ impl<'a> Blob<'a> {
             match kind {
                 OpKind::Softmax => {
                     n_softmax += 1;
-                    if n_softmax > 1 || od > MAX_ACTIONS || od < 2 {
+                    if n_softmax > 1 || !(2..=MAX_ACTIONS).contains(&od) {
                         return Err(BlobError::BadHeads(idx));
                     }
                 }
@@ -558,8 +592,15 @@ impl<'a> Blob<'a> {
                 sections: [(0, 0); MAX_SECTIONS],
                 n_sections: layout.count as u8,
             };
-            for (slot, len) in info.sections.iter_mut().zip(layout.len.iter()).take(layout.count) {
-                let end = cursor.checked_add(pad4(*len)).ok_or(BlobError::ParamLengthMismatch)?;
+            for (slot, len) in info
+                .sections
+                .iter_mut()
+                .zip(layout.len.iter())
+                .take(layout.count)
+            {
+                let end = cursor
+                    .checked_add(pad4(*len))
+                    .ok_or(BlobError::ParamLengthMismatch)?;
                 if end > body_len {
                     return Err(BlobError::ParamLengthMismatch);
                 }
@@ -580,7 +621,12 @@ impl<'a> Blob<'a> {
         if cursor != body_len {
             return Err(BlobError::ParamLengthMismatch);
         }
-        Ok(Blob { bytes, header, ops, n_ops })
+        Ok(Blob {
+            bytes,
+            header,
+            ops,
+            n_ops,
+        })
     }
 
     /// The header fields.
@@ -633,11 +679,17 @@ fn validate_quant(bytes: &[u8], info: &OpInfo, idx: u8) -> Result<(), BlobError>
     let bad = BlobError::BadQuantParam(idx);
     let mults_ok = |s: usize| -> bool {
         section_of(bytes, info, s)
-            .map(|b| b.chunks_exact(4).all(|c| c.get(3).is_some_and(|hi| hi & 0x80 == 0)))
+            .map(|b| {
+                b.chunks_exact(4)
+                    .all(|c| c.get(3).is_some_and(|hi| hi & 0x80 == 0))
+            })
             .unwrap_or(false)
     };
-    let shifts_ok =
-        |s: usize| -> bool { section_of(bytes, info, s).map(|b| b.iter().all(|v| *v <= MAX_SHIFT)).unwrap_or(false) };
+    let shifts_ok = |s: usize| -> bool {
+        section_of(bytes, info, s)
+            .map(|b| b.iter().all(|v| *v <= MAX_SHIFT))
+            .unwrap_or(false)
+    };
     // Multiplier/shift pairs packed as i32 words (add, softmax, sigmoid).
     let pairs_ok = |s: usize| -> bool {
         section_of(bytes, info, s)
@@ -685,8 +737,20 @@ impl<'b> BlobBuilder<'b> {
     pub fn new(buf: &'b mut [u8], header: BlobHeader) -> BlobBuilder<'b> {
         let mut dims = [0u16; MAX_OPS + 1];
         dims[0] = header.input_dim;
-        let error = if buf.len() < PARAM_STAGE + CRC_LEN { Some(BlobError::BufferTooSmall) } else { None };
-        BlobBuilder { buf, header, ops: [None; MAX_OPS], dims, n_ops: 0, cursor: PARAM_STAGE, error }
+        let error = if buf.len() < PARAM_STAGE + CRC_LEN {
+            Some(BlobError::BufferTooSmall)
+        } else {
+            None
+        };
+        BlobBuilder {
+            buf,
+            header,
+            ops: [None; MAX_OPS],
+            dims,
+            n_ops: 0,
+            cursor: PARAM_STAGE,
+            error,
+        }
     }
 
     /// Append an op with its parameter sections (unpadded, in the order BLOB.md lists).
@@ -707,7 +771,10 @@ impl<'b> BlobBuilder<'b> {
         if self.n_ops >= MAX_OPS {
             return Err(BlobError::BadOpCount(self.n_ops as u16 + 1));
         }
-        let in_dim = *self.dims.get(desc.input as usize).ok_or(BlobError::BadInputRef(idx))?;
+        let in_dim = *self
+            .dims
+            .get(desc.input as usize)
+            .ok_or(BlobError::BadInputRef(idx))?;
         if desc.input as usize > self.n_ops {
             return Err(BlobError::BadInputRef(idx));
         }
@@ -720,7 +787,10 @@ impl<'b> BlobBuilder<'b> {
                 return Err(BlobError::SectionLength(idx));
             }
             let end = self.cursor + pad4(s.len());
-            let dst = self.buf.get_mut(self.cursor..end).ok_or(BlobError::BufferTooSmall)?;
+            let dst = self
+                .buf
+                .get_mut(self.cursor..end)
+                .ok_or(BlobError::BufferTooSmall)?;
             let (data, pad) = dst.split_at_mut(s.len());
             data.copy_from_slice(s);
             pad.fill(0);
@@ -751,27 +821,41 @@ impl<'b> BlobBuilder<'b> {
             return Err(BlobError::BufferTooSmall);
         }
         self.buf.copy_within(PARAM_STAGE..self.cursor, table_end);
-        let h = self.buf.get_mut(..HEADER_LEN).ok_or(BlobError::BufferTooSmall)?;
-        h[0..4].copy_from_slice(&MAGIC);
-        h[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
-        h[6..8].copy_from_slice(&0u16.to_le_bytes());
-        h[8..12].copy_from_slice(&self.header.policy_id.to_le_bytes());
-        h[12..16].copy_from_slice(&self.header.policy_version.to_le_bytes());
-        h[16..20].copy_from_slice(&(total as u32).to_le_bytes());
-        h[20..22].copy_from_slice(&self.header.input_dim.to_le_bytes());
-        h[22..24].copy_from_slice(&(n as u16).to_le_bytes());
-        h[24..28].copy_from_slice(&self.header.input_scale.to_bits().to_le_bytes());
-        h[28..32].copy_from_slice(&0u32.to_le_bytes());
+        let h = self
+            .buf
+            .get_mut(..HEADER_LEN)
+            .ok_or(BlobError::BufferTooSmall)?;
+        let parts: [&[u8]; 10] = [
+            &MAGIC,
+            &FORMAT_VERSION.to_le_bytes(),
+            &0u16.to_le_bytes(),
+            &self.header.policy_id.to_le_bytes(),
+            &self.header.policy_version.to_le_bytes(),
+            &(total as u32).to_le_bytes(),
+            &self.header.input_dim.to_le_bytes(),
+            &(n as u16).to_le_bytes(),
+            &self.header.input_scale.to_bits().to_le_bytes(),
+            &0u32.to_le_bytes(),
+        ];
+        for (d, v) in h.iter_mut().zip(parts.iter().flat_map(|p| p.iter())) {
+            *d = *v;
+        }
         for (i, op) in self.ops.iter().take(n).enumerate() {
             let mut rec = [0u8; OP_RECORD_LEN];
             if let Some(op) = op {
                 op.encode(&mut rec);
             }
             let at = HEADER_LEN + i * OP_RECORD_LEN;
-            self.buf.get_mut(at..at + OP_RECORD_LEN).ok_or(BlobError::BufferTooSmall)?.copy_from_slice(&rec);
+            self.buf
+                .get_mut(at..at + OP_RECORD_LEN)
+                .ok_or(BlobError::BufferTooSmall)?
+                .copy_from_slice(&rec);
         }
         let crc = crc32(self.buf.get(..body_len).ok_or(BlobError::BufferTooSmall)?);
-        self.buf.get_mut(body_len..total).ok_or(BlobError::BufferTooSmall)?.copy_from_slice(&crc.to_le_bytes());
+        self.buf
+            .get_mut(body_len..total)
+            .ok_or(BlobError::BufferTooSmall)?
+            .copy_from_slice(&crc.to_le_bytes());
         Blob::parse(self.buf.get(..total).ok_or(BlobError::BufferTooSmall)?)?;
         Ok(total)
     }
@@ -785,7 +869,16 @@ mod tests {
     use proptest::prelude::*;
 
     fn dense(input: u8, out: u16, act: Activation, scale: f32) -> OpDesc {
-        OpDesc { kind: OpKind::Dense, act, wtype: WeightType::I8, input, input2: 0, aux: 0, out_dim: out, out_scale: scale }
+        OpDesc {
+            kind: OpKind::Dense,
+            act,
+            wtype: WeightType::I8,
+            input,
+            input2: 0,
+            aux: 0,
+            out_dim: out,
+            out_scale: scale,
+        }
     }
 
     fn dense_sections(in_dim: usize, out: usize) -> ([u8; 64], [u8; 64], [u8; 16], [u8; 256]) {
@@ -803,13 +896,24 @@ mod tests {
 
     /// A small valid blob: 5 -> dense 16 relu -> dense 3 -> softmax, dense 1 -> linear.
     fn sample_blob(buf: &mut [u8]) -> usize {
-        let header = BlobHeader { policy_id: 7, policy_version: 3, input_dim: 5, input_scale: 0.001 };
+        let header = BlobHeader {
+            policy_id: 7,
+            policy_version: 3,
+            input_dim: 5,
+            input_scale: 0.001,
+        };
         let mut b = BlobBuilder::new(buf, header);
         let (bias, mult, shift, w) = dense_sections(5, 16);
-        b.push_op(dense(0, 16, Activation::Relu, 0.01), &[&bias[..64], &mult[..64], &shift[..16], &w[..16 * 8]])
-            .unwrap();
-        b.push_op(dense(1, 3, Activation::None, 0.02), &[&bias[..12], &mult[..12], &shift[..3], &w[..4 * 16]])
-            .unwrap();
+        b.push_op(
+            dense(0, 16, Activation::Relu, 0.01),
+            &[&bias[..64], &mult[..64], &shift[..16], &w[..16 * 8]],
+        )
+        .unwrap();
+        b.push_op(
+            dense(1, 3, Activation::None, 0.02),
+            &[&bias[..12], &mult[..12], &shift[..3], &w[..4 * 16]],
+        )
+        .unwrap();
         let mut sm = [0u8; 8];
         sm[..4].copy_from_slice(&(1i32 << 30).to_le_bytes());
         sm[4..].copy_from_slice(&20u32.to_le_bytes());
@@ -827,8 +931,11 @@ mod tests {
             &[&sm],
         )
         .unwrap();
-        b.push_op(dense(1, 1, Activation::None, 0.05), &[&bias[..4], &mult[..4], &shift[..1], &w[..4 * 16]])
-            .unwrap();
+        b.push_op(
+            dense(1, 1, Activation::None, 0.05),
+            &[&bias[..4], &mult[..4], &shift[..1], &w[..4 * 16]],
+        )
+        .unwrap();
         b.push_op(
             OpDesc {
                 kind: OpKind::Linear,
@@ -886,16 +993,28 @@ mod tests {
         assert_eq!(Blob::parse(&b).unwrap_err(), BlobError::BadMagic);
         let mut b = good.clone();
         b[4] = 2;
-        assert_eq!(Blob::parse(&b).unwrap_err(), BlobError::UnsupportedVersion(2));
-        assert!(matches!(Blob::parse(&good[..n - 1]), Err(BlobError::LengthMismatch { .. })));
+        assert_eq!(
+            Blob::parse(&b).unwrap_err(),
+            BlobError::UnsupportedVersion(2)
+        );
+        assert!(matches!(
+            Blob::parse(&good[..n - 1]),
+            Err(BlobError::LengthMismatch { .. })
+        ));
         let mut b = good.clone();
         b[40] ^= 1;
-        assert!(matches!(Blob::parse(&b), Err(BlobError::CrcMismatch { .. })));
+        assert!(matches!(
+            Blob::parse(&b),
+            Err(BlobError::CrcMismatch { .. })
+        ));
         // Structural errors behind a valid CRC.
         let mut b = good.clone();
         b[HEADER_LEN] = 99;
         reseal(&mut b);
-        assert_eq!(Blob::parse(&b).unwrap_err(), BlobError::UnknownOp { op: 0, kind: 99 });
+        assert_eq!(
+            Blob::parse(&b).unwrap_err(),
+            BlobError::UnknownOp { op: 0, kind: 99 }
+        );
         let mut b = good.clone();
         b[HEADER_LEN + OP_RECORD_LEN + 3] = 5; // op 1 reads tensor 5: not yet computed
         reseal(&mut b);
@@ -936,9 +1055,17 @@ mod tests {
     #[test]
     fn builder_rejects_wrong_sections_and_small_buffers() {
         let mut buf = [0u8; 2048];
-        let header = BlobHeader { policy_id: 1, policy_version: 1, input_dim: 4, input_scale: 1.0 };
+        let header = BlobHeader {
+            policy_id: 1,
+            policy_version: 1,
+            input_dim: 4,
+            input_scale: 1.0,
+        };
         let mut b = BlobBuilder::new(&mut buf, header);
-        assert_eq!(b.push_op(dense(0, 4, Activation::None, 1.0), &[&[0u8; 3]]), Err(BlobError::SectionLength(0)));
+        assert_eq!(
+            b.push_op(dense(0, 4, Activation::None, 1.0), &[&[0u8; 3]]),
+            Err(BlobError::SectionLength(0))
+        );
         assert_eq!(b.finish(), Err(BlobError::SectionLength(0)));
         let mut small = [0u8; 100];
         let b = BlobBuilder::new(&mut small, header);

@@ -15,9 +15,16 @@ fn main() {
     println!("cargo::rustc-check-cfg=cfg(measure, values(\"none\", \"dense\", \"lstm\", \"hexapod\", \"snake\"))");
     let m = std::env::var("GANGLION_MEASURE").unwrap_or_else(|_| "none".into());
     println!("cargo:rustc-cfg=measure=\"{m}\"");
-    let reps: u32 = std::env::var("GANGLION_REPS").ok().and_then(|v| v.parse().ok()).unwrap_or(10);
+    let reps: u32 = std::env::var("GANGLION_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
     let out = PathBuf::from(std::env::var("OUT_DIR").expect("OUT_DIR"));
-    std::fs::write(out.join("reps.rs"), format!("pub const REPS: u32 = {reps};\n")).expect("write reps");
+    std::fs::write(
+        out.join("reps.rs"),
+        format!("pub const REPS: u32 = {reps};\n"),
+    )
+    .expect("write reps");
     // memory.x next to the linker script of cortex-m-rt.
     std::fs::copy("memory.x", out.join("memory.x")).expect("copy memory.x");
     println!("cargo:rustc-link-search={}", out.display());
@@ -27,11 +34,20 @@ fn main() {
     let calib: Vec<Vec<Vec<f32>>> = vec![(0..60)
         .map(|t| {
             let w = t as f64 * 0.114;
-            (0..7).map(|k| ((w + k as f64).sin() * 0.5 + (rng.uniform() - 0.5) * 0.1) as f32).collect()
+            (0..7)
+                .map(|k| ((w + k as f64).sin() * 0.5 + (rng.uniform() - 0.5) * 0.1) as f32)
+                .collect()
         })
         .collect()];
-    let (hex, _) = quantize(&FloatNet::hexapod(2019), &calib, &QuantOptions { policy_id: 2, ..Default::default() })
-        .expect("quantize hexapod");
+    let (hex, _) = quantize(
+        &FloatNet::hexapod(2019),
+        &calib,
+        &QuantOptions {
+            policy_id: 2,
+            ..Default::default()
+        },
+    )
+    .expect("quantize hexapod");
     std::fs::write(out.join("hexapod.blob"), hex).expect("write hexapod blob");
 
     // The authors' snake actor.
@@ -43,9 +59,25 @@ fn main() {
     let states: Vec<Vec<f32>> = (0..60)
         .map(|t| {
             let tau = (t % 20) as f32 / 20.0;
-            vec![tau, 1.5708, 9.4248, 3.5 - 0.05 * t as f32, 0.02 * t as f32 - 0.6, 0.7854, 9.4248]
+            vec![
+                tau,
+                1.5708,
+                9.4248,
+                3.5 - 0.05 * t as f32,
+                0.02 * t as f32 - 0.6,
+                0.7854,
+                9.4248,
+            ]
         })
         .collect();
-    let (sb, _) = quantize(&snake, &[states], &QuantOptions { policy_id: 1, ..Default::default() }).expect("quantize snake");
+    let (sb, _) = quantize(
+        &snake,
+        &[states],
+        &QuantOptions {
+            policy_id: 1,
+            ..Default::default()
+        },
+    )
+    .expect("quantize snake");
     std::fs::write(out.join("snake.blob"), sb).expect("write snake blob");
 }

@@ -9,7 +9,7 @@
 //! `w[k], w[k+2], w[k+1], w[k+3]`. `SXTB16 w` gives the halfword pair (w[k], w[k+1]) and
 //! `SXTB16 w, ROR #8` gives (w[k+2], w[k+3]); each pairs with one 32-bit load of activations.
 
-use super::fixed::{rq_i32, rq_i64, sat16};
+use super::fixed::{requant_clamp, rq_i64, sat16};
 
 /// Accumulate `acc[r] = sum_k W[r][k] x[k]` for an int8 matrix in row-blocked layout.
 ///
@@ -50,8 +50,15 @@ pub(crate) fn block_i8_portable(blk: &[u8], x: &[i16]) -> [i32; 4] {
         for (ar, w) in a.iter_mut().zip(g.chunks_exact(4)) {
             if let [b0, b1, b2, b3] = w {
                 // Stored order w[k], w[k+2], w[k+1], w[k+3].
-                let (w0, w2, w1, w3) = (*b0 as i8 as i32, *b1 as i8 as i32, *b2 as i8 as i32, *b3 as i8 as i32);
-                *ar = ar.wrapping_add((w0 * x0).wrapping_add(w1 * x1)).wrapping_add((w2 * x2).wrapping_add(w3 * x3));
+                let (w0, w2, w1, w3) = (
+                    *b0 as i8 as i32,
+                    *b1 as i8 as i32,
+                    *b2 as i8 as i32,
+                    *b3 as i8 as i32,
+                );
+                *ar = ar
+                    .wrapping_add((w0 * x0).wrapping_add(w1 * x1))
+                    .wrapping_add((w2 * x2).wrapping_add(w3 * x3));
             }
         }
     }
@@ -203,7 +210,11 @@ fn block_i16(blk: &[u8], x: &[i16], _groups: usize) -> [i64; 4] {
 #[inline(always)]
 fn block_i16(blk: &[u8], x: &[i16], groups: usize) -> [i64; 4] {
     // LDRD on weights and activations needs both word-aligned.
-    if (x.as_ptr() as usize) & 3 != 0 || (blk.as_ptr() as usize) & 3 != 0 || blk.len() < 32 * groups || x.len() < 4 * groups {
+    if (x.as_ptr() as usize) & 3 != 0
+        || (blk.as_ptr() as usize) & 3 != 0
+        || blk.len() < 32 * groups
+        || x.len() < 4 * groups
+    {
         return block_i16_portable(blk, x);
     }
     // SAFETY: each pass reads 32 * groups bytes of `blk` (rows 0-1 from offset 0, rows 2-3
@@ -245,7 +256,10 @@ unsafe fn pair_i16_asm(wp: *const u8, xp: *const i16, groups: usize) -> (i64, i6
         h1 = inout(reg) h1,
         options(nostack, readonly),
     );
-    ((((h0 as u64) << 32) | l0 as u64) as i64, (((h1 as u64) << 32) | l1 as u64) as i64)
+    (
+        (((h0 as u64) << 32) | l0 as u64) as i64,
+        (((h1 as u64) << 32) | l1 as u64) as i64,
+    )
 }
 
 /// Output clamp of a fused activation, in output LSBs.
@@ -259,31 +273,58 @@ pub struct Clamp {
 
 impl Clamp {
     /// No activation.
-    pub const NONE: Clamp = Clamp { lo: i16::MIN, hi: i16::MAX };
+    pub const NONE: Clamp = Clamp {
+        lo: i16::MIN,
+        hi: i16::MAX,
+    };
 }
 
-/// Read the i-th little-endian i32 of a section.
+/// The little-endian i32 values of a section.
 #[inline(always)]
 pub(crate) fn le_i32s(b: &[u8]) -> impl Iterator<Item = i32> + '_ {
-    b.chunks_exact(4).map(|c| match c {
-        [a, b, c, d] => i32::from_le_bytes([*a, *b, *c, *d]),
-        _ => 0,
-    })
+    // try_into a [u8; 4] compiles to one (unaligned-tolerant) word load on ARMv7E-M.
+    b.chunks_exact(4)
+        .map(|c| <[u8; 4]>::try_from(c).map_or(0, i32::from_le_bytes))
 }
 
 /// Requantize accumulators: `y[r] = clamp(sat16(rq(acc[r] + bias[r], M[r], S[r])))`.
 #[inline]
-pub fn requant_rows(acc: &[i32], bias: &[u8], mult: &[u8], shift: &[u8], clamp: Clamp, y: &mut [i16]) {
-    for ((((y, a), b), m), s) in y.iter_mut().zip(acc).zip(le_i32s(bias)).zip(le_i32s(mult)).zip(shift) {
-        let v = sat16(rq_i32(a.wrapping_add(b), m, *s));
-        *y = v.clamp(clamp.lo, clamp.hi);
+pub fn requant_rows(
+    acc: &[i32],
+    bias: &[u8],
+    mult: &[u8],
+    shift: &[u8],
+    clamp: Clamp,
+    y: &mut [i16],
+) {
+    for ((((y, a), b), m), s) in y
+        .iter_mut()
+        .zip(acc)
+        .zip(le_i32s(bias))
+        .zip(le_i32s(mult))
+        .zip(shift)
+    {
+        *y = requant_clamp(a.wrapping_add(b), m, *s, clamp.lo, clamp.hi);
     }
 }
 
 /// [`requant_rows`] for 64-bit accumulators.
 #[inline]
-pub fn requant_rows_i64(acc: &[i64], bias: &[u8], mult: &[u8], shift: &[u8], clamp: Clamp, y: &mut [i16]) {
-    for ((((y, a), b), m), s) in y.iter_mut().zip(acc).zip(le_i32s(bias)).zip(le_i32s(mult)).zip(shift) {
+pub fn requant_rows_i64(
+    acc: &[i64],
+    bias: &[u8],
+    mult: &[u8],
+    shift: &[u8],
+    clamp: Clamp,
+    y: &mut [i16],
+) {
+    for ((((y, a), b), m), s) in y
+        .iter_mut()
+        .zip(acc)
+        .zip(le_i32s(bias))
+        .zip(le_i32s(mult))
+        .zip(shift)
+    {
         let v = sat16(rq_i64(a.wrapping_add(b as i64), m, *s));
         *y = v.clamp(clamp.lo, clamp.hi);
     }
@@ -337,7 +378,10 @@ pub fn dense_i16(
 /// Lay out a row-major `rows x cols` int8 matrix in the row-blocked, interleaved blob order.
 /// `out` must hold `pad4(rows) * pad4(cols)` bytes; returns false when it does not.
 pub fn pack_i8(w: &[i8], rows: usize, cols: usize, out: &mut [u8]) -> bool {
-    let (rp, cp) = (ganglion_protocol::blob::pad4(rows), ganglion_protocol::blob::pad4(cols));
+    let (rp, cp) = (
+        ganglion_protocol::blob::pad4(rows),
+        ganglion_protocol::blob::pad4(cols),
+    );
     if out.len() != rp * cp || w.len() != rows * cols {
         return false;
     }
@@ -367,7 +411,10 @@ pub fn pack_i8(w: &[i8], rows: usize, cols: usize, out: &mut [u8]) -> bool {
 
 /// Lay out a row-major `rows x cols` int16 matrix in the row-blocked blob order.
 pub fn pack_i16(w: &[i16], rows: usize, cols: usize, out: &mut [u8]) -> bool {
-    let (rp, cp) = (ganglion_protocol::blob::pad4(rows), ganglion_protocol::blob::pad4(cols));
+    let (rp, cp) = (
+        ganglion_protocol::blob::pad4(rows),
+        ganglion_protocol::blob::pad4(cols),
+    );
     if out.len() != 2 * rp * cp || w.len() != rows * cols {
         return false;
     }
@@ -407,15 +454,27 @@ mod tests {
     #[test]
     fn matvec_i8_matches_naive_sums() {
         let mut rng = Rng::new(11);
-        for &(rows, cols) in &[(1, 1), (3, 7), (9, 9), (16, 13), (128, 128), (512, 128), (5, 64)] {
+        for &(rows, cols) in &[
+            (1, 1),
+            (3, 7),
+            (9, 9),
+            (16, 13),
+            (128, 128),
+            (512, 128),
+            (5, 64),
+        ] {
             let w = rand_mat(&mut rng, rows * cols);
-            let x: Vec<i16> = (0..crate::nn::pad4(cols)).map(|i| if i < cols { rng.next_u32() as i16 } else { 0 }).collect();
+            let x: Vec<i16> = (0..crate::nn::pad4(cols))
+                .map(|i| if i < cols { rng.next_u32() as i16 } else { 0 })
+                .collect();
             let mut packed = vec![0u8; crate::nn::pad4(rows) * crate::nn::pad4(cols)];
             assert!(pack_i8(&w, rows, cols, &mut packed));
             let mut acc = vec![0i32; crate::nn::pad4(rows)];
             matvec_i8(&packed, &x, crate::nn::pad4(cols), &mut acc);
             for r in 0..rows {
-                let e: i64 = (0..cols).map(|c| w[r * cols + c] as i64 * x[c] as i64).sum();
+                let e: i64 = (0..cols)
+                    .map(|c| w[r * cols + c] as i64 * x[c] as i64)
+                    .sum();
                 assert_eq!(acc[r] as i64, e, "{rows}x{cols} row {r}");
             }
             for a in &acc[rows..] {
@@ -429,13 +488,17 @@ mod tests {
         let mut rng = Rng::new(12);
         for &(rows, cols) in &[(1, 1), (3, 7), (128, 128), (6, 20)] {
             let w: Vec<i16> = (0..rows * cols).map(|_| rng.next_u32() as i16).collect();
-            let x: Vec<i16> = (0..crate::nn::pad4(cols)).map(|i| if i < cols { rng.next_u32() as i16 } else { 0 }).collect();
+            let x: Vec<i16> = (0..crate::nn::pad4(cols))
+                .map(|i| if i < cols { rng.next_u32() as i16 } else { 0 })
+                .collect();
             let mut packed = vec![0u8; 2 * crate::nn::pad4(rows) * crate::nn::pad4(cols)];
             assert!(pack_i16(&w, rows, cols, &mut packed));
             let mut acc = vec![0i64; crate::nn::pad4(rows)];
             matvec_i16(&packed, &x, crate::nn::pad4(cols), &mut acc);
             for r in 0..rows {
-                let e: i64 = (0..cols).map(|c| w[r * cols + c] as i64 * x[c] as i64).sum();
+                let e: i64 = (0..cols)
+                    .map(|c| w[r * cols + c] as i64 * x[c] as i64)
+                    .sum();
                 assert_eq!(acc[r], e);
             }
         }
@@ -446,14 +509,18 @@ mod tests {
         // Per-channel int8 weights, int16 activations: compare with the real-valued layer.
         let mut rng = Rng::new(5);
         let (rows, cols) = (32usize, 24usize);
-        let wf: Vec<f64> = (0..rows * cols).map(|_| rng.uniform() * 2.0 - 1.0).collect();
+        let wf: Vec<f64> = (0..rows * cols)
+            .map(|_| rng.uniform() * 2.0 - 1.0)
+            .collect();
         let bf: Vec<f64> = (0..rows).map(|_| rng.uniform() - 0.5).collect();
         let xf: Vec<f64> = (0..cols).map(|_| rng.uniform() * 4.0 - 2.0).collect();
         let (sx, sy) = (2.0 / 32767.0, 16.0 / 32767.0);
         let mut wq = vec![0i8; rows * cols];
         let (mut bias, mut mult, mut shift) = (Vec::new(), Vec::new(), Vec::new());
         for r in 0..rows {
-            let mx = (0..cols).map(|c| wf[r * cols + c].abs()).fold(0.0, f64::max);
+            let mx = (0..cols)
+                .map(|c| wf[r * cols + c].abs())
+                .fold(0.0, f64::max);
             let sw = mx / 127.0;
             for c in 0..cols {
                 wq[r * cols + c] = libm::round(wf[r * cols + c] / sw) as i8;
@@ -468,7 +535,17 @@ mod tests {
         let xq: Vec<i16> = xf.iter().map(|v| libm::round(v / sx) as i16).collect();
         let mut acc = [0i32; MAX_ROWS];
         let mut y = vec![0i16; rows];
-        dense_i8(&packed, &bias, &mult, &shift, &xq, cols, Clamp::NONE, &mut acc, &mut y);
+        dense_i8(
+            &packed,
+            &bias,
+            &mult,
+            &shift,
+            &xq,
+            cols,
+            Clamp::NONE,
+            &mut acc,
+            &mut y,
+        );
         let mut worst = 0f64;
         for r in 0..rows {
             let e: f64 = bf[r] + (0..cols).map(|c| wf[r * cols + c] * xf[c]).sum::<f64>();

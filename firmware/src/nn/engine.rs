@@ -8,8 +8,8 @@ use super::lstm::{lstm_step, LstmParams, LstmScratch};
 use super::tables::{exp_neg_q30, sigmoid_q15};
 use super::NnError;
 use ganglion_protocol::blob::{
-    Activation, Blob, BlobHeader, OpInfo, OpKind, WeightType, MAX_ACTIONS, MAX_AUX, MAX_DIM, MAX_LSTM_HIDDEN, MAX_OPS,
-    MAX_SECTIONS, MAX_VALUES,
+    Activation, Blob, BlobHeader, OpInfo, OpKind, WeightType, MAX_ACTIONS, MAX_AUX, MAX_DIM,
+    MAX_LSTM_HIDDEN, MAX_OPS, MAX_SECTIONS, MAX_VALUES,
 };
 
 /// Capacity of one weight bank in bytes (the hexapod network in int8 is about 235 KB).
@@ -49,7 +49,10 @@ pub struct Plan {
 fn clamp_for(act: Activation, scale: f32) -> Clamp {
     match act {
         Activation::None => Clamp::NONE,
-        Activation::Relu => Clamp { lo: 0, hi: i16::MAX },
+        Activation::Relu => Clamp {
+            lo: 0,
+            hi: i16::MAX,
+        },
         Activation::Relu6 => {
             let six = libm::roundf(6.0 / scale);
             let hi = if six >= 32767.0 { i16::MAX } else { six as i16 };
@@ -64,7 +67,12 @@ impl Plan {
         let mut ops: [Option<PlanOp>; MAX_OPS] = [None; MAX_OPS];
         let (mut n_actions, mut n_values, mut n_aux, mut lstm_hidden) = (0, 0, 0, 0);
         for (slot, info) in ops.iter_mut().zip(blob.ops()) {
-            let OpInfo { desc, in_dim, sections, .. } = *info;
+            let OpInfo {
+                desc,
+                in_dim,
+                sections,
+                ..
+            } = *info;
             let clamp = match desc.kind {
                 OpKind::Dense | OpKind::Add => clamp_for(desc.act, desc.out_scale),
                 OpKind::Relu => clamp_for(Activation::Relu, desc.out_scale),
@@ -187,7 +195,10 @@ pub struct AgentState {
 impl AgentState {
     /// Zero state (start of an episode).
     pub const fn new() -> AgentState {
-        AgentState { h: [0; MAX_LSTM_HIDDEN], c: [0; MAX_LSTM_HIDDEN] }
+        AgentState {
+            h: [0; MAX_LSTM_HIDDEN],
+            c: [0; MAX_LSTM_HIDDEN],
+        }
     }
     /// Back to zero.
     pub fn reset(&mut self) {
@@ -266,7 +277,9 @@ pub struct Policy<'a> {
 fn sec<'a>(bytes: &'a [u8], op: &PlanOp, s: usize) -> &'a [u8] {
     op.sections
         .get(s)
-        .and_then(|(off, len)| bytes.get(*off as usize..(*off as usize).saturating_add(*len as usize)))
+        .and_then(|(off, len)| {
+            bytes.get(*off as usize..(*off as usize).saturating_add(*len as usize))
+        })
         .unwrap_or(&[])
 }
 
@@ -302,11 +315,20 @@ impl<'a> Policy<'a> {
 
     /// Evaluate the network for one agent: quantize `input` (f32 observation, width
     /// `plan().input_dim()`), run every op, advance `state` (LSTM), fill `out`.
-    pub fn run(&self, ws: &mut Workspace, state: &mut AgentState, input: &[f32], out: &mut Output) -> Result<(), NnError> {
+    pub fn run(
+        &self,
+        ws: &mut Workspace,
+        state: &mut AgentState,
+        input: &[f32],
+        out: &mut Output,
+    ) -> Result<(), NnError> {
         let plan = self.plan;
         let n_in = plan.input_dim();
         if input.len() != n_in {
-            return Err(NnError::InputLength { expected: n_in, got: input.len() });
+            return Err(NnError::InputLength {
+                expected: n_in,
+                got: input.len(),
+            });
         }
         if let Some(t0) = ws.tensors.first_mut() {
             for (q, x) in t0.0.iter_mut().zip(input) {
@@ -314,7 +336,12 @@ impl<'a> Policy<'a> {
             }
         }
         *out = Output::new();
-        let Workspace { tensors, acc, acc64, lstm } = ws;
+        let Workspace {
+            tensors,
+            acc,
+            acc64,
+            lstm,
+        } = ws;
         for (i, op) in plan.ops.iter().take(plan.n_ops).enumerate() {
             let Some(op) = op else { continue };
             let (lo, hi) = tensors.split_at_mut(i + 1);
@@ -327,10 +354,31 @@ impl<'a> Policy<'a> {
             let b = self.bytes;
             match op.kind {
                 OpKind::Dense => {
-                    let (bias, mult, shift, w) = (sec(b, op, 0), sec(b, op, 1), sec(b, op, 2), sec(b, op, 3));
+                    let (bias, mult, shift, w) =
+                        (sec(b, op, 0), sec(b, op, 1), sec(b, op, 2), sec(b, op, 3));
                     match op.wtype {
-                        WeightType::I16 => dense_i16(w, bias, mult, shift, x, op.in_dim as usize, op.clamp, acc64, y),
-                        _ => dense_i8(w, bias, mult, shift, x, op.in_dim as usize, op.clamp, acc, y),
+                        WeightType::I16 => dense_i16(
+                            w,
+                            bias,
+                            mult,
+                            shift,
+                            x,
+                            op.in_dim as usize,
+                            op.clamp,
+                            acc64,
+                            y,
+                        ),
+                        _ => dense_i8(
+                            w,
+                            bias,
+                            mult,
+                            shift,
+                            x,
+                            op.in_dim as usize,
+                            op.clamp,
+                            acc,
+                            y,
+                        ),
                     }
                 }
                 OpKind::Relu | OpKind::Relu6 => {
@@ -366,7 +414,16 @@ impl<'a> Policy<'a> {
                         wx: sec(b, op, 5),
                         wh: sec(b, op, 6),
                     };
-                    lstm_step(&p, x, op.in_dim as usize, od, op.cell_frac, &mut state.h, &mut state.c, lstm);
+                    lstm_step(
+                        &p,
+                        x,
+                        op.in_dim as usize,
+                        od,
+                        op.cell_frac,
+                        &mut state.h,
+                        &mut state.c,
+                        lstm,
+                    );
                     for (yv, hv) in y.iter_mut().zip(state.h.iter()) {
                         *yv = *hv;
                     }
@@ -378,7 +435,8 @@ impl<'a> Policy<'a> {
                 OpKind::Sigmoid => {
                     let (m, s) = pair(sec(b, op, 0), 0);
                     for (yv, xv) in y.iter_mut().zip(x.iter()) {
-                        let z = rq_i32(*xv as i32, m, s).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+                        let z =
+                            rq_i32(*xv as i32, m, s).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
                         *yv = sigmoid_q15(z);
                         if let Some(a) = out.aux.get_mut(out.n_aux) {
                             *a = *yv as f32 / 32768.0;
@@ -412,7 +470,11 @@ fn softmax(logits: &[i16], m: i32, s: u8, y: &mut [i16], out: &mut Output) {
     }
     // The max contributes exp(0) = 2^30, so sum > 0.
     let sum = sum.max(1);
-    for ((ek, yv), (pf, pq)) in e.iter().zip(y.iter_mut()).zip(out.probs.iter_mut().zip(out.probs_q15.iter_mut())) {
+    for ((ek, yv), (pf, pq)) in e
+        .iter()
+        .zip(y.iter_mut())
+        .zip(out.probs.iter_mut().zip(out.probs_q15.iter_mut()))
+    {
         let p30 = ((*ek as u64) << 30) / sum;
         let q15 = ((p30 + (1 << 14)) >> 15).min(32767) as i16;
         *yv = q15;
@@ -438,7 +500,11 @@ pub struct PolicyBank {
 impl PolicyBank {
     /// An empty bank (const: can initialise a `static`).
     pub const fn new() -> PolicyBank {
-        PolicyBank { bytes: BankBytes([0; MAX_BLOB_LEN]), len: 0, plan: None }
+        PolicyBank {
+            bytes: BankBytes([0; MAX_BLOB_LEN]),
+            len: 0,
+            plan: None,
+        }
     }
 
     /// The whole buffer, for a transfer to write into. Unloads the bank: the plan no longer
@@ -453,7 +519,10 @@ impl PolicyBank {
     pub fn load(&mut self, len: usize) -> Result<&Plan, NnError> {
         self.plan = None;
         self.len = 0;
-        let bytes = self.bytes.0.get(..len).ok_or(NnError::BlobTooLarge { len, capacity: MAX_BLOB_LEN })?;
+        let bytes = self.bytes.0.get(..len).ok_or(NnError::BlobTooLarge {
+            len,
+            capacity: MAX_BLOB_LEN,
+        })?;
         let blob = Blob::parse(bytes).map_err(NnError::Blob)?;
         let plan = Plan::new(&blob)?;
         self.len = len;
@@ -463,7 +532,13 @@ impl PolicyBank {
     /// Copy `blob` into the buffer and [`load`](Self::load) it.
     pub fn load_from(&mut self, blob: &[u8]) -> Result<&Plan, NnError> {
         let len = blob.len();
-        let dst = self.buffer_mut().get_mut(..len).ok_or(NnError::BlobTooLarge { len, capacity: MAX_BLOB_LEN })?;
+        let dst = self
+            .buffer_mut()
+            .get_mut(..len)
+            .ok_or(NnError::BlobTooLarge {
+                len,
+                capacity: MAX_BLOB_LEN,
+            })?;
         dst.copy_from_slice(blob);
         self.load(len)
     }

@@ -8,7 +8,15 @@
 #[inline(always)]
 pub fn rq_i32(acc: i32, m: i32, s: u8) -> i64 {
     let p = acc as i64 * m as i64;
-    if s == 0 {
+    if s > 32 {
+        // The usual case. With p = H 2^32 + L (L < 2^32) and 2^(s-1) a multiple of 2^32,
+        // (p + 2^(s-1)) >> s == (H + 2^(t-1)) >> t with t = s - 32: one 32-bit add and shift
+        // (a variable 64-bit shift costs a branchy sequence on Cortex-M). |H| <= 2^30, so the
+        // add cannot overflow.
+        let t = (s as u32 - 32).min(30);
+        let h = (p >> 32) as i32;
+        (h.wrapping_add(1 << (t - 1)) >> t) as i64
+    } else if s == 0 {
         p
     } else {
         let s = (s as u32).min(62);
@@ -39,6 +47,20 @@ pub fn sat16(v: i64) -> i16 {
 #[inline(always)]
 pub fn sat32(v: i64) -> i32 {
     v.clamp(i32::MIN as i64, i32::MAX as i64) as i32
+}
+
+/// Requantize and clamp to `[lo, hi]` (an int16 range: saturation and activation at once).
+#[inline(always)]
+pub fn requant_clamp(acc: i32, m: i32, s: u8, lo: i16, hi: i16) -> i16 {
+    let v = rq_i32(acc, m, s);
+    let v = if v > i32::MAX as i64 {
+        i32::MAX
+    } else if v < i32::MIN as i64 {
+        i32::MIN
+    } else {
+        v as i32
+    };
+    v.clamp(lo as i32, hi.max(lo) as i32) as i16
 }
 
 /// Requantize and saturate to int16.
@@ -107,7 +129,10 @@ mod tests {
         assert_eq!(requant(1 << 20, m, s), i16::MAX);
         assert_eq!(requant(-(1 << 20), m, s), i16::MIN);
         assert_eq!(requant(i32::MIN, i32::MAX, 62), -1);
-        assert_eq!(rq_i32(i32::MAX, i32::MAX, 0), i32::MAX as i64 * i32::MAX as i64);
+        assert_eq!(
+            rq_i32(i32::MAX, i32::MAX, 0),
+            i32::MAX as i64 * i32::MAX as i64
+        );
     }
 
     #[test]
@@ -137,7 +162,10 @@ mod tests {
         for &r in &[1.0, 0.5, 0.3, 1e-3, 1e-9, 3.7, 1234.5, 1e-17] {
             let (m, s) = encode_multiplier(r);
             let back = m as f64 / libm::pow(2.0, s as f64);
-            assert!((back - r).abs() <= r * 1e-9 + libm::pow(2.0, -62.0), "{r}: {m} {s}");
+            assert!(
+                (back - r).abs() <= r * 1e-9 + libm::pow(2.0, -62.0),
+                "{r}: {m} {s}"
+            );
         }
         assert_eq!(encode_multiplier(0.0), (0, 0));
         assert_eq!(encode_multiplier(1e12).0, i32::MAX);

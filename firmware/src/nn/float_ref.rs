@@ -8,6 +8,8 @@
 //!   `bias` `[4h]` (fold any Keras forget-gate bias into it); c' = f c + i g, h' = o tanh(c');
 //! - heads: `Softmax` (the policy), `Linear` (the value), `Sigmoid` (auxiliary outputs).
 
+// Never on the MCU and never on bus data: host-only (std) code: shapes are checked by `FloatNet::dims` before any indexing.
+#![allow(clippy::indexing_slicing)]
 use super::{Activation, WeightType};
 use std::string::{String, ToString};
 use std::vec;
@@ -172,7 +174,13 @@ impl FloatNet {
                 return err(std::format!("op {i} reads tensor {inp} before it exists"));
             };
             let out = match op {
-                FloatOp::Dense { out_dim, weights, bias, weight_type, .. } => {
+                FloatOp::Dense {
+                    out_dim,
+                    weights,
+                    bias,
+                    weight_type,
+                    ..
+                } => {
                     if weights.len() != out_dim * n || bias.len() != *out_dim {
                         return err(std::format!("op {i}: dense weights/bias sizes"));
                     }
@@ -181,7 +189,13 @@ impl FloatNet {
                     }
                     *out_dim
                 }
-                FloatOp::Lstm { hidden, w_x, w_h, bias, .. } => {
+                FloatOp::Lstm {
+                    hidden,
+                    w_x,
+                    w_h,
+                    bias,
+                    ..
+                } => {
                     let g = 4 * hidden;
                     if w_x.len() != g * n || w_h.len() != g * hidden || bias.len() != g {
                         return err(std::format!("op {i}: LSTM weight sizes"));
@@ -211,20 +225,40 @@ impl FloatNet {
                 _ => None,
             })
             .unwrap_or(0);
-        FloatState { h: vec![0.0; h], c: vec![0.0; h] }
+        FloatState {
+            h: vec![0.0; h],
+            c: vec![0.0; h],
+        }
     }
 
     /// Evaluate in float64, advancing `state`.
-    pub fn forward(&self, state: &mut FloatState, input: &[f64]) -> Result<FloatOutput, FloatNetError> {
+    pub fn forward(
+        &self,
+        state: &mut FloatState,
+        input: &[f64],
+    ) -> Result<FloatOutput, FloatNetError> {
         if input.len() != self.input_dim {
-            return err(std::format!("input has {} values, expected {}", input.len(), self.input_dim));
+            return err(std::format!(
+                "input has {} values, expected {}",
+                input.len(),
+                self.input_dim
+            ));
         }
         self.dims()?;
-        let mut out = FloatOutput { tensors: vec![input.to_vec()], ..Default::default() };
+        let mut out = FloatOutput {
+            tensors: vec![input.to_vec()],
+            ..Default::default()
+        };
         for op in &self.ops {
             let x = out.tensors.get(op.input()).cloned().unwrap_or_default();
             let y: Vec<f64> = match op {
-                FloatOp::Dense { out_dim, weights, bias, act: a, .. } => (0..*out_dim)
+                FloatOp::Dense {
+                    out_dim,
+                    weights,
+                    bias,
+                    act: a,
+                    ..
+                } => (0..*out_dim)
                     .map(|r| {
                         let row = weights.get(r * x.len()..(r + 1) * x.len()).unwrap_or(&[]);
                         let s: f64 = row.iter().zip(&x).map(|(w, v)| *w as f64 * v).sum();
@@ -237,10 +271,19 @@ impl FloatNet {
                     let x2 = out.tensors.get(*b).cloned().unwrap_or_default();
                     x.iter().zip(&x2).map(|(p, q)| act(*a, p + q)).collect()
                 }
-                FloatOp::Lstm { hidden, w_x, w_h, bias, .. } => {
+                FloatOp::Lstm {
+                    hidden,
+                    w_x,
+                    w_h,
+                    bias,
+                    ..
+                } => {
                     let h = *hidden;
                     if state.h.len() != h || state.c.len() != h {
-                        *state = FloatState { h: vec![0.0; h], c: vec![0.0; h] };
+                        *state = FloatState {
+                            h: vec![0.0; h],
+                            c: vec![0.0; h],
+                        };
                     }
                     let pre: Vec<f64> = (0..4 * h)
                         .map(|r| {
@@ -253,7 +296,12 @@ impl FloatNet {
                         .collect();
                     let g = |k: usize, j: usize| pre.get(k * h + j).copied().unwrap_or(0.0);
                     for j in 0..h {
-                        let (i, f, gg, o) = (sigmoid(g(0, j)), sigmoid(g(1, j)), libm::tanh(g(2, j)), sigmoid(g(3, j)));
+                        let (i, f, gg, o) = (
+                            sigmoid(g(0, j)),
+                            sigmoid(g(1, j)),
+                            libm::tanh(g(2, j)),
+                            sigmoid(g(3, j)),
+                        );
                         let c = f * state.c[j] + i * gg;
                         state.c[j] = c;
                         state.h[j] = o * libm::tanh(c);
@@ -269,7 +317,13 @@ impl FloatNet {
                     out.argmax = p
                         .iter()
                         .enumerate()
-                        .fold((0, f64::NEG_INFINITY), |(bi, bv), (k, v)| if *v > bv { (k, *v) } else { (bi, bv) })
+                        .fold((0, f64::NEG_INFINITY), |(bi, bv), (k, v)| {
+                            if *v > bv {
+                                (k, *v)
+                            } else {
+                                (bi, bv)
+                            }
+                        })
                         .0;
                     out.probs = p.clone();
                     p
@@ -294,10 +348,15 @@ impl FloatNet {
     /// layer4 -> layer3 -> layer2 -> ap, kernels `[in, out]` (transposed here).
     #[cfg(feature = "std")]
     pub fn from_paper_snake_json(json: &str) -> Result<FloatNet, FloatNetError> {
-        let v: serde_json::Value = serde_json::from_str(json).map_err(|e| FloatNetError(e.to_string()))?;
-        let t = v.get("tensors").ok_or_else(|| FloatNetError("no `tensors`".to_string()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(json).map_err(|e| FloatNetError(e.to_string()))?;
+        let t = v
+            .get("tensors")
+            .ok_or_else(|| FloatNetError("no `tensors`".to_string()))?;
         let tensor = |name: &str| -> Result<(Vec<usize>, Vec<f32>), FloatNetError> {
-            let e = t.get(name).ok_or_else(|| FloatNetError(std::format!("missing {name}")))?;
+            let e = t
+                .get(name)
+                .ok_or_else(|| FloatNetError(std::format!("missing {name}")))?;
             let shape: Vec<usize> = e
                 .get("shape")
                 .and_then(|s| s.as_array())
@@ -313,8 +372,13 @@ impl FloatNet {
                     _ => out.push(f32::NAN),
                 }
             }
-            flat(e.get("values").ok_or_else(|| FloatNetError(std::format!("{name}: no values")))?, &mut vals);
-            if vals.len() != shape.iter().product::<usize>() || vals.iter().any(|x| !x.is_finite()) {
+            flat(
+                e.get("values")
+                    .ok_or_else(|| FloatNetError(std::format!("{name}: no values")))?,
+                &mut vals,
+            );
+            if vals.len() != shape.iter().product::<usize>() || vals.iter().any(|x| !x.is_finite())
+            {
                 return err(std::format!("{name}: values do not match the shape"));
             }
             Ok((shape, vals))
@@ -345,7 +409,11 @@ impl FloatNet {
                 out_dim: n_out,
                 weights: w,
                 bias: bv,
-                act: if last { Activation::None } else { Activation::Relu6 },
+                act: if last {
+                    Activation::None
+                } else {
+                    Activation::Relu6
+                },
                 weight_type: WeightType::I8,
             });
         }
@@ -363,12 +431,26 @@ impl FloatNet {
         let mut rng = super::Rng::new(seed);
         let mut glorot = |fan_in: usize, fan_out: usize, n: usize| -> Vec<f32> {
             let lim = libm::sqrt(6.0 / (fan_in + fan_out) as f64);
-            (0..n).map(|_| ((rng.uniform() * 2.0 - 1.0) * lim) as f32).collect()
+            (0..n)
+                .map(|_| ((rng.uniform() * 2.0 - 1.0) * lim) as f32)
+                .collect()
         };
         let d = 128;
         let mut ops = Vec::new();
-        let dense = |ops: &mut Vec<FloatOp>, input: usize, n_in: usize, n_out: usize, a: Activation, w: Vec<f32>| {
-            ops.push(FloatOp::Dense { input, out_dim: n_out, weights: w, bias: vec![0.0; n_out], act: a, weight_type: WeightType::I8 });
+        let dense = |ops: &mut Vec<FloatOp>,
+                     input: usize,
+                     n_in: usize,
+                     n_out: usize,
+                     a: Activation,
+                     w: Vec<f32>| {
+            ops.push(FloatOp::Dense {
+                input,
+                out_dim: n_out,
+                weights: w,
+                bias: vec![0.0; n_out],
+                act: a,
+                weight_type: WeightType::I8,
+            });
             let _ = n_in;
         };
         let w = glorot(7, d, 7 * d);
@@ -379,7 +461,11 @@ impl FloatNet {
         }
         let w = glorot(d, d, d * d);
         dense(&mut ops, 4, d, d, Activation::None, w); // t5
-        ops.push(FloatOp::Add { a: 5, b: 1, act: Activation::Relu }); // t6
+        ops.push(FloatOp::Add {
+            a: 5,
+            b: 1,
+            act: Activation::Relu,
+        }); // t6
         let w = glorot(d, d, d * d);
         dense(&mut ops, 6, d, d, Activation::Relu, w); // t7
         let w_x = glorot(d, 4 * d, 4 * d * d);
@@ -388,13 +474,26 @@ impl FloatNet {
         for b in bias.iter_mut().skip(d).take(d) {
             *b = 1.0;
         }
-        ops.push(FloatOp::Lstm { input: 7, hidden: d, w_x, w_h, bias }); // t8
+        ops.push(FloatOp::Lstm {
+            input: 7,
+            hidden: d,
+            w_x,
+            w_h,
+            bias,
+        }); // t8
         let w = glorot(d, 3, 3 * d);
         dense(&mut ops, 8, d, 3, Activation::None, w); // t9
         ops.push(FloatOp::Softmax { input: 9 }); // t10
-        // The value head keeps int16 weights: 128 of them cost 256 bytes and halve its error.
+                                                 // The value head keeps int16 weights: 128 of them cost 256 bytes and halve its error.
         let w = glorot(d, 1, d);
-        ops.push(FloatOp::Dense { input: 8, out_dim: 1, weights: w, bias: vec![0.0], act: Activation::None, weight_type: WeightType::I16 }); // t11
+        ops.push(FloatOp::Dense {
+            input: 8,
+            out_dim: 1,
+            weights: w,
+            bias: vec![0.0],
+            act: Activation::None,
+            weight_type: WeightType::I16,
+        }); // t11
         ops.push(FloatOp::Linear { input: 11 }); // t12
         let w = glorot(d, 2, 2 * d);
         dense(&mut ops, 8, d, 2, Activation::None, w); // t13

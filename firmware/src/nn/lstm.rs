@@ -37,7 +37,10 @@ pub struct LstmScratch {
 impl LstmScratch {
     /// Zeroed scratch.
     pub const fn new() -> LstmScratch {
-        LstmScratch { acc_x: [0; MAX_ROWS], acc_h: [0; MAX_ROWS] }
+        LstmScratch {
+            acc_x: [0; MAX_ROWS],
+            acc_h: [0; MAX_ROWS],
+        }
     }
 }
 
@@ -68,7 +71,11 @@ pub fn lstm_step(
     matvec_i8(p.wx, x, pad4(in_dim), acc_x);
     matvec_i8(p.wh, h, pad4(hidden), acc_h);
     // Gate pre-activations in Q3.12, in place of the input-part accumulators.
-    let mut q = le_i32s(p.bias).zip(le_i32s(p.mult_x)).zip(p.shift_x.iter()).zip(le_i32s(p.mult_h)).zip(p.shift_h.iter());
+    let mut q = le_i32s(p.bias)
+        .zip(le_i32s(p.mult_x))
+        .zip(p.shift_x.iter())
+        .zip(le_i32s(p.mult_h))
+        .zip(p.shift_h.iter());
     for (ax, ah) in acc_x.iter_mut().zip(acc_h.iter()) {
         let Some(((((b, mx), sx), mh), sh)) = q.next() else {
             break;
@@ -80,7 +87,14 @@ pub fn lstm_step(
     let (gi, rest) = acc_x.split_at(hidden);
     let (gf, rest) = rest.split_at(hidden);
     let (gg, go) = rest.split_at(hidden);
-    for (((((hj, cj), i), fg), gv), o) in h.iter_mut().zip(c.iter_mut()).zip(gi).zip(gf).zip(gg).zip(go) {
+    for (((((hj, cj), i), fg), gv), o) in h
+        .iter_mut()
+        .zip(c.iter_mut())
+        .zip(gi)
+        .zip(gf)
+        .zip(gg)
+        .zip(go)
+    {
         let i = sigmoid_q15(*i) as i64;
         let fv = sigmoid_q15(*fg) as i64;
         let gt = tanh_q15(*gv) as i64;
@@ -90,7 +104,11 @@ pub fn lstm_step(
         let cn = sat16(cn);
         *cj = cn;
         // tanh wants Q3.12.
-        let c12 = if f >= 12 { rshift_round(cn as i64, f - 12) } else { (cn as i64) << (12 - f) };
+        let c12 = if f >= 12 {
+            rshift_round(cn as i64, f - 12)
+        } else {
+            (cn as i64) << (12 - f)
+        };
         let t = tanh_q15(c12 as i32) as i64;
         *hj = sat16(rshift_round(o * t, 15));
     }

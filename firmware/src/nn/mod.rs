@@ -66,8 +66,14 @@ impl core::fmt::Display for NnError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             NnError::Blob(e) => write!(f, "{e}"),
-            NnError::BlobTooLarge { len, capacity } => write!(f, "policy blob of {len} bytes exceeds the bank ({capacity})"),
-            NnError::InputLength { expected, got } => write!(f, "observation has {got} values, the policy takes {expected}"),
+            NnError::BlobTooLarge { len, capacity } => write!(
+                f,
+                "policy blob of {len} bytes exceeds the bank ({capacity})"
+            ),
+            NnError::InputLength { expected, got } => write!(
+                f,
+                "observation has {got} values, the policy takes {expected}"
+            ),
             NnError::PlanMismatch => write!(f, "plan does not belong to these blob bytes"),
             NnError::Internal => write!(f, "inconsistent plan"),
         }

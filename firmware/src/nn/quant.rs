@@ -5,12 +5,15 @@
 //! row for the LSTM); biases are int32 at the accumulator scale; every multiplier is encoded as
 //! (M, S) by [`encode_multiplier`].
 
+// Never on the MCU and never on bus data: host-only (std) code: shapes are checked by `FloatNet::dims` before any indexing.
+#![allow(clippy::indexing_slicing)]
 use super::dense::{pack_i16, pack_i8};
 use super::fixed::encode_multiplier;
 use super::float_ref::{FloatNet, FloatNetError, FloatOp};
 use super::{Activation, WeightType};
 use ganglion_protocol::blob::{
-    matrix_bytes, pad4, BlobBuilder, BlobHeader, OpDesc, OpKind, HEADER_LEN, MAX_OPS, OP_RECORD_LEN, Q15_SCALE,
+    matrix_bytes, pad4, BlobBuilder, BlobHeader, OpDesc, OpKind, HEADER_LEN, MAX_OPS,
+    OP_RECORD_LEN, Q15_SCALE,
 };
 use std::string::ToString;
 use std::vec;
@@ -29,7 +32,11 @@ pub struct QuantOptions {
 
 impl Default for QuantOptions {
     fn default() -> Self {
-        QuantOptions { policy_id: 0, policy_version: 1, headroom: 1.25 }
+        QuantOptions {
+            policy_id: 0,
+            policy_version: 1,
+            headroom: 1.25,
+        }
     }
 }
 
@@ -77,7 +84,11 @@ fn scale_for(range: f64, headroom: f64) -> f32 {
 
 /// Quantize `net` with calibration `episodes` (each a sequence of observations, run in order
 /// from a zero recurrent state). Returns the blob bytes and what was chosen.
-pub fn quantize(net: &FloatNet, episodes: &[Vec<Vec<f32>>], opts: &QuantOptions) -> Result<(Vec<u8>, QuantReport), FloatNetError> {
+pub fn quantize(
+    net: &FloatNet,
+    episodes: &[Vec<Vec<f32>>],
+    opts: &QuantOptions,
+) -> Result<(Vec<u8>, QuantReport), FloatNetError> {
     let dims = net.dims()?;
     if net.ops.len() > MAX_OPS {
         return Err(FloatNetError("too many ops for a blob".to_string()));
@@ -107,11 +118,18 @@ pub fn quantize(net: &FloatNet, episodes: &[Vec<Vec<f32>>], opts: &QuantOptions)
     scales[0] = scale_for(ranges[0], h);
     for (i, op) in net.ops.iter().enumerate() {
         scales[i + 1] = match op {
-            FloatOp::Relu { input } | FloatOp::Relu6 { input } | FloatOp::Linear { input } => scales[*input],
-            FloatOp::Lstm { .. } | FloatOp::Softmax { .. } | FloatOp::Sigmoid { .. } => Q15_SCALE,
-            FloatOp::Dense { act: Activation::Relu6, .. } | FloatOp::Add { act: Activation::Relu6, .. } => {
-                scale_for(ranges[i + 1].min(6.0 / h), h)
+            FloatOp::Relu { input } | FloatOp::Relu6 { input } | FloatOp::Linear { input } => {
+                scales[*input]
             }
+            FloatOp::Lstm { .. } | FloatOp::Softmax { .. } | FloatOp::Sigmoid { .. } => Q15_SCALE,
+            FloatOp::Dense {
+                act: Activation::Relu6,
+                ..
+            }
+            | FloatOp::Add {
+                act: Activation::Relu6,
+                ..
+            } => scale_for(ranges[i + 1].min(6.0 / h), h),
             _ => scale_for(ranges[i + 1], h),
         };
     }
@@ -124,14 +142,28 @@ pub fn quantize(net: &FloatNet, episodes: &[Vec<Vec<f32>>], opts: &QuantOptions)
     for (i, op) in net.ops.iter().enumerate() {
         let n = dims[op.input()];
         cap += match op {
-            FloatOp::Dense { out_dim, weight_type, .. } => 12 * out_dim + 4 + matrix_bytes(*out_dim, n, *weight_type),
-            FloatOp::Lstm { hidden, .. } => 20 * 4 * hidden + 8 + matrix_bytes(4 * hidden, n, WeightType::I8) + matrix_bytes(4 * hidden, *hidden, WeightType::I8),
+            FloatOp::Dense {
+                out_dim,
+                weight_type,
+                ..
+            } => 12 * out_dim + 4 + matrix_bytes(*out_dim, n, *weight_type),
+            FloatOp::Lstm { hidden, .. } => {
+                20 * 4 * hidden
+                    + 8
+                    + matrix_bytes(4 * hidden, n, WeightType::I8)
+                    + matrix_bytes(4 * hidden, *hidden, WeightType::I8)
+            }
             _ => 16,
         };
         let _ = i;
     }
     let mut buf = vec![0u8; cap];
-    let header = BlobHeader { policy_id: opts.policy_id, policy_version: opts.policy_version, input_dim: net.input_dim as u16, input_scale: scales[0] };
+    let header = BlobHeader {
+        policy_id: opts.policy_id,
+        policy_version: opts.policy_version,
+        input_dim: net.input_dim as u16,
+        input_scale: scales[0],
+    };
     let mut b = BlobBuilder::new(&mut buf, header);
     let perr = |e: ganglion_protocol::blob::BlobError| FloatNetError(e.to_string());
     for (i, op) in net.ops.iter().enumerate() {
@@ -150,12 +182,26 @@ pub fn quantize(net: &FloatNet, episodes: &[Vec<Vec<f32>>], opts: &QuantOptions)
             out_scale: s_out,
         };
         match op {
-            FloatOp::Dense { out_dim, weights, bias, act, weight_type, .. } => {
+            FloatOp::Dense {
+                out_dim,
+                weights,
+                bias,
+                act,
+                weight_type,
+                ..
+            } => {
                 let m = *out_dim;
-                let qmax = if *weight_type == WeightType::I16 { 32767.0 } else { 127.0 };
+                let qmax = if *weight_type == WeightType::I16 {
+                    32767.0
+                } else {
+                    127.0
+                };
                 let (q, sw) = quant_rows(weights, m, n, qmax);
                 let bq: Vec<i32> = (0..m)
-                    .map(|r| libm::round(bias[r] as f64 / (s_in * sw[r])).clamp(i32::MIN as f64, i32::MAX as f64) as i32)
+                    .map(|r| {
+                        libm::round(bias[r] as f64 / (s_in * sw[r]))
+                            .clamp(i32::MIN as f64, i32::MAX as f64) as i32
+                    })
                     .collect();
                 let (mut mult, mut shift) = (Vec::new(), Vec::new());
                 for s in &sw {
@@ -176,7 +222,8 @@ pub fn quantize(net: &FloatNet, episodes: &[Vec<Vec<f32>>], opts: &QuantOptions)
                 }
                 desc.act = *act;
                 desc.wtype = *weight_type;
-                b.push_op(desc, &[&i32s(&bq), &i32s(&mult), &shift, &packed]).map_err(perr)?;
+                b.push_op(desc, &[&i32s(&bq), &i32s(&mult), &shift, &packed])
+                    .map_err(perr)?;
             }
             FloatOp::Relu { .. } | FloatOp::Relu6 { .. } | FloatOp::Linear { .. } => {
                 desc.kind = match op {
@@ -192,22 +239,37 @@ pub fn quantize(net: &FloatNet, episodes: &[Vec<Vec<f32>>], opts: &QuantOptions)
                 desc.kind = OpKind::Add;
                 desc.act = *act;
                 desc.input2 = *b2 as u8;
-                b.push_op(desc, &[&i32s(&[ma, sa as i32, mb, sb as i32])]).map_err(perr)?;
+                b.push_op(desc, &[&i32s(&[ma, sa as i32, mb, sb as i32])])
+                    .map_err(perr)?;
             }
             FloatOp::Softmax { .. } | FloatOp::Sigmoid { .. } => {
                 let (m, s) = encode_multiplier(s_in * 4096.0);
-                desc.kind = if matches!(op, FloatOp::Softmax { .. }) { OpKind::Softmax } else { OpKind::Sigmoid };
+                desc.kind = if matches!(op, FloatOp::Softmax { .. }) {
+                    OpKind::Softmax
+                } else {
+                    OpKind::Sigmoid
+                };
                 b.push_op(desc, &[&i32s(&[m, s as i32])]).map_err(perr)?;
             }
-            FloatOp::Lstm { hidden, w_x, w_h, bias, .. } => {
+            FloatOp::Lstm {
+                hidden,
+                w_x,
+                w_h,
+                bias,
+                ..
+            } => {
                 let hd = *hidden;
                 let g = 4 * hd;
                 let (qx, swx) = quant_rows(w_x, g, n, 127.0);
                 let (qh, swh) = quant_rows(w_h, g, hd, 127.0);
                 let bq: Vec<i32> = (0..g)
-                    .map(|r| libm::round(bias[r] as f64 / (s_in * swx[r])).clamp(i32::MIN as f64, i32::MAX as f64) as i32)
+                    .map(|r| {
+                        libm::round(bias[r] as f64 / (s_in * swx[r]))
+                            .clamp(i32::MIN as f64, i32::MAX as f64) as i32
+                    })
                     .collect();
-                let (mut mx, mut sx, mut mh, mut sh) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+                let (mut mx, mut sx, mut mh, mut sh) =
+                    (Vec::new(), Vec::new(), Vec::new(), Vec::new());
                 for r in 0..g {
                     let (m, s) = encode_multiplier(s_in * swx[r] * 4096.0);
                     mx.push(m);
@@ -226,7 +288,11 @@ pub fn quantize(net: &FloatNet, episodes: &[Vec<Vec<f32>>], opts: &QuantOptions)
                 desc.kind = OpKind::Lstm;
                 desc.wtype = WeightType::I8;
                 desc.aux = cell_frac;
-                b.push_op(desc, &[&i32s(&bq), &i32s(&mx), &sx, &i32s(&mh), &sh, &px, &ph]).map_err(perr)?;
+                b.push_op(
+                    desc,
+                    &[&i32s(&bq), &i32s(&mx), &sx, &i32s(&mh), &sh, &px, &ph],
+                )
+                .map_err(perr)?;
             }
         }
     }
@@ -234,5 +300,13 @@ pub fn quantize(net: &FloatNet, episodes: &[Vec<Vec<f32>>], opts: &QuantOptions)
     buf.truncate(len);
     let has_lstm = net.ops.iter().any(|o| matches!(o, FloatOp::Lstm { .. }));
     let _ = pad4(0);
-    Ok((buf, QuantReport { tensor_scales: scales, tensor_ranges: ranges, cell_frac: has_lstm.then_some(cell_frac), blob_len: len }))
+    Ok((
+        buf,
+        QuantReport {
+            tensor_scales: scales,
+            tensor_ranges: ranges,
+            cell_frac: has_lstm.then_some(cell_frac),
+            blob_len: len,
+        },
+    ))
 }

@@ -12,23 +12,16 @@ pub struct Rng {
 impl Rng {
     /// A generator from a 64-bit seed (SplitMix64 expands it; any seed is fine, 0 included).
     pub const fn new(seed: u64) -> Rng {
-        let mut z = seed;
-        let mut s = [0u32; 4];
-        let mut i = 0;
-        while i < 2 {
-            z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        const fn splitmix(z: u64) -> u64 {
             let mut x = z;
             x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
             x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            x ^= x >> 31;
-            s[2 * i] = x as u32;
-            s[2 * i + 1] = (x >> 32) as u32;
-            i += 1;
+            x ^ (x >> 31)
         }
-        if s[0] | s[1] | s[2] | s[3] == 0 {
-            s[0] = 1;
-        }
-        Rng { s }
+        let a = splitmix(seed.wrapping_add(0x9E37_79B9_7F4A_7C15));
+        let b = splitmix(seed.wrapping_add(0x9E37_79B9_7F4A_7C15_u64.wrapping_mul(2)));
+        let s = [a as u32, (a >> 32) as u32, b as u32, (b >> 32) as u32];
+        Rng::from_state(s)
     }
 
     /// Restore a state taken with [`Rng::state`] (an all-zero state is replaced by a fixed one).
@@ -95,7 +88,10 @@ mod tests {
         let mut a = Rng::new(42);
         let first: [u32; 4] = [a.next_u32(), a.next_u32(), a.next_u32(), a.next_u32()];
         let mut b = Rng::new(42);
-        assert_eq!(first, [b.next_u32(), b.next_u32(), b.next_u32(), b.next_u32()]);
+        assert_eq!(
+            first,
+            [b.next_u32(), b.next_u32(), b.next_u32(), b.next_u32()]
+        );
         let mut c = Rng::from_state(b.state());
         assert_eq!(b.next_u32(), c.next_u32());
         let mean: f64 = (0..10_000).map(|_| a.uniform()).sum::<f64>() / 10_000.0;
@@ -112,8 +108,14 @@ mod tests {
         for _ in 0..30_000 {
             counts[sample(&out, &mut rng)] += 1;
         }
-        assert!((counts[0] as f64 / 30_000.0 - 0.5).abs() < 0.02, "{counts:?}");
-        assert!((counts[1] as f64 / 30_000.0 - 0.25).abs() < 0.02, "{counts:?}");
+        assert!(
+            (counts[0] as f64 / 30_000.0 - 0.5).abs() < 0.02,
+            "{counts:?}"
+        );
+        assert!(
+            (counts[1] as f64 / 30_000.0 - 0.25).abs() < 0.02,
+            "{counts:?}"
+        );
         out.probs_q15[..3].copy_from_slice(&[0, 0, 32767]);
         assert!((0..100).all(|_| sample(&out, &mut rng) == 2));
     }

@@ -32,10 +32,29 @@ static SNAKE: &[u8] = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/snake.
 
 /// One int8 x int16 dense 128x128 layer (the hexapod's second layer: 16,384 MACs).
 #[inline(never)]
-fn measure_dense128(p: &Policy<'_>, blob: &Blob<'_>, x: &[i16], acc: &mut [i32; MAX_ROWS], y: &mut [i16]) {
+fn measure_dense128(
+    p: &Policy<'_>,
+    blob: &Blob<'_>,
+    x: &[i16],
+    acc: &mut [i32; MAX_ROWS],
+    y: &mut [i16],
+) {
     let _ = p;
     let s = |k| blob.section(1, k).unwrap_or(&[]);
-    dense_i8(s(3), s(0), s(1), s(2), x, 128, Clamp { lo: 0, hi: i16::MAX }, acc, y);
+    dense_i8(
+        s(3),
+        s(0),
+        s(1),
+        s(2),
+        x,
+        128,
+        Clamp {
+            lo: 0,
+            hi: i16::MAX,
+        },
+        acc,
+        y,
+    );
 }
 
 /// One LSTM-128 step (input 128, 4 x 128 gate rows: 131,072 MACs).
@@ -43,17 +62,34 @@ fn measure_dense128(p: &Policy<'_>, blob: &Blob<'_>, x: &[i16], acc: &mut [i32; 
 fn measure_lstm128(blob: &Blob<'_>, x: &[i16], st: &mut AgentState, scratch: &mut LstmScratch) {
     let s = |k| blob.section(7, k).unwrap_or(&[]);
     let cell = blob.op(7).map_or(12, |o| o.desc.aux);
-    let p = LstmParams { bias: s(0), mult_x: s(1), shift_x: s(2), mult_h: s(3), shift_h: s(4), wx: s(5), wh: s(6) };
+    let p = LstmParams {
+        bias: s(0),
+        mult_x: s(1),
+        shift_x: s(2),
+        mult_h: s(3),
+        shift_h: s(4),
+        wx: s(5),
+        wh: s(6),
+    };
     lstm_step(&p, x, 128, 128, cell, &mut st.h, &mut st.c, scratch);
 }
 
 /// The whole hexapod network for 6 legs (each its own recurrent state).
 #[inline(never)]
-fn measure_hexapod_6legs(p: &Policy<'_>, ws: &mut Workspace, legs: &mut [AgentState; 6], obs: &[[f32; 7]; 6], out: &mut Output) -> u32 {
+fn measure_hexapod_6legs(
+    p: &Policy<'_>,
+    ws: &mut Workspace,
+    legs: &mut [AgentState; 6],
+    obs: &[[f32; 7]; 6],
+    out: &mut Output,
+) -> u32 {
     let mut sum = 0u32;
     for (s, x) in legs.iter_mut().zip(obs) {
         if p.run(ws, s, x, out).is_ok() {
-            sum = sum.wrapping_mul(31).wrapping_add(out.argmax as u32).wrapping_add(out.probs_q15[0] as u32);
+            sum = sum
+                .wrapping_mul(31)
+                .wrapping_add(out.argmax as u32)
+                .wrapping_add(out.probs_q15[0] as u32);
         }
     }
     sum
@@ -61,11 +97,20 @@ fn measure_hexapod_6legs(p: &Policy<'_>, ws: &mut Workspace, legs: &mut [AgentSt
 
 /// The snake actor for 6 windows.
 #[inline(never)]
-fn measure_snake_6windows(p: &Policy<'_>, ws: &mut Workspace, st: &mut AgentState, obs: &[[f32; 7]; 6], out: &mut Output) -> u32 {
+fn measure_snake_6windows(
+    p: &Policy<'_>,
+    ws: &mut Workspace,
+    st: &mut AgentState,
+    obs: &[[f32; 7]; 6],
+    out: &mut Output,
+) -> u32 {
     let mut sum = 0u32;
     for x in obs {
         if p.run(ws, st, x, out).is_ok() {
-            sum = sum.wrapping_mul(31).wrapping_add(out.argmax as u32).wrapping_add(out.probs_q15[0] as u32);
+            sum = sum
+                .wrapping_mul(31)
+                .wrapping_add(out.argmax as u32)
+                .wrapping_add(out.probs_q15[0] as u32);
         }
     }
     sum
@@ -81,10 +126,18 @@ fn fail(msg: &str) -> ! {
 
 #[entry]
 fn main() -> ! {
-    let Ok(hb) = Blob::parse(HEX) else { fail("hexapod blob") };
-    let Ok(sb) = Blob::parse(SNAKE) else { fail("snake blob") };
-    let Ok(hplan) = Plan::new(&hb) else { fail("hexapod plan") };
-    let Ok(splan) = Plan::new(&sb) else { fail("snake plan") };
+    let Ok(hb) = Blob::parse(HEX) else {
+        fail("hexapod blob")
+    };
+    let Ok(sb) = Blob::parse(SNAKE) else {
+        fail("snake blob")
+    };
+    let Ok(hplan) = Plan::new(&hb) else {
+        fail("hexapod plan")
+    };
+    let Ok(splan) = Plan::new(&sb) else {
+        fail("snake plan")
+    };
     let hp = Policy::new_unchecked(HEX, &hplan);
     let sp = Policy::new_unchecked(SNAKE, &splan);
     let mut ws = Workspace::new();
@@ -100,10 +153,29 @@ fn main() -> ! {
         *v = ((k as i32 * 2654435761u32 as i32) >> 20) as i16;
     }
     let mut y = [0i16; 128];
-    let hex_obs: [[f32; 7]; 6] = core::array::from_fn(|l| core::array::from_fn(|k| 0.1 * (l as f32) - 0.05 * k as f32));
-    let snake_obs: [[f32; 7]; 6] = core::array::from_fn(|w| [0.1 * w as f32, 1.5708, 9.4248, 3.5 - 0.3 * w as f32, 0.4, 0.7854, 9.4248]);
+    let hex_obs: [[f32; 7]; 6] =
+        core::array::from_fn(|l| core::array::from_fn(|k| 0.1 * (l as f32) - 0.05 * k as f32));
+    let snake_obs: [[f32; 7]; 6] = core::array::from_fn(|w| {
+        [
+            0.1 * w as f32,
+            1.5708,
+            9.4248,
+            3.5 - 0.3 * w as f32,
+            0.4,
+            0.7854,
+            9.4248,
+        ]
+    });
     let mut check = 0u32;
-    let _ = (&mut acc, &mut scratch, &mut y, &mut legs, &mut snake_state, &hex_obs, &snake_obs);
+    let _ = (
+        &mut acc,
+        &mut scratch,
+        &mut y,
+        &mut legs,
+        &mut snake_state,
+        &hex_obs,
+        &snake_obs,
+    );
     for _ in 0..black_box(reps::REPS) {
         #[cfg(measure = "dense")]
         {
@@ -117,11 +189,19 @@ fn main() -> ! {
         }
         #[cfg(measure = "hexapod")]
         {
-            check = check.wrapping_add(measure_hexapod_6legs(&hp, &mut ws, &mut legs, &hex_obs, &mut out));
+            check = check.wrapping_add(measure_hexapod_6legs(
+                &hp, &mut ws, &mut legs, &hex_obs, &mut out,
+            ));
         }
         #[cfg(measure = "snake")]
         {
-            check = check.wrapping_add(measure_snake_6windows(&sp, &mut ws, &mut snake_state, &snake_obs, &mut out));
+            check = check.wrapping_add(measure_snake_6windows(
+                &sp,
+                &mut ws,
+                &mut snake_state,
+                &snake_obs,
+                &mut out,
+            ));
         }
     }
     // Keep every measured function in the image whatever the build measures.
@@ -131,7 +211,12 @@ fn main() -> ! {
         check ^= measure_hexapod_6legs(&hp, &mut ws, &mut legs, &hex_obs, &mut out);
         check ^= measure_snake_6windows(&sp, &mut ws, &mut snake_state, &snake_obs, &mut out);
     }
-    hprintln!("measure={} reps={} checksum={:#010x}", MEASURE, reps::REPS, check);
+    hprintln!(
+        "measure={} reps={} checksum={:#010x}",
+        MEASURE,
+        reps::REPS,
+        check
+    );
     debug::exit(debug::EXIT_SUCCESS);
     loop {
         cortex_m::asm::nop();
