@@ -109,7 +109,8 @@ fn benches(c: &mut Criterion) {
             ]
         })
         .collect();
-    let (sblob, _) = quantize(&snake, &[sx.clone()], &QuantOptions::default()).expect("quantize");
+    let (sblob, _) =
+        quantize(&snake, std::slice::from_ref(&sx), &QuantOptions::default()).expect("quantize");
     let mut sbank = Box::new(PolicyBank::new());
     sbank.load_from(&sblob).expect("load");
     let sp = sbank.policy().expect("policy");

@@ -3,12 +3,17 @@
 #![deny(missing_docs)]
 #![cfg_attr(
     not(test),
-    deny(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing, clippy::panic)
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
 )]
 
 pub use ganglion_protocol as protocol;
 
 pub mod hexapod;
 pub mod nn;
-pub mod snake;
 pub mod node;
+pub mod snake;

@@ -66,8 +66,12 @@ fn snake_actor_parity_on_real_logs() {
         std::fs::read_to_string(data_dir().join("model-50000.weights.json")).expect("weights json");
     let net = FloatNet::from_paper_snake_json(&json).expect("actor");
     let states = snake_states();
-    let (blob, report) =
-        quantize(&net, &[states.clone()], &QuantOptions::default()).expect("quantize");
+    let (blob, report) = quantize(
+        &net,
+        std::slice::from_ref(&states),
+        &QuantOptions::default(),
+    )
+    .expect("quantize");
     let mut bank = Box::new(PolicyBank::new());
     bank.load_from(&blob).expect("load");
     let policy = bank.policy().expect("policy");

@@ -138,6 +138,15 @@ pub struct Node<'a> {
     last_telemetry: [Option<TelemetryRecord>; body::MAX_AGENTS],
 }
 
+/// A host request other than the upload, copied out of the receiver's buffer.
+#[derive(Clone, Copy)]
+enum Request {
+    Hello,
+    Select(RobotKind, Mode),
+    Set(Param, f32),
+    Ping(u32),
+}
+
 fn blob_len(bytes: &[u8]) -> usize {
     match bytes.get(16..20) {
         Some([a, b, c, d]) => u32::from_le_bytes([*a, *b, *c, *d]) as usize,
@@ -312,18 +321,19 @@ impl<'a> Node<'a> {
         let Some(bank) = self.banks.get_mut(inactive) else {
             return;
         };
-        let mut other: Option<(u8, Option<Param>, f32, u32, Option<(RobotKind, Mode)>)> = None;
+        let mut other = None;
         let event = match self.rx.on_frame(frame, bank.buffer_mut()) {
             Ok(Received::Nothing) => None,
             Ok(Received::Event(e)) => e,
             Ok(Received::Other(msg)) => {
-                other = Some(match msg {
-                    HostMsg::Hello { .. } => (0, None, 0.0, 0, None),
-                    HostMsg::SelectRobot { robot, mode } => (1, None, 0.0, 0, Some((robot, mode))),
-                    HostMsg::SetParam { param, value } => (2, Some(param), value, 0, None),
-                    HostMsg::Ping { nonce } => (3, None, 0.0, nonce, None),
-                    _ => (255, None, 0.0, 0, None),
-                });
+                // Copied out: `msg` borrows the receiver's buffer.
+                other = match msg {
+                    HostMsg::Hello { .. } => Some(Request::Hello),
+                    HostMsg::SelectRobot { robot, mode } => Some(Request::Select(robot, mode)),
+                    HostMsg::SetParam { param, value } => Some(Request::Set(param, value)),
+                    HostMsg::Ping { nonce } => Some(Request::Ping(nonce)),
+                    _ => None,
+                };
                 None
             }
             Err(_) => {
@@ -334,25 +344,21 @@ impl<'a> Node<'a> {
         if let Some(ev) = event {
             self.on_upload_event(ev);
         }
-        if let Some((kind, param, value, nonce, sel)) = other {
-            match kind {
-                0 => self.send_heartbeat(),
-                1 => {
-                    if let Some((robot, mode)) = sel {
-                        if robot == self.body.kind() {
-                            self.set_mode(mode);
-                        } else {
-                            self.send_msg(&CtrlMsg::Error {
-                                code: ErrorCode::UnsupportedArch,
-                            });
-                        }
-                    }
-                    self.send_heartbeat();
+        match other {
+            Some(Request::Hello) => self.send_heartbeat(),
+            Some(Request::Select(robot, mode)) => {
+                if robot == self.body.kind() {
+                    self.set_mode(mode);
+                } else {
+                    self.send_msg(&CtrlMsg::Error {
+                        code: ErrorCode::UnsupportedArch,
+                    });
                 }
-                2 => self.set_param(param, value),
-                3 => self.send_msg(&CtrlMsg::Pong { nonce }),
-                _ => {}
+                self.send_heartbeat();
             }
+            Some(Request::Set(param, value)) => self.set_param(Some(param), value),
+            Some(Request::Ping(nonce)) => self.send_msg(&CtrlMsg::Pong { nonce }),
+            None => {}
         }
     }
 
@@ -604,13 +610,13 @@ impl<'a> Node<'a> {
         self.last_telemetry = telemetry;
         // 4. Telemetry and heartbeat.
         let every = self.cfg.telemetry_every;
-        if every > 0 && tick % every == 0 && !safe {
+        if every > 0 && tick.is_multiple_of(every) && !safe {
             for rec in telemetry.iter().flatten() {
                 self.send_msg(&CtrlMsg::Telemetry(*rec));
             }
         }
         let hb = self.cfg.heartbeat_every;
-        if hb > 0 && tick % hb == 0 {
+        if hb > 0 && tick.is_multiple_of(hb) {
             self.send_heartbeat();
         }
         self.stats.ticks = self.stats.ticks.saturating_add(1);

@@ -14,7 +14,12 @@
 #![no_std]
 #![no_main]
 #![deny(missing_docs)]
-#![deny(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing, clippy::panic)]
+#![deny(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
 
 use core::mem::MaybeUninit;
 use core::num::{NonZeroU16, NonZeroU8};
@@ -82,6 +87,7 @@ const _: () = assert!(HSE_HZ / PLL1_M * PLL1_N <= 960_000_000);
 // Exactly 1 Mbit/s: no rounding anywhere in the bit time.
 const _: () = assert!(FDCAN_KER_HZ % (CAN_BRP as u32 * CAN_TQ_PER_BIT) == 0);
 const _: () = assert!(FDCAN_KER_HZ / (CAN_BRP as u32 * CAN_TQ_PER_BIT) == CAN_BITRATE);
+const _: () = assert!(CAN_BRP >= 1 && CAN_TSEG1 >= 1 && CAN_TSEG2 >= 1 && CAN_SJW >= 1);
 const _: () = assert!(CAN_SJW <= CAN_TSEG2 && CAN_TSEG2 <= 128);
 
 // ---------------------------------------------------------------------------------------
@@ -98,11 +104,31 @@ static mut BANK_B: MaybeUninit<PolicyBank> = MaybeUninit::uninit();
 static BANKS_TAKEN: AtomicBool = AtomicBool::new(false);
 
 /// Write an empty bank into `slot` in place. `inline(never)` keeps the 256 KiB value from
-/// being built on the (DTCM, 128 KiB) stack and copied: the body is a memset straight into
+/// being built on the (DTCM, 96 KiB) stack and copied: the body is a memset straight into
 /// the slot.
 #[inline(never)]
 fn init_bank(slot: &'static mut MaybeUninit<PolicyBank>) -> &'static mut PolicyBank {
     slot.write(PolicyBank::new())
+}
+
+/// The node itself (~60 KB): a static rather than a local of the main task, which would
+/// put it in the executor's task storage in DTCM's small RAM part. AXI SRAM, after bank A.
+#[link_section = ".axisram.node"]
+static mut NODE: MaybeUninit<Node<'static>> = MaybeUninit::uninit();
+
+/// Build the node in place in [`NODE`] (see [`init_bank`] for why `inline(never)`).
+/// Only called once, by `main`, after [`take_banks`] succeeded (which guards this too: the
+/// banks can only be handed out once, and this function needs them).
+#[inline(never)]
+fn init_node(
+    cfg: NodeConfig,
+    bank_a: &'static mut PolicyBank,
+    bank_b: &'static mut PolicyBank,
+) -> &'static mut Node<'static> {
+    // SAFETY: reached once (the banks, given by value, exist once), so this is the only
+    // reference ever made to NODE.
+    let slot = unsafe { &mut *(&raw mut NODE) };
+    slot.write(Node::new(cfg, bank_a, bank_b))
 }
 
 /// The two banks, once (a second call returns `None`).
@@ -240,6 +266,8 @@ async fn main(_spawner: Spawner) {
     if let Some(mut cp) = cortex_m::Peripherals::take() {
         cp.SCB.enable_icache();
         cp.SCB.enable_dcache(&mut cp.CPUID);
+    } else {
+        defmt::warn!("core peripherals already taken: running without caches");
     }
 
     let Some((bank_a, bank_b)) = take_banks() else {
@@ -251,7 +279,7 @@ async fn main(_spawner: Spawner) {
     let mut cfg = NodeConfig::new(body);
     cfg.node = 0;
     cfg.tick = TickSource::Timer;
-    let mut node = Node::new(cfg, bank_a, bank_b);
+    let node = init_node(cfg, bank_a, bank_b);
     let period_ns = node.period_ns();
     defmt::info!(
         "ganglion stm32h743: {=str} node 0, period {=u64} ns, sysclk {=u32} Hz, FDCAN {=u32} bit/s",
@@ -269,6 +297,8 @@ async fn main(_spawner: Spawner) {
         NonZeroU8::new(CAN_TSEG2),
         NonZeroU8::new(CAN_SJW),
     ) else {
+        // Unreachable: the constants are non-zero (checked at compile time above).
+        defmt::error!("invalid CAN bit timing");
         return;
     };
     let fd_config = conf
