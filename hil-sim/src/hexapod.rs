@@ -1,0 +1,660 @@
+//! The hexapod with rapier3d (f32): a box body and up to 6 legs of 3 revolute joints under
+//! position motors, ball feet with friction, on flat ground, a slope or a rock heightfield.
+//!
+//! World frame: z up, gravity -z; the body frame is the protocol's (+x right, +y forward,
+//! +z up). Each leg is built in its zero pose and jointed so that rapier's joint angles are
+//! exactly the protocol's `q` of [`HexapodDescription::foot_position`]:
+//! - joint 1 (hip) about the body's -z axis at the shoulder;
+//! - joint 2 about `d x z` (`d` the leg's horizontal direction at q1 = 0), lifting the upper
+//!   link of length `l1`;
+//! - joint 3 about the same axis at the knee, turning the straight virtual lower link of
+//!   length `l2`, which at q = 0 makes `alpha = pi/2 - THETA_E` with the downward vertical.
+//!
+//! Module torque: the MIT impedance law `kp (p_des - p) + kd (v_des - v) + t_ff`, saturated
+//! at the peak torque, is evaluated every physics sub-step (16 per control tick) and applied
+//! as equal and opposite torques on the joint's two bodies; the sensed torque is its mean
+//! over the tick plus noise. (Rapier's own position motors were tried first: their stored
+//! impulses did not give the commanded stiffness in 0.36 with the TGS sub-stepping, so the
+//! loop is closed here, which is also what the real module does.)
+
+use crate::rng::SimRng;
+use ganglion_protocol::actuator::{Command, Limits};
+use ganglion_protocol::robot::{HexapodDescription, HEX_JOINTS_PER_LEG, HEX_LEGS};
+use rapier3d::math::{Pose, Rotation, Vector};
+use rapier3d::prelude::*;
+
+/// Joints of the full hexapod.
+pub const HEX_JOINTS: usize = HEX_LEGS * HEX_JOINTS_PER_LEG;
+
+/// Ground shape.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Terrain {
+    /// Flat ground at z = 0.
+    Flat,
+    /// A plane through the origin rising along +y by this angle, degrees.
+    Slope(f32),
+    /// A random heightfield from a seed with this height amplitude, m.
+    Rocks {
+        /// Seed of the heights.
+        seed: u64,
+        /// Largest height above the mean, m.
+        amplitude: f32,
+    },
+}
+
+/// Physical parameters of the simulated hexapod.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HexapodParams {
+    /// Geometry, masses, legs present, ids, actuator ranges.
+    pub desc: HexapodDescription,
+    /// Control tick, s.
+    pub dt: f32,
+    /// Physics steps per control tick.
+    pub substeps: u32,
+    /// Ground.
+    pub terrain: Terrain,
+    /// Foot-ground friction coefficient.
+    pub foot_friction: f32,
+    /// Foot ball radius, m.
+    pub foot_radius: f32,
+    /// Mass of the lower (virtual) link with its foot, kg.
+    pub lower_link_mass: f32,
+    /// Torque limit of each module, N m.
+    pub torque_limit: f32,
+    /// Sensed-torque noise (standard deviation), N m.
+    pub torque_noise: f32,
+    /// IMU orientation noise (standard deviation per axis, small-angle), rad.
+    pub imu_angle_noise: f32,
+    /// IMU rate noise (standard deviation), rad/s.
+    pub imu_rate_noise: f32,
+    /// IMU rate bias, rad/s (x, y, z).
+    pub imu_rate_bias: [f32; 3],
+}
+
+impl Default for HexapodParams {
+    fn default() -> Self {
+        HexapodParams {
+            desc: HexapodDescription::PAPER,
+            dt: core::f32::consts::PI / 160.0,
+            substeps: 16,
+            terrain: Terrain::Flat,
+            foot_friction: 0.8,
+            foot_radius: 0.02,
+            lower_link_mass: 0.05,
+            torque_limit: HexapodDescription::PAPER.peak_torque,
+            torque_noise: 0.0,
+            imu_angle_noise: 0.0,
+            imu_rate_noise: 0.0,
+            imu_rate_bias: [0.0; 3],
+        }
+    }
+}
+
+/// The CPG's default joint offsets (the standing pose) for every leg.
+pub fn default_stance(desc: &HexapodDescription) -> [[f32; 3]; HEX_LEGS] {
+    use core::f32::consts::PI;
+    let s1 = [-1.0f32, -1.0, 0.0, 0.0, 1.0, 1.0];
+    let c = [1.0f32, -1.0, 1.0, -1.0, 1.0, -1.0];
+    let r0s = [0.063374f32, 0.063374, 0.1, 0.1, 0.063374, 0.063374];
+    let mut out = [[0.0; 3]; HEX_LEGS];
+    for l in 0..HEX_LEGS {
+        let q1 = s1[l] * PI / 3.0 * c[l];
+        let q2 = PI / 16.0;
+        let x = ((r0s[l] / q1.cos() - desc.l1 * q2.cos()) / desc.l2).clamp(-1.0, 1.0);
+        let q3 = x.asin() - q2 - PI / 2.0 + HexapodDescription::THETA_E;
+        out[l] = [q1, q2, q3];
+    }
+    out
+}
+
+/// Sensed state of one joint.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct HexJointSense {
+    /// Angle, rad.
+    pub p: f32,
+    /// Velocity, rad/s.
+    pub v: f32,
+    /// Torque, N m.
+    pub t: f32,
+}
+
+struct Leg {
+    bodies: [RigidBodyHandle; 3],
+    joints: [ImpulseJointHandle; 3],
+    parents: [RigidBodyHandle; 3],
+    foot: ColliderHandle,
+}
+
+/// The simulated hexapod.
+pub struct HexapodWorld {
+    params: HexapodParams,
+    gravity: Vector,
+    ip: IntegrationParameters,
+    pipeline: PhysicsPipeline,
+    islands: IslandManager,
+    broad: BroadPhaseBvh,
+    narrow: NarrowPhase,
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    joints: ImpulseJointSet,
+    multibody: MultibodyJointSet,
+    soft: SoftBodySet,
+    ccd: CCDSolver,
+    body: RigidBodyHandle,
+    legs: [Option<Leg>; HEX_LEGS],
+    commands: [Command; HEX_JOINTS],
+    enabled: [bool; HEX_JOINTS],
+    sensed: [HexJointSense; HEX_JOINTS],
+    time: f64,
+    rng: SimRng,
+}
+
+fn v3(a: [f32; 3]) -> Vector {
+    Vector::new(a[0], a[1], a[2])
+}
+
+impl HexapodWorld {
+    /// A hexapod with its body at `height` (m) above the origin, yawed by `yaw` (rad), legs at
+    /// `q` (fitted legs only are built), at rest. `seed` drives the sensor noise.
+    pub fn new(
+        params: HexapodParams,
+        q: [[f32; 3]; HEX_LEGS],
+        height: f32,
+        yaw: f32,
+        seed: u64,
+    ) -> HexapodWorld {
+        let mut bodies = RigidBodySet::new();
+        let mut colliders = ColliderSet::new();
+        let mut joints = ImpulseJointSet::new();
+        let d = params.desc;
+        // Ground.
+        match params.terrain {
+            Terrain::Flat => {
+                colliders.insert(
+                    ColliderBuilder::cuboid(20.0, 20.0, 0.5)
+                        .translation(Vector::new(0.0, 0.0, -0.5))
+                        .friction(params.foot_friction),
+                );
+            }
+            Terrain::Slope(deg) => {
+                let rot = Rotation::from_axis_angle(Vector::X, deg.to_radians());
+                let centre = rot * Vector::new(0.0, 0.0, -0.5);
+                colliders.insert(
+                    ColliderBuilder::cuboid(20.0, 20.0, 0.5)
+                        .position(Pose::from_parts(centre, rot))
+                        .friction(params.foot_friction),
+                );
+            }
+            Terrain::Rocks { seed, amplitude } => {
+                let n = 81usize;
+                let mut rng = SimRng::new(seed, 0x726f_636b); // "rock"
+                let raw: Vec<f32> = (0..n * n).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+                // One box-blur pass: rocks of a few cells rather than white noise.
+                let mut h = vec![0.0f32; n * n];
+                for i in 0..n {
+                    for j in 0..n {
+                        let mut s = 0.0;
+                        let mut c = 0.0;
+                        for di in -1i32..=1 {
+                            for dj in -1i32..=1 {
+                                let (a, b) = (i as i32 + di, j as i32 + dj);
+                                if a >= 0 && b >= 0 && (a as usize) < n && (b as usize) < n {
+                                    s += raw[a as usize * n + b as usize];
+                                    c += 1.0;
+                                }
+                            }
+                        }
+                        h[i * n + j] = amplitude * s / c;
+                    }
+                }
+                let heights = rapier3d::parry::utils::Array2::new(n, n, h);
+                // Heightfields live on rapier's x-z plane (y up): turn y up into z up.
+                let rot = Rotation::from_axis_angle(Vector::X, core::f32::consts::FRAC_PI_2);
+                colliders.insert(
+                    ColliderBuilder::heightfield(heights, Vector::new(8.0, 1.0, 8.0))
+                        .position(Pose::from_parts(Vector::ZERO, rot))
+                        .friction(params.foot_friction),
+                );
+            }
+        }
+        let base_rot = Rotation::from_axis_angle(Vector::Z, yaw);
+        let base = Vector::new(0.0, 0.0, height);
+        let world = |p: Vector| base + base_rot * p;
+        let body = bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .pose(Pose::from_parts(base, base_rot))
+                .can_sleep(false),
+        );
+        colliders.insert_with_parent(
+            ColliderBuilder::cuboid(0.12, 0.14, 0.03)
+                .mass(d.body_mass)
+                .friction(0.5),
+            body,
+            &mut bodies,
+        );
+        let mut legs: [Option<Leg>; HEX_LEGS] = Default::default();
+        let alpha0 = core::f32::consts::FRAC_PI_2 - HexapodDescription::THETA_E;
+        for l in 0..HEX_LEGS {
+            if !d.legs_present[l] {
+                continue;
+            }
+            let s = d.side(l);
+            let sh = v3(d.shoulders[l]);
+            let d0 = Vector::new(s, 0.0, 0.0);
+            let k2 = d0.cross(Vector::Z);
+            let knee = sh + d0 * d.l1;
+            let foot = knee + (d0 * alpha0.sin() - Vector::Z * alpha0.cos()) * d.l2;
+            let mk = |bodies: &mut RigidBodySet, at: Vector| {
+                bodies.insert(
+                    RigidBodyBuilder::dynamic()
+                        .pose(Pose::from_parts(world(at), base_rot))
+                        .can_sleep(false),
+                )
+            };
+            // Hip: the two shoulder modules; upper link: the knee module; lower link: foot.
+            let hip = mk(&mut bodies, sh);
+            colliders.insert_with_parent(
+                ColliderBuilder::ball(0.02)
+                    .mass(2.0 * d.module_mass)
+                    .collision_groups(InteractionGroups::none()),
+                hip,
+                &mut bodies,
+            );
+            let upper = mk(&mut bodies, knee);
+            colliders.insert_with_parent(
+                ColliderBuilder::ball(0.02)
+                    .mass(d.module_mass)
+                    .collision_groups(InteractionGroups::none()),
+                upper,
+                &mut bodies,
+            );
+            let lower = mk(&mut bodies, foot);
+            let foot_col = colliders.insert_with_parent(
+                ColliderBuilder::ball(params.foot_radius)
+                    .mass(params.lower_link_mass)
+                    .friction(params.foot_friction),
+                lower,
+                &mut bodies,
+            );
+            let axes = [-Vector::Z, k2, k2];
+            let anchors = [sh, sh, knee];
+            let chain = [(body, hip), (hip, upper), (upper, lower)];
+            let centres = [Vector::ZERO, sh, knee];
+            let child_centres = [sh, knee, foot];
+            let mut jh = [ImpulseJointHandle::invalid(); 3];
+            for k in 0..3 {
+                let mut j = RevoluteJointBuilder::new(axes[k])
+                    .local_anchor1(anchors[k] - centres[k])
+                    .local_anchor2(anchors[k] - child_centres[k])
+                    .build();
+                j.data.set_contacts_enabled(false);
+                jh[k] = joints.insert(chain[k].0, chain[k].1, j, true);
+            }
+            legs[l] = Some(Leg {
+                bodies: [hip, upper, lower],
+                joints: jh,
+                parents: [body, hip, upper],
+                foot: foot_col,
+            });
+        }
+        let mut ip = IntegrationParameters::default();
+        ip.dt = params.dt / params.substeps.max(1) as f32;
+        let mut w = HexapodWorld {
+            params,
+            gravity: Vector::new(0.0, 0.0, -9.81),
+            ip,
+            pipeline: PhysicsPipeline::new(),
+            islands: IslandManager::new(),
+            broad: BroadPhaseBvh::new(),
+            narrow: NarrowPhase::new(),
+            bodies,
+            colliders,
+            joints,
+            multibody: MultibodyJointSet::new(),
+            soft: SoftBodySet::new(),
+            ccd: CCDSolver::new(),
+            body,
+            legs,
+            commands: [Command::default(); HEX_JOINTS],
+            enabled: [true; HEX_JOINTS],
+            sensed: [HexJointSense::default(); HEX_JOINTS],
+            time: 0.0,
+            rng: SimRng::new(seed, 0x6865_7861), // "hexa"
+        };
+        w.set_leg_angles(&q);
+        w
+    }
+
+    /// Put each fitted leg at its joint angles (body pose kept; everything at rest).
+    pub fn set_leg_angles(&mut self, q: &[[f32; 3]; HEX_LEGS]) {
+        let Some(b) = self.bodies.get(self.body) else {
+            return;
+        };
+        let bp = *b.position();
+        let d = self.params.desc;
+        for l in 0..HEX_LEGS {
+            let Some(leg) = &self.legs[l] else { continue };
+            let s = d.side(l);
+            let [q1, q2, q3] = q[l];
+            let r1 = Rotation::from_axis_angle(-Vector::Z, q1);
+            let k2 = r1 * Vector::new(s, 0.0, 0.0).cross(Vector::Z);
+            let r2 = Rotation::from_axis_angle(k2, q2) * r1;
+            let r3 = Rotation::from_axis_angle(k2, q2 + q3) * r1;
+            let sh = v3(d.shoulders[l]);
+            let knee = v3(d.knee_position(l, q[l]));
+            let foot = v3(d.foot_position(l, q[l]));
+            let poses = [(sh, r1), (knee, r2), (foot, r3)];
+            for k in 0..3 {
+                if let Some(rb) = self.bodies.get_mut(leg.bodies[k]) {
+                    let (p, r) = poses[k];
+                    rb.set_position(
+                        Pose::from_parts(bp.translation + bp.rotation * p, bp.rotation * r),
+                        true,
+                    );
+                    rb.set_linvel(Vector::ZERO, true);
+                    rb.set_angvel(Vector::ZERO, true);
+                }
+                let j = l * 3 + k;
+                self.commands[j] = Command {
+                    p_des: q[l][k],
+                    v_des: 0.0,
+                    kp: 0.0,
+                    kd: 0.0,
+                    t_ff: 0.0,
+                };
+            }
+        }
+        if let Some(b) = self.bodies.get_mut(self.body) {
+            b.set_linvel(Vector::ZERO, true);
+            b.set_angvel(Vector::ZERO, true);
+        }
+        self.sense(0.0);
+    }
+
+    /// Lower the whole robot (rigidly) so its lowest fitted foot touches z = `ground`.
+    pub fn drop_to(&mut self, ground: f32) {
+        let mut lowest = f32::MAX;
+        for leg in self.legs.iter().flatten() {
+            if let Some(rb) = self.bodies.get(leg.bodies[2]) {
+                lowest = lowest.min(rb.translation().z - self.params.foot_radius);
+            }
+        }
+        if lowest == f32::MAX {
+            return;
+        }
+        let dz = Vector::new(0.0, 0.0, ground - lowest);
+        for (_, rb) in self.bodies.iter_mut() {
+            let mut p = *rb.position();
+            p.translation += dz;
+            rb.set_position(p, true);
+        }
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &HexapodParams {
+        &self.params
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// Joint index of leg `leg`, joint `joint` (both 0-based); CAN id = index + 1.
+    pub fn index(leg: usize, joint: usize) -> usize {
+        leg * HEX_JOINTS_PER_LEG + joint
+    }
+
+    /// Set joint `j`'s MIT command (ignored for missing legs).
+    pub fn set_command(&mut self, j: usize, cmd: Command) {
+        if let Some(c) = self.commands.get_mut(j) {
+            *c = cmd;
+        }
+    }
+
+    /// Hold every fitted joint at `q` with stiffness `kp` and damping `kd`.
+    pub fn hold(&mut self, q: &[[f32; 3]; HEX_LEGS], kp: f32, kd: f32) {
+        for l in 0..HEX_LEGS {
+            for k in 0..3 {
+                self.commands[l * 3 + k] = Command {
+                    p_des: q[l][k],
+                    v_des: 0.0,
+                    kp,
+                    kd,
+                    t_ff: 0.0,
+                };
+            }
+        }
+    }
+
+    /// Motor on or off for joint `j`.
+    pub fn set_enabled(&mut self, j: usize, on: bool) {
+        if let Some(e) = self.enabled.get_mut(j) {
+            *e = on;
+        }
+    }
+
+    /// Advance one control tick: `substeps` physics steps, each applying the modules'
+    /// impedance law as a pair of torques on the joint's two bodies.
+    pub fn step(&mut self) {
+        let n = self.params.substeps.max(1);
+        let mut sum = [0.0f32; HEX_JOINTS];
+        for _ in 0..n {
+            for (_, rb) in self.bodies.iter_mut() {
+                rb.reset_torques(false);
+            }
+            let mut applied = [0.0f32; HEX_JOINTS];
+            for l in 0..HEX_LEGS {
+                let Some(leg) = &self.legs[l] else { continue };
+                for k in 0..3 {
+                    let j = l * 3 + k;
+                    let Some((p, v, axis)) = self.joint_state(leg, k) else {
+                        continue;
+                    };
+                    let t = if self.enabled[j] {
+                        let c = self.commands[j];
+                        let t =
+                            c.kp.max(0.0) * (c.p_des - p) + c.kd.max(0.0) * (c.v_des - v) + c.t_ff;
+                        if t.is_finite() {
+                            t.clamp(-self.params.torque_limit, self.params.torque_limit)
+                        } else {
+                            0.0
+                        }
+                    } else {
+                        0.0
+                    };
+                    applied[j] = t;
+                    if let Some(rb) = self.bodies.get_mut(leg.bodies[k]) {
+                        rb.add_torque(axis * t, true);
+                    }
+                    if let Some(rb) = self.bodies.get_mut(leg.parents[k]) {
+                        rb.add_torque(-axis * t, true);
+                    }
+                }
+            }
+            self.pipeline.step(
+                self.gravity,
+                &self.ip,
+                &mut self.islands,
+                &mut self.broad,
+                &mut self.narrow,
+                &mut self.bodies,
+                &mut self.colliders,
+                &mut self.joints,
+                &mut self.multibody,
+                &mut self.soft,
+                &mut self.ccd,
+                &(),
+                &(),
+            );
+            for j in 0..HEX_JOINTS {
+                sum[j] += applied[j];
+            }
+        }
+        self.time += self.params.dt as f64;
+        for x in sum.iter_mut() {
+            // Mean module torque over the tick.
+            *x /= n as f32;
+        }
+        self.sense_with(&sum);
+    }
+
+    /// Angle, rate and world axis of joint `k` of `leg`.
+    fn joint_state(&self, leg: &Leg, k: usize) -> Option<(f32, f32, Vector)> {
+        let j = self.joints.get(leg.joints[k])?;
+        let a = self.bodies.get(leg.parents[k])?;
+        let b = self.bodies.get(leg.bodies[k])?;
+        let rev = j.data.as_revolute()?;
+        let p = rev.angle(a.rotation(), b.rotation());
+        let axis = *a.rotation() * (j.data.local_frame1.rotation * Vector::X);
+        let v = (b.angvel() - a.angvel()).dot(axis);
+        Some((p, v, axis))
+    }
+
+    fn sense(&mut self, _t: f32) {
+        let t = [0.0; HEX_JOINTS];
+        self.sense_with(&t);
+    }
+
+    fn sense_with(&mut self, torque: &[f32; HEX_JOINTS]) {
+        for l in 0..HEX_LEGS {
+            let Some(leg) = &self.legs[l] else { continue };
+            for k in 0..3 {
+                let (Some(j), Some(a), Some(b)) = (
+                    self.joints.get(leg.joints[k]),
+                    self.bodies.get(leg.parents[k]),
+                    self.bodies.get(leg.bodies[k]),
+                ) else {
+                    continue;
+                };
+                let Some(rev) = j.data.as_revolute() else {
+                    continue;
+                };
+                let p = rev.angle(a.rotation(), b.rotation());
+                let axis = *a.rotation() * (j.data.local_frame1.rotation * Vector::X);
+                let v = (b.angvel() - a.angvel()).dot(axis);
+                let noise = self.rng.noise(self.params.torque_noise as f64) as f32;
+                self.sensed[l * 3 + k] = HexJointSense {
+                    p,
+                    v,
+                    t: torque[l * 3 + k] + noise,
+                };
+            }
+        }
+    }
+
+    /// Sensed joint `j` (index = 3 leg + joint).
+    pub fn joint(&self, j: usize) -> HexJointSense {
+        self.sensed.get(j).copied().unwrap_or_default()
+    }
+
+    /// All 18 sensed joints (missing legs read zero).
+    pub fn joints(&self) -> &[HexJointSense; HEX_JOINTS] {
+        &self.sensed
+    }
+
+    /// Body position (world, m).
+    pub fn body_position(&self) -> [f32; 3] {
+        self.bodies.get(self.body).map_or([0.0; 3], |b| {
+            let t = b.translation();
+            [t.x, t.y, t.z]
+        })
+    }
+
+    /// Body orientation quaternion (w, x, y, z), true value.
+    pub fn body_quaternion(&self) -> [f32; 4] {
+        self.bodies
+            .get(self.body)
+            .map_or([1.0, 0.0, 0.0, 0.0], |b| {
+                let r = b.rotation();
+                [r.w, r.x, r.y, r.z]
+            })
+    }
+
+    /// Body roll (about body y, forward) and pitch (about body x, right), rad: the angles of
+    /// the body's up axis from the world vertical.
+    pub fn roll_pitch(&self) -> (f32, f32) {
+        self.bodies.get(self.body).map_or((0.0, 0.0), |b| {
+            let up = *b.rotation() * Vector::Z;
+            let right = *b.rotation() * Vector::X;
+            let fwd = *b.rotation() * Vector::Y;
+            let _ = up;
+            (
+                right.z.clamp(-1.0, 1.0).asin(),
+                fwd.z.clamp(-1.0, 1.0).asin(),
+            )
+        })
+    }
+
+    /// Body rates in the body frame, rad/s (true value).
+    pub fn body_rates(&self) -> [f32; 3] {
+        self.bodies.get(self.body).map_or([0.0; 3], |b| {
+            let w = b.rotation().inverse() * b.angvel();
+            [w.x, w.y, w.z]
+        })
+    }
+
+    /// IMU reading: orientation (w, x, y, z) with small-angle noise and rates with noise and
+    /// bias. Draws from the world's noise stream.
+    pub fn imu(&mut self) -> ([f32; 4], [f32; 3]) {
+        let p = self.params;
+        let mut q = self
+            .bodies
+            .get(self.body)
+            .map_or(Rotation::IDENTITY, |b| *b.rotation());
+        if p.imu_angle_noise > 0.0 {
+            let e = Vector::new(
+                self.rng.noise(p.imu_angle_noise as f64) as f32,
+                self.rng.noise(p.imu_angle_noise as f64) as f32,
+                self.rng.noise(p.imu_angle_noise as f64) as f32,
+            );
+            q = q * Rotation::from_scaled_axis(e);
+        }
+        let w = self.body_rates();
+        let mut r = [0.0; 3];
+        for k in 0..3 {
+            r[k] = w[k] + p.imu_rate_bias[k] + self.rng.noise(p.imu_rate_noise as f64) as f32;
+        }
+        ([q.w, q.x, q.y, q.z], r)
+    }
+
+    /// Foot position of leg `l` in the world, m (None for a missing leg).
+    pub fn foot_world(&self, l: usize) -> Option<[f32; 3]> {
+        let leg = self.legs.get(l)?.as_ref()?;
+        let t = self.bodies.get(leg.bodies[2])?.translation();
+        Some([t.x, t.y, t.z])
+    }
+
+    /// Foot position of leg `l` in the body frame, m.
+    pub fn foot_in_body(&self, l: usize) -> Option<[f32; 3]> {
+        let f = v3(self.foot_world(l)?);
+        let b = self.bodies.get(self.body)?;
+        let p = b.rotation().inverse() * (f - b.translation());
+        Some([p.x, p.y, p.z])
+    }
+
+    /// Is leg `l`'s foot touching the ground?
+    pub fn foot_contact(&self, l: usize) -> bool {
+        let Some(Some(leg)) = self.legs.get(l) else {
+            return false;
+        };
+        self.narrow
+            .contact_pairs_with(leg.foot)
+            .any(|p| p.has_any_active_contact())
+    }
+
+    /// Number of feet down.
+    pub fn feet_down(&self) -> usize {
+        (0..HEX_LEGS).filter(|&l| self.foot_contact(l)).count()
+    }
+
+    /// The modules' fixed-point ranges.
+    pub fn limits(&self) -> Limits {
+        self.params.desc.limits
+    }
+
+    /// Is leg `l` fitted?
+    pub fn has_leg(&self, l: usize) -> bool {
+        matches!(self.legs.get(l), Some(Some(_)))
+    }
+}
