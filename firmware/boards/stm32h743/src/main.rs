@@ -85,7 +85,10 @@ const CAN_TQ_PER_BIT: u32 = 1 + CAN_TSEG1 as u32 + CAN_TSEG2 as u32;
 const _: () = assert!(SYSCLK_HZ == 480_000_000);
 const _: () = assert!(HSE_HZ / PLL1_M * PLL1_N <= 960_000_000);
 // Exactly 1 Mbit/s: no rounding anywhere in the bit time.
-const _: () = assert!(FDCAN_KER_HZ % (CAN_BRP as u32 * CAN_TQ_PER_BIT) == 0);
+const _: () = assert!(
+    FDCAN_KER_HZ / (CAN_BRP as u32 * CAN_TQ_PER_BIT) * (CAN_BRP as u32 * CAN_TQ_PER_BIT)
+        == FDCAN_KER_HZ
+);
 const _: () = assert!(FDCAN_KER_HZ / (CAN_BRP as u32 * CAN_TQ_PER_BIT) == CAN_BITRATE);
 const _: () = assert!(CAN_BRP >= 1 && CAN_TSEG1 >= 1 && CAN_TSEG2 >= 1 && CAN_SJW >= 1);
 const _: () = assert!(CAN_SJW <= CAN_TSEG2 && CAN_TSEG2 <= 128);
@@ -127,7 +130,8 @@ fn init_node(
 ) -> &'static mut Node<'static> {
     // SAFETY: reached once (the banks, given by value, exist once), so this is the only
     // reference ever made to NODE.
-    let slot = unsafe { &mut *(&raw mut NODE) };
+    let slot: *mut MaybeUninit<Node<'static>> = &raw mut NODE;
+    let slot = unsafe { &mut *slot };
     slot.write(Node::new(cfg, bank_a, bank_b))
 }
 
@@ -145,7 +149,9 @@ fn take_banks() -> Option<(&'static mut PolicyBank, &'static mut PolicyBank)> {
     cortex_m::asm::dsb();
     // SAFETY: the flag above makes this the only place that ever forms references to the two
     // statics, and it runs once; nothing else names them.
-    let (a, b) = unsafe { (&mut *(&raw mut BANK_A), &mut *(&raw mut BANK_B)) };
+    let (a, b): (*mut MaybeUninit<PolicyBank>, *mut MaybeUninit<PolicyBank>) =
+        (&raw mut BANK_A, &raw mut BANK_B);
+    let (a, b) = unsafe { (&mut *a, &mut *b) };
     Some((init_bank(a), init_bank(b)))
 }
 
@@ -317,7 +323,9 @@ async fn main(_spawner: Spawner) {
     conf.set_config(fd_config);
     let can = conf.start(OperatingMode::NormalOperationMode);
     // SAFETY: the only references ever made to the two buffers, made once, here.
-    let (tx_buf, rx_buf) = unsafe { (&mut *(&raw mut TX_BUF), &mut *(&raw mut RX_BUF)) };
+    let (tx_buf, rx_buf): (*mut TxBuf<TX_QUEUE>, *mut RxBuf<RX_QUEUE>) =
+        (&raw mut TX_BUF, &raw mut RX_BUF);
+    let (tx_buf, rx_buf) = unsafe { (&mut *tx_buf, &mut *rx_buf) };
     let can = can.buffered(tx_buf, rx_buf);
     let mut tx = can.writer();
     let rx = can.reader();
