@@ -1,6 +1,7 @@
 //! Steps per second and real-time factor of the snake, in process and over the in-memory bus.
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use ganglion_hil_sim::run::{run_snake_mem, SnakeRun};
+use ganglion_hil_sim::hexapod::*;
+use ganglion_hil_sim::run::{run_hexapod_mem, run_snake_mem, HexapodRun, SnakeRun};
 use ganglion_hil_sim::snake::*;
 
 fn snake(c: &mut Criterion) {
@@ -35,5 +36,26 @@ fn snake(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, snake);
+fn hexapod(c: &mut Criterion) {
+    let params = HexapodParams::default();
+    let q = default_stance(&params.desc);
+    let mut w = HexapodWorld::new(params, q, 0.5, 0.0, 1);
+    w.drop_to(0.0);
+    w.hold(&q, 30.0, 0.5);
+    let mut g = c.benchmark_group("hexapod");
+    g.sample_size(20);
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("in_process_tick", |b| b.iter(|| w.step()));
+    let spec = HexapodRun {
+        seconds: 20.0 * params.dt as f64,
+        ..HexapodRun::default()
+    };
+    g.throughput(Throughput::Elements(20));
+    g.bench_function("mem_bus_20_ticks", |b| {
+        b.iter(|| run_hexapod_mem(&spec, &mut std::io::sink()).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, snake, hexapod);
 criterion_main!(benches);

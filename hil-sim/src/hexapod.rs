@@ -658,3 +658,70 @@ impl HexapodWorld {
         matches!(self.legs.get(l), Some(Some(_)))
     }
 }
+
+impl HexapodWorld {
+    /// A random start pose from a seed: each fitted leg's joints perturbed around the
+    /// standing pose (q1 +-0.3, q2 +-0.4, q3 +-0.4 rad) and the body yawed at random,
+    /// redrawn until at least 3 feet lie within 1 cm of the lowest one, then dropped onto
+    /// flat ground level `ground`.
+    pub fn random_start(params: HexapodParams, seed: u64, ground: f32) -> HexapodWorld {
+        let mut rng = SimRng::new(seed, 0x7374_6172); // "star"
+        let base = default_stance(&params.desc);
+        loop {
+            let mut q = base;
+            for leg in q.iter_mut() {
+                leg[0] += rng.range(-0.3, 0.3) as f32;
+                leg[1] += rng.range(-0.4, 0.4) as f32;
+                leg[2] += rng.range(-0.4, 0.4) as f32;
+            }
+            let zs: Vec<f32> = (0..HEX_LEGS)
+                .filter(|&l| params.desc.legs_present[l])
+                .map(|l| params.desc.foot_position(l, q[l])[2])
+                .collect();
+            let low = zs.iter().copied().fold(f32::MAX, f32::min);
+            if zs.iter().filter(|&&z| z < low + 0.01).count() >= 3 {
+                let yaw =
+                    rng.range(-core::f32::consts::PI as f64, core::f32::consts::PI as f64) as f32;
+                let mut w = HexapodWorld::new(params, q, 0.5, yaw, seed);
+                w.drop_to(ground);
+                w.hold(&q, 30.0, 0.5);
+                return w;
+            }
+        }
+    }
+}
+
+impl crate::node::SimRobot for HexapodWorld {
+    fn joint_count(&self) -> usize {
+        HEX_JOINTS
+    }
+    fn module_id(&self, joint: usize) -> u8 {
+        self.params.desc.module_id(joint / 3, joint % 3)
+    }
+    fn limits(&self) -> Limits {
+        self.params.desc.limits
+    }
+    fn set_command(&mut self, joint: usize, cmd: Command) {
+        HexapodWorld::set_command(self, joint, cmd)
+    }
+    fn set_enabled(&mut self, joint: usize, on: bool) {
+        HexapodWorld::set_enabled(self, joint, on)
+    }
+    fn joint_feedback(&self, joint: usize) -> (f64, f64, f64) {
+        let j = self.joint(joint);
+        (j.p as f64, j.v as f64, j.t as f64)
+    }
+    fn step(&mut self) {
+        HexapodWorld::step(self)
+    }
+    fn dt(&self) -> f64 {
+        self.params.dt as f64
+    }
+    fn mocap(&self) -> [f64; 3] {
+        self.body_position().map(f64::from)
+    }
+    fn imu(&mut self) -> Option<([f64; 4], [f64; 3])> {
+        let (q, w) = HexapodWorld::imu(self);
+        Some((q.map(f64::from), w.map(f64::from)))
+    }
+}

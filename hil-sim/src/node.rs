@@ -30,8 +30,9 @@ pub trait SimRobot {
     fn dt(&self) -> f64;
     /// Motion capture: body position, m.
     fn mocap(&self) -> [f64; 3];
-    /// IMU: orientation quaternion (w, x, y, z) and body rates (rad/s), if fitted.
-    fn imu(&self) -> Option<([f64; 4], [f64; 3])>;
+    /// IMU: orientation quaternion (w, x, y, z) and body rates (rad/s), if fitted (noise
+    /// draws advance the robot's noise stream, hence `&mut`).
+    fn imu(&mut self) -> Option<([f64; 4], [f64; 3])>;
 }
 
 impl SimRobot for crate::snake::SnakeWorld {
@@ -63,7 +64,7 @@ impl SimRobot for crate::snake::SnakeWorld {
     fn mocap(&self) -> [f64; 3] {
         crate::snake::SnakeWorld::mocap(self)
     }
-    fn imu(&self) -> Option<([f64; 4], [f64; 3])> {
+    fn imu(&mut self) -> Option<([f64; 4], [f64; 3])> {
         None
     }
 }

@@ -160,3 +160,141 @@ mod tests {
         assert_ne!(text.as_bytes(), &c[..]);
     }
 }
+
+/// A hexapod run: the robot on the in-memory bus in lockstep, the built-in driver holding the
+/// CPG's standing pose through MIT frames.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HexapodRun {
+    /// Physics.
+    pub params: crate::hexapod::HexapodParams,
+    /// Seed (noise).
+    pub seed: u64,
+    /// Simulated time, s.
+    pub seconds: f64,
+    /// Stiffness and damping the driver sends.
+    pub kp: f32,
+    /// Damping the driver sends.
+    pub kd: f32,
+}
+
+impl Default for HexapodRun {
+    fn default() -> Self {
+        HexapodRun {
+            params: crate::hexapod::HexapodParams::default(),
+            seed: 0,
+            seconds: 10.0,
+            kp: 30.0,
+            kd: 0.5,
+        }
+    }
+}
+
+/// CSV header of a hexapod log: time, body position, roll/pitch, 18 joint angles, 18 torques.
+pub fn hexapod_header() -> String {
+    let mut h =
+        String::from("step,current_time_s,currentpos_x,currentpos_y,currentpos_z,roll,pitch");
+    for j in 0..crate::hexapod::HEX_JOINTS {
+        h.push_str(&format!(",angle_{j}"));
+    }
+    for j in 0..crate::hexapod::HEX_JOINTS {
+        h.push_str(&format!(",tau_{j}"));
+    }
+    h
+}
+
+/// Run the hexapod standing (see [`HexapodRun`]), logging to `out`; returns the final body
+/// position.
+pub fn run_hexapod_mem(spec: &HexapodRun, out: &mut dyn Write) -> Result<[f64; 3], RunError> {
+    use crate::hexapod::{default_stance, HexapodWorld, Terrain};
+    let desc = spec.params.desc;
+    let q = default_stance(&desc);
+    let mut world = HexapodWorld::new(spec.params, q, 0.5, 0.0, spec.seed);
+    world.drop_to(if matches!(spec.params.terrain, Terrain::Flat) {
+        0.0
+    } else {
+        0.12
+    });
+    let bus = MemBus::new(BusConfig::CLASSIC_1M);
+    let mut node = SimNode::new(
+        bus.endpoint("sim"),
+        world,
+        NodeConfig {
+            seed: spec.seed,
+            ..NodeConfig::default()
+        },
+    );
+    let mut driver = bus.endpoint("driver");
+    let limits = desc.limits;
+    let ticks = (spec.seconds / spec.params.dt as f64).round() as u64;
+    writeln!(out, "{}", hexapod_header())?;
+    let bus_err = |e: &dyn core::fmt::Debug| RunError::Bus(format!("{e:?}"));
+    for k in 0..ticks {
+        for l in 0..ganglion_protocol::robot::HEX_LEGS {
+            if !desc.legs_present[l] {
+                continue;
+            }
+            for jj in 0..3 {
+                let c = ganglion_protocol::actuator::Command {
+                    p_des: q[l][jj],
+                    v_des: 0.0,
+                    kp: spec.kp,
+                    kd: spec.kd,
+                    t_ff: 0.0,
+                };
+                let id = ids::actuator_cmd(desc.module_id(l, jj))
+                    .ok_or_else(|| RunError::Bus("module id out of range".into()))?;
+                let f = Frame::new(id, &c.encode(&limits)).map_err(|e| bus_err(&e))?;
+                driver.try_send(&f).map_err(|e| bus_err(&e))?;
+            }
+        }
+        bus.run_until_idle();
+        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
+        bus.run_until(bus.now_ns() + NodeConfig::default().latency_ns);
+        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
+        bus.run_until_idle();
+        node.tick(bus.now_ns()).map_err(|e| bus_err(&e))?;
+        bus.run_until_idle();
+        while driver.try_recv().map_err(|e| bus_err(&e))?.is_some() {}
+        let w = node.robot();
+        let p = w.body_position();
+        let (r, pi) = w.roll_pitch();
+        write!(
+            out,
+            "{},{},{},{},{},{},{}",
+            k + 1,
+            w.time(),
+            p[0],
+            p[1],
+            p[2],
+            r,
+            pi
+        )?;
+        for j in w.joints() {
+            write!(out, ",{}", j.p)?;
+        }
+        for j in w.joints() {
+            write!(out, ",{}", j.t)?;
+        }
+        writeln!(out)?;
+    }
+    Ok(node.robot().body_position().map(f64::from))
+}
+
+#[cfg(test)]
+mod hex_tests {
+    use super::*;
+
+    #[test]
+    fn hexapod_logs_are_identical_and_it_stands() {
+        let spec = HexapodRun {
+            seconds: 1.0,
+            ..HexapodRun::default()
+        };
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let end = run_hexapod_mem(&spec, &mut a).unwrap();
+        run_hexapod_mem(&spec, &mut b).unwrap();
+        assert_eq!(a, b);
+        assert!(end[2] > 0.15, "standing at {end:?}");
+        assert_eq!(String::from_utf8(a).unwrap().lines().count(), 1 + 51);
+    }
+}

@@ -184,3 +184,15 @@ fn rocks_and_determinism() {
     println!("rocks: {n} feet down after 100 ticks");
     assert!(n >= 3);
 }
+
+#[test]
+fn random_starts_have_three_feet_down() {
+    for seed in 0..4 {
+        let mut w = HexapodWorld::random_start(HexapodParams::default(), seed, 0.0);
+        for _ in 0..5 {
+            w.step();
+        }
+        println!("random start {seed}: {} feet down", w.feet_down());
+        assert!(w.feet_down() >= 3);
+    }
+}

@@ -4,7 +4,8 @@
 //! serpenoid as MIT frames, so the command moves the robot for real.
 
 use anyhow::{bail, Context};
-use ganglion_hil_sim::run::{run_snake_mem, SnakeRun};
+use ganglion_hil_sim::hexapod::{HexapodParams, Terrain};
+use ganglion_hil_sim::run::{run_hexapod_mem, run_snake_mem, HexapodRun, SnakeRun};
 use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams};
 
 /// Which robot.
@@ -61,7 +62,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("--realtime is not implemented for --bus mem (the in-memory bus has no wall clock); use --lockstep");
     }
     match args.robot {
-        Robot::Hexapod => bail!("the hexapod simulation is not implemented yet"),
+        Robot::Hexapod => {
+            let terrain = match args.terrain.as_str() {
+                "flat" => Terrain::Flat,
+                "rocks" => Terrain::Rocks {
+                    seed: args.seed,
+                    amplitude: 0.02,
+                },
+                t => match t.strip_prefix("slope:").map(str::parse::<f32>) {
+                    Some(Ok(deg)) => Terrain::Slope(deg),
+                    _ => bail!("--terrain {t}: expected flat, slope:DEG or rocks"),
+                },
+            };
+            let spec = HexapodRun {
+                params: HexapodParams {
+                    terrain,
+                    ..HexapodParams::default()
+                },
+                seed: args.seed,
+                seconds: args.seconds,
+                ..HexapodRun::default()
+            };
+            let end = with_log(&args.log, |w| run_hexapod_mem(&spec, w))?;
+            println!(
+                "hexapod, {} s, seed {}, {}: body at ({:.4}, {:.4}, {:.4}) m",
+                args.seconds, args.seed, args.terrain, end[0], end[1], end[2]
+            );
+        }
         Robot::Snake => {
             if args.terrain.starts_with("slope") {
                 bail!(
@@ -80,17 +107,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seconds: args.seconds,
                 ..SnakeRun::default()
             };
-            let end = match &args.log {
-                Some(path) => {
-                    let f = std::fs::File::create(path)
-                        .with_context(|| format!("creating {}", path.display()))?;
-                    let mut w = std::io::BufWriter::new(f);
-                    let end = run_snake_mem(&spec, &mut w)?;
-                    std::io::Write::flush(&mut w)?;
-                    end
-                }
-                None => run_snake_mem(&spec, &mut std::io::sink())?,
-            };
+            let end = with_log(&args.log, |w| run_snake_mem(&spec, w))?;
             println!(
                 "snake, {} s, seed {}: centroid moved to ({:.4}, {:.4}) m",
                 args.seconds, args.seed, end[0], end[1]
@@ -98,4 +115,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+fn with_log<T>(
+    path: &Option<std::path::PathBuf>,
+    f: impl FnOnce(&mut dyn std::io::Write) -> Result<T, ganglion_hil_sim::run::RunError>,
+) -> anyhow::Result<T> {
+    match path {
+        Some(path) => {
+            let file = std::fs::File::create(path)
+                .with_context(|| format!("creating {}", path.display()))?;
+            let mut w = std::io::BufWriter::new(file);
+            let out = f(&mut w)?;
+            std::io::Write::flush(&mut w)?;
+            Ok(out)
+        }
+        None => Ok(f(&mut std::io::sink())?),
+    }
 }
