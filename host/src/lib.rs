@@ -5,3 +5,5 @@ pub mod cmd;
 pub mod logs;
 pub mod nn;
 pub mod socketcan;
+pub mod train;
+pub mod env;

@@ -1,0 +1,42 @@
+//! Training environments: robots whose body parts are the agents.
+//!
+//! [`MultiAgentEnv`] is the seam between the trainer and a robot: several agents (hexapod
+//! legs) act at once in ONE shared robot, each with its own observation, action, reward and
+//! auxiliary labels. The trainer never looks inside; the hexapod implementation
+//! ([`hexapod::HexapodEnv`]) is the simulator world plus the firmware's gait code.
+
+use crate::nn::SplitMix64;
+
+// pub mod hexapod;
+pub mod toy;
+
+/// A robot whose body parts are agents acting in lockstep.
+pub trait MultiAgentEnv: Send {
+    /// Number of agents (fitted legs).
+    fn agents(&self) -> usize;
+    /// Observation size per agent.
+    fn obs_size(&self) -> usize;
+    /// Discrete actions per agent.
+    fn actions(&self) -> usize;
+    /// Auxiliary labels per agent (0 if none).
+    fn aux_size(&self) -> usize;
+    /// Starts episode number `episode` (0-based), drawing its random start from `rng`.
+    fn reset(&mut self, episode: u64, rng: &mut SplitMix64);
+    /// Writes the current observations, `[agents, obs_size]`.
+    fn observe(&self, obs: &mut [f32]);
+    /// Writes the current auxiliary labels, `[agents, aux_size]`, values in {0, 0.5, 1}
+    /// (0.5 = undecided).
+    fn labels(&self, labels: &mut [f32]);
+    /// Applies one action per agent for one control tick. Returns `true` when the episode
+    /// is over (stabilized, or out of ticks).
+    fn step(&mut self, actions: &[usize]) -> bool;
+    /// Ticks done in the current episode.
+    fn ticks(&self) -> usize;
+    /// Whether the episode ended because the task was achieved (a terminal state, not a
+    /// time limit).
+    fn success(&self) -> bool;
+    /// The rewards of the current episode so far, per agent, one per tick done
+    /// (`[agents][ticks]`). Computed over the whole trajectory, because the hexapod's
+    /// reward (SPEC B6) uses a centred moving mean.
+    fn episode_rewards(&self) -> Vec<Vec<f32>>;
+}

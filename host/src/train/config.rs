@@ -1,0 +1,247 @@
+//! Training configuration, read from TOML presets (`host/presets/*.toml`).
+//!
+//! Every field has a default (`#[serde(default)]`), so a preset or a user file only names
+//! what it changes. The two named presets ship inside the binary ([`Preset::named`]); any
+//! other value of `--preset` is read as a path.
+
+use serde::{Deserialize, Serialize};
+
+/// Which optimizer the global network uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerKind {
+    /// Adam (TensorFlow's `AdamOptimizer`).
+    Adam,
+    /// Nadam (`tf.contrib.opt.NadamOptimizer`, the authors' hexapod code).
+    Nadam,
+}
+
+/// Optimizer settings of the shared global network.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimizerConfig {
+    /// Adam or Nadam.
+    pub kind: OptimizerKind,
+    /// Learning rate.
+    pub lr: f64,
+    /// First-moment decay.
+    pub beta1: f64,
+    /// Second-moment decay.
+    pub beta2: f64,
+    /// Denominator epsilon.
+    pub eps: f64,
+    /// Global-norm gradient clip (0 = none).
+    pub clip_norm: f64,
+}
+
+impl Default for OptimizerConfig {
+    fn default() -> Self {
+        Self {
+            kind: OptimizerKind::Nadam,
+            lr: 1.0 / 6000.0,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            clip_norm: 40.0,
+        }
+    }
+}
+
+/// Loss and return settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LossConfig {
+    /// Discount γ.
+    pub gamma: f64,
+    /// GAE λ (1 = plain discounted n-step advantages, the authors' A3C).
+    pub gae_lambda: f64,
+    /// Entropy bonus β.
+    pub entropy: f64,
+    /// Value-loss weight.
+    pub value: f64,
+    /// Auxiliary BCE weight.
+    pub aux: f64,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.88,
+            gae_lambda: 1.0,
+            entropy: 0.01,
+            value: 0.5,
+            aux: 0.5,
+        }
+    }
+}
+
+/// Settings of the online hexapod trainer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HexapodConfig {
+    /// Episodes to run.
+    pub episodes: u64,
+    /// Tick limit of one episode.
+    pub max_ticks: usize,
+    /// Length of one training sequence through the LSTM.
+    pub sequence: usize,
+    /// Episodes kept in each leg's replay pool.
+    pub pool_episodes: usize,
+    /// Gradient pushes per worker (leg) after each episode.
+    pub updates_per_episode: usize,
+    /// |action| while training, rad/s on the shoulder offset.
+    pub train_action_rate: f32,
+    /// Rotate the robot by this yaw (rad) between episodes.
+    pub yaw_step: f32,
+    /// The B6 exploration rule: when the aux prediction disagrees with a decisive label, act
+    /// uniformly at random and give the sample value weight 0.
+    pub label_override: bool,
+    /// Episode from which the on-ground BCE weight decays as exp(−(ep − start)/tau).
+    pub on_ground_decay_start: f64,
+    /// Decay constant of the on-ground BCE weight, episodes.
+    pub on_ground_decay_tau: f64,
+    /// Terrain: `flat`, `slope:DEG` or `rocks`.
+    pub terrain: String,
+    /// Legs fitted (6, or 4 for the variant without the middle pair).
+    pub legs: usize,
+    /// Evaluate the greedy policy on this many random starts every `eval_every` episodes
+    /// (0 = never); the success rate goes into the metrics CSV.
+    pub eval_starts: usize,
+    /// Evaluation period, episodes.
+    pub eval_every: u64,
+    /// Write a checkpoint every this many episodes (always at the end).
+    pub checkpoint_every: u64,
+}
+
+impl Default for HexapodConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 500,
+            max_ticks: 250,
+            sequence: 128,
+            pool_episodes: 6,
+            updates_per_episode: 4,
+            train_action_rate: 1.0,
+            yaw_step: core::f32::consts::FRAC_PI_4,
+            label_override: true,
+            on_ground_decay_start: 100.0,
+            on_ground_decay_tau: 10.0,
+            terrain: "flat".into(),
+            legs: 6,
+            eval_starts: 20,
+            eval_every: 8,
+            checkpoint_every: 25,
+        }
+    }
+}
+
+/// Settings of the offline snake trainer (written by the coordinator on this machinery).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SnakeConfig {
+    /// Episodes per worker.
+    pub episodes_per_worker: u64,
+    /// Steps per episode (89 = half a gait cycle).
+    pub episode_len: usize,
+    /// Number of workers (one per window).
+    pub workers: usize,
+    /// Critic: `mlp` (ours, 7-64-64-1) or `paper` (the authors' 7→1→1→1→1 ReLU6 chain).
+    pub critic: String,
+}
+
+impl Default for SnakeConfig {
+    fn default() -> Self {
+        Self {
+            episodes_per_worker: 50_000,
+            episode_len: 89,
+            workers: 6,
+            critic: "mlp".into(),
+        }
+    }
+}
+
+/// One training configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct Preset {
+    /// Name (for the metadata).
+    pub name: String,
+    /// Optimizer of the global network.
+    pub optimizer: OptimizerConfig,
+    /// Loss terms.
+    pub loss: LossConfig,
+    /// Hexapod trainer.
+    pub hexapod: HexapodConfig,
+    /// Snake trainer.
+    pub snake: SnakeConfig,
+}
+
+/// The `paper-hexapod` preset's text.
+pub const PAPER_HEXAPOD: &str = include_str!("../../presets/paper-hexapod.toml");
+/// The `paper-snake` preset's text.
+pub const PAPER_SNAKE: &str = include_str!("../../presets/paper-snake.toml");
+
+impl Preset {
+    /// Parses a preset from TOML text.
+    pub fn from_toml(text: &str) -> anyhow::Result<Self> {
+        Ok(toml::from_str(text)?)
+    }
+
+    /// A named built-in preset (`paper-hexapod`, `paper-snake`), or else a TOML file path.
+    pub fn named(name: &str) -> anyhow::Result<Self> {
+        match name {
+            "paper-hexapod" => Self::from_toml(PAPER_HEXAPOD),
+            "paper-snake" => Self::from_toml(PAPER_SNAKE),
+            path => {
+                let text = std::fs::read_to_string(path).map_err(|e| {
+                    anyhow::anyhow!("preset {path:?}: not a built-in name and not readable: {e}")
+                })?;
+                Self::from_toml(&text)
+            }
+        }
+    }
+
+    /// The preset as TOML (written into every run directory).
+    pub fn to_toml(&self) -> anyhow::Result<String> {
+        Ok(toml::to_string(self)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_parse_with_the_paper_values() {
+        let h = Preset::named("paper-hexapod").unwrap();
+        assert_eq!(h.optimizer.kind, OptimizerKind::Nadam);
+        assert!((h.optimizer.lr - 1.0 / 6000.0).abs() < 1e-12);
+        assert_eq!(h.optimizer.clip_norm, 40.0);
+        assert_eq!(h.loss.gamma, 0.88);
+        assert_eq!((h.loss.entropy, h.loss.value, h.loss.aux), (0.01, 0.5, 0.5));
+        assert_eq!(
+            (
+                h.hexapod.sequence,
+                h.hexapod.pool_episodes,
+                h.hexapod.max_ticks
+            ),
+            (128, 6, 250)
+        );
+        let s = Preset::named("paper-snake").unwrap();
+        assert_eq!(s.optimizer.kind, OptimizerKind::Adam);
+        assert_eq!(s.optimizer.lr, 1e-4);
+        assert_eq!(s.loss.gamma, 0.995);
+        assert_eq!(s.loss.entropy, 0.01);
+        assert_eq!(
+            (s.snake.episode_len, s.snake.episodes_per_worker),
+            (89, 50_000)
+        );
+        // Round trip.
+        assert_eq!(Preset::from_toml(&h.to_toml().unwrap()).unwrap(), h);
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected() {
+        assert!(Preset::from_toml("[loss]\ngama = 0.9\n").is_err());
+    }
+}

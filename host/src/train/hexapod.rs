@@ -1,0 +1,1068 @@
+//! Online hexapod training: the legs act together in one robot ([`MultiAgentEnv`]); each
+//! leg is one A3C worker with its own replay pool of its latest episodes, training the ONE
+//! shared per-leg network on contiguous sequences through the LSTM. The centralized
+//! baselines use the same environment, trainer and loss with one agent that sees all legs.
+//!
+//! One training episode:
+//! 1. the acting network takes the global weights;
+//! 2. the robot runs one episode: every tick, every leg's observation goes through the
+//!    network (its own LSTM state), an action is sampled from the softmax; with the B6 rule
+//!    a leg whose auxiliary prediction disagrees with a decisive label acts uniformly at
+//!    random and that tick gets value-loss weight 0;
+//! 3. the episode's rewards (SPEC B6, computed by the environment over the whole trajectory)
+//!    and labels go into each leg's pool (the `pool_episodes` latest are kept);
+//! 4. the leg workers run in parallel threads, `updates_per_episode` gradient pushes each,
+//!    each on a random contiguous `sequence`-tick window of one of its pooled episodes,
+//!    started from the LSTM state recorded while acting (truncated BPTT over the window);
+//! 5. metrics, an optional greedy evaluation, and a checkpoint now and then.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{anyhow, ensure, Context};
+use serde::{Deserialize, Serialize};
+
+use super::a3c::{run_workers, Global, Schedule, UpdateStats, Worker, WorkerReport};
+use super::checkpoint::{self, Checkpoint, NamedTensor};
+use super::config::{LossConfig, Preset};
+use super::metrics::MetricsWriter;
+use super::pool::{AgentEpisode, Pool};
+use crate::env::MultiAgentEnv;
+use crate::nn::layers::{sigmoid, softmax};
+use crate::nn::loss::{a3c_loss, argmax, gae, sample_categorical, A3cCoefs, A3cTargets};
+use crate::nn::{
+    LstmState, Parameterized, RecurrentConfig, RecurrentNet, RecurrentOutput, RecurrentWorkspace,
+    SplitMix64,
+};
+
+/// Which policy structure is trained.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Mode {
+    /// The paper's: one shared per-leg policy, one worker per leg.
+    Distributed,
+    /// Centralized baseline: all legs' observations in, one 3^legs-way joint action head.
+    Joint729,
+    /// Centralized baseline: all legs' observations in, one 3-way head per leg.
+    Factored,
+}
+
+impl Mode {
+    /// The name used on the command line and in checkpoints.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Distributed => "hexapod-leg",
+            Mode::Joint729 => "joint729",
+            Mode::Factored => "factored",
+        }
+    }
+    /// Parses [`Mode::name`] (also accepts `distributed`).
+    pub fn parse(s: &str) -> anyhow::Result<Self> {
+        match s {
+            "hexapod-leg" | "distributed" => Ok(Mode::Distributed),
+            "joint729" => Ok(Mode::Joint729),
+            "factored" => Ok(Mode::Factored),
+            _ => Err(anyhow!(
+                "unknown network kind {s:?} (hexapod-leg, joint729, factored)"
+            )),
+        }
+    }
+}
+
+/// The network shape for a mode and environment (width `hidden`, LSTM `lstm`).
+pub fn net_config(
+    mode: Mode,
+    agents: usize,
+    obs: usize,
+    actions: usize,
+    aux: usize,
+    hidden: usize,
+    lstm: usize,
+) -> RecurrentConfig {
+    match mode {
+        Mode::Distributed => RecurrentConfig {
+            inputs: obs,
+            hidden,
+            lstm,
+            policy_heads: vec![actions],
+            aux,
+        },
+        Mode::Joint729 => RecurrentConfig {
+            inputs: obs * agents,
+            hidden,
+            lstm,
+            policy_heads: vec![actions.pow(agents as u32)],
+            aux: aux * agents,
+        },
+        Mode::Factored => RecurrentConfig {
+            inputs: obs * agents,
+            hidden,
+            lstm,
+            policy_heads: vec![actions; agents],
+            aux: aux * agents,
+        },
+    }
+}
+
+/// Options of one training run.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// The preset (optimizer, loss, hexapod settings).
+    pub preset: Preset,
+    /// Distributed or a centralized baseline.
+    pub mode: Mode,
+    /// Seed of everything.
+    pub seed: u64,
+    /// Push schedule.
+    pub schedule: Schedule,
+    /// Trunk width (128 in the paper; smaller in tests).
+    pub hidden: usize,
+    /// LSTM width (128 in the paper).
+    pub lstm: usize,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl TrainOptions {
+    /// The paper's network with a preset, a mode and a seed (deterministic schedule).
+    pub fn new(preset: Preset, mode: Mode, seed: u64) -> Self {
+        Self {
+            preset,
+            mode,
+            seed,
+            schedule: Schedule::Deterministic,
+            hidden: 128,
+            lstm: 128,
+            progress: false,
+        }
+    }
+}
+
+/// One leg's (or the centralized agent's) A3C worker.
+#[derive(Debug)]
+pub struct SequenceWorker {
+    net: RecurrentNet,
+    ws: RecurrentWorkspace,
+    /// The replay pool.
+    pub pool: Pool,
+    /// Sampling RNG.
+    pub rng: SplitMix64,
+    seq: usize,
+    loss: LossConfig,
+    x: Vec<f32>,
+    d_policy: Vec<f32>,
+    d_value: Vec<f32>,
+    d_aux: Vec<f32>,
+    adv: Vec<f32>,
+    ret: Vec<f32>,
+    aux_w: Vec<f32>,
+}
+
+impl SequenceWorker {
+    /// A worker with a local copy of `net`, training on `seq`-tick windows of its pool.
+    pub fn new(
+        net: RecurrentNet,
+        pool: Pool,
+        rng: SplitMix64,
+        seq: usize,
+        loss: LossConfig,
+    ) -> Self {
+        let ws = net.workspace(seq + 1);
+        Self {
+            net,
+            ws,
+            pool,
+            rng,
+            seq,
+            loss,
+            x: vec![],
+            d_policy: vec![],
+            d_value: vec![],
+            d_aux: vec![],
+            adv: vec![],
+            ret: vec![],
+            aux_w: vec![],
+        }
+    }
+}
+
+impl Worker for SequenceWorker {
+    fn param_count(&self) -> usize {
+        self.net.params.len()
+    }
+    fn set_params(&mut self, p: &[f32]) {
+        self.net.params.copy_from_slice(p);
+    }
+    fn compute(&mut self, grads: &mut [f32]) -> Option<UpdateStats> {
+        let Self {
+            net,
+            ws,
+            pool,
+            rng,
+            seq,
+            loss,
+            x,
+            d_policy,
+            d_value,
+            d_aux,
+            adv,
+            ret,
+            aux_w,
+        } = self;
+        let s = pool.sample(*seq, rng)?;
+        let e = s.episode;
+        let (len, no) = (s.len, e.obs_size);
+        let cfg = net.config().clone();
+        let (np, na) = (cfg.policy_outputs(), cfg.aux);
+        // Inputs: the window plus the next observation, whose value is the bootstrap.
+        x.clear();
+        x.extend_from_slice(&e.obs[s.start * no..(s.start + len) * no]);
+        x.extend_from_slice(s.next_obs());
+        let (h, c) = s.init_state();
+        let init = LstmState {
+            h: h.to_vec(),
+            c: c.to_vec(),
+        };
+        let out = net.forward(x, len + 1, &init, ws);
+        let bootstrap = if s.ends_terminal() {
+            0.0
+        } else {
+            out.value[len]
+        };
+        let values = &out.value[..len];
+        let rewards = &e.rewards[s.start..s.start + len];
+        adv.resize(len, 0.0);
+        ret.resize(len, 0.0);
+        gae(
+            rewards,
+            values,
+            bootstrap,
+            loss.gamma,
+            loss.gae_lambda,
+            adv,
+            Some(ret),
+        );
+        for buf_len in [
+            (&mut *d_policy, (len + 1) * np),
+            (&mut *d_value, len + 1),
+            (&mut *d_aux, (len + 1) * na),
+        ] {
+            buf_len.0.clear();
+            buf_len.0.resize(buf_len.1, 0.0);
+        }
+        aux_w.clear();
+        for _ in 0..len {
+            aux_w.extend_from_slice(&e.aux_weights);
+        }
+        let view = RecurrentOutput {
+            policy_logits: &out.policy_logits[..len * np],
+            value: &out.value[..len],
+            aux_logits: &out.aux_logits[..len * na],
+        };
+        let nh = cfg.policy_heads.len();
+        let tg = A3cTargets {
+            actions: &e.actions[s.start * nh..(s.start + len) * nh],
+            advantages: adv,
+            returns: ret,
+            value_weights: Some(&e.value_weights[s.start..s.start + len]),
+            aux_labels: &e.aux_labels[s.start * na..(s.start + len) * na],
+            aux_weights: Some(aux_w),
+        };
+        let coefs = A3cCoefs {
+            entropy: loss.entropy,
+            value: loss.value,
+            aux: loss.aux,
+        };
+        let l = a3c_loss(
+            &cfg.policy_heads,
+            &view,
+            &tg,
+            &coefs,
+            d_policy,
+            d_value,
+            d_aux,
+        );
+        net.backward(ws, d_policy, d_value, d_aux, grads, None);
+        Some(UpdateStats {
+            total: l.total,
+            policy: l.policy,
+            entropy: l.entropy,
+            value: l.value,
+            aux: l.aux,
+            samples: len,
+        })
+    }
+}
+
+/// A policy driving every agent of an environment (for evaluation).
+pub trait EvalPolicy {
+    /// Called at the start of every episode.
+    fn reset(&mut self, agents: usize);
+    /// Greedy actions for all agents from all observations (`[agents, obs]`).
+    fn act(&mut self, obs: &[f32], actions: &mut [usize]);
+}
+
+/// A float network (per-leg or centralized) acting greedily.
+#[derive(Debug)]
+pub struct FloatPolicy {
+    net: RecurrentNet,
+    mode: Mode,
+    ws: RecurrentWorkspace,
+    states: Vec<LstmState>,
+    actions_per_agent: usize,
+}
+
+impl FloatPolicy {
+    /// Wraps a network of the given mode; `actions_per_agent` is 3 for the hexapod.
+    pub fn new(net: RecurrentNet, mode: Mode, actions_per_agent: usize) -> Self {
+        let ws = net.workspace(1);
+        Self {
+            net,
+            mode,
+            ws,
+            states: vec![],
+            actions_per_agent,
+        }
+    }
+}
+
+fn decode_joint(mut idx: usize, k: usize, out: &mut [usize]) {
+    for a in out.iter_mut() {
+        *a = idx % k;
+        idx /= k;
+    }
+}
+
+impl EvalPolicy for FloatPolicy {
+    fn reset(&mut self, agents: usize) {
+        let n = if self.mode == Mode::Distributed {
+            agents
+        } else {
+            1
+        };
+        self.states = (0..n).map(|_| self.net.zero_state()).collect();
+    }
+    fn act(&mut self, obs: &[f32], actions: &mut [usize]) {
+        let agents = actions.len();
+        let no = obs.len() / agents.max(1);
+        match self.mode {
+            Mode::Distributed => {
+                for (l, a) in actions.iter_mut().enumerate() {
+                    let out = self.net.forward(
+                        &obs[l * no..(l + 1) * no],
+                        1,
+                        &self.states[l],
+                        &mut self.ws,
+                    );
+                    *a = argmax(out.policy_logits);
+                    self.states[l] = self.ws.final_state();
+                }
+            }
+            Mode::Joint729 | Mode::Factored => {
+                let out = self.net.forward(obs, 1, &self.states[0], &mut self.ws);
+                if self.mode == Mode::Joint729 {
+                    decode_joint(argmax(out.policy_logits), self.actions_per_agent, actions);
+                } else {
+                    for (a, z) in actions
+                        .iter_mut()
+                        .zip(out.policy_logits.chunks_exact(self.actions_per_agent))
+                    {
+                        *a = argmax(z);
+                    }
+                }
+                self.states[0] = self.ws.final_state();
+            }
+        }
+    }
+}
+
+/// Result of an evaluation over random starts.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct EvalResult {
+    /// Starts evaluated.
+    pub starts: usize,
+    /// Starts that stabilized.
+    pub successes: usize,
+    /// Ticks to stabilize of each successful start.
+    pub ticks_to_stabilize: Vec<usize>,
+}
+
+impl EvalResult {
+    /// Fraction of starts that stabilized.
+    pub fn success_rate(&self) -> f64 {
+        if self.starts == 0 {
+            0.0
+        } else {
+            self.successes as f64 / self.starts as f64
+        }
+    }
+    /// Mean ticks to stabilize over the successful starts (NaN if none).
+    pub fn mean_ticks(&self) -> f64 {
+        if self.ticks_to_stabilize.is_empty() {
+            f64::NAN
+        } else {
+            self.ticks_to_stabilize.iter().sum::<usize>() as f64
+                / self.ticks_to_stabilize.len() as f64
+        }
+    }
+}
+
+/// Runs `policy` greedily from `starts` random starts of `env` (episode indices from
+/// `first_episode`, so the yaw rotation goes on), drawing the starts from `rng`.
+pub fn evaluate<E: MultiAgentEnv + ?Sized, P: EvalPolicy + ?Sized>(
+    env: &mut E,
+    policy: &mut P,
+    starts: usize,
+    first_episode: u64,
+    rng: &mut SplitMix64,
+) -> EvalResult {
+    let (na, no) = (env.agents(), env.obs_size());
+    let mut obs = vec![0.0; na * no];
+    let mut actions = vec![0usize; na];
+    let mut res = EvalResult {
+        starts,
+        ..Default::default()
+    };
+    for k in 0..starts {
+        env.reset(first_episode + k as u64, rng);
+        policy.reset(na);
+        loop {
+            env.observe(&mut obs);
+            policy.act(&obs, &mut actions);
+            if env.step(&actions) {
+                break;
+            }
+        }
+        if env.success() {
+            res.successes += 1;
+            res.ticks_to_stabilize.push(env.ticks());
+        }
+    }
+    res
+}
+
+/// Summary of one training episode.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EpisodeSummary {
+    /// Episode number (1-based, after it was done).
+    pub episode: u64,
+    /// Ticks.
+    pub ticks: usize,
+    /// Whether it ended stabilized.
+    pub success: bool,
+    /// Sum of rewards per agent (legs).
+    pub reward_per_agent: Vec<f64>,
+    /// Loss terms summed over the workers' pushes, divided by the pushes.
+    pub stats: UpdateStats,
+    /// Pushes applied and skipped.
+    pub applied: usize,
+    /// Pushes skipped.
+    pub skipped: usize,
+    /// Largest gradient norm.
+    pub max_norm: f64,
+    /// Mean policy entropy per sample.
+    pub entropy_per_sample: f64,
+    /// Greedy success rate if evaluated this episode.
+    pub eval_success: Option<f64>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Meta {
+    format: String,
+    mode: Mode,
+    seed: u64,
+    hidden: usize,
+    lstm: usize,
+    agents: usize,
+    obs_size: usize,
+    actions: usize,
+    aux_size: usize,
+    episode: u64,
+    counters: (u64, u64, u64),
+    rng_env: u64,
+    rng_act: u64,
+    worker_rngs: Vec<u64>,
+    pools: Vec<Vec<PoolEntryMeta>>,
+    preset: Preset,
+}
+
+#[derive(Serialize, Deserialize)]
+struct PoolEntryMeta {
+    ticks: usize,
+    terminal: bool,
+}
+
+/// Metadata format tag of hexapod checkpoints.
+pub const META_FORMAT: &str = "ganglion-hexapod-train/1";
+
+/// The online trainer.
+#[derive(Debug)]
+pub struct HexapodTrainer<E: MultiAgentEnv> {
+    /// Options.
+    pub opts: TrainOptions,
+    /// The environment.
+    pub env: E,
+    /// The shared global network.
+    pub global: Global,
+    acting: RecurrentNet,
+    acting_ws: RecurrentWorkspace,
+    /// One worker per leg (one for the centralized baselines).
+    pub workers: Vec<SequenceWorker>,
+    rng_env: SplitMix64,
+    rng_act: SplitMix64,
+    /// Episodes done.
+    pub episode: u64,
+}
+
+/// Metrics columns for `legs` agents.
+pub fn metrics_columns(legs: usize) -> Vec<String> {
+    let mut c: Vec<String> = ["episode", "ticks", "success", "reward_mean"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    c.extend((0..legs).map(|l| format!("reward_leg{l}")));
+    c.extend(
+        [
+            "loss_total",
+            "loss_policy",
+            "loss_value",
+            "loss_aux",
+            "entropy",
+            "grad_norm_max",
+            "updates",
+            "skipped",
+            "eval_success",
+            "wall_s",
+        ]
+        .iter()
+        .map(|s| s.to_string()),
+    );
+    c
+}
+
+impl<E: MultiAgentEnv> HexapodTrainer<E> {
+    /// A fresh trainer: network initialised from the seed, empty pools.
+    pub fn new(env: E, opts: TrainOptions) -> anyhow::Result<Self> {
+        let (na, no, nact, naux) = (env.agents(), env.obs_size(), env.actions(), env.aux_size());
+        ensure!(na > 0 && no > 0 && nact > 0, "environment has no agents");
+        if opts.mode == Mode::Joint729 {
+            ensure!(
+                nact.pow(na as u32) <= 100_000,
+                "joint action space too large"
+            );
+        }
+        let cfg = net_config(opts.mode, na, no, nact, naux, opts.hidden, opts.lstm);
+        let mut seeder = SplitMix64::new(opts.seed);
+        let mut init_rng = SplitMix64::new(seeder.next_u64());
+        let net = RecurrentNet::new(cfg, &mut init_rng);
+        let global = Global::new(
+            net.params.clone(),
+            net.layout().clone(),
+            &opts.preset.optimizer,
+        );
+        let rng_env = SplitMix64::new(seeder.next_u64());
+        let rng_act = SplitMix64::new(seeder.next_u64());
+        let n_workers = if opts.mode == Mode::Distributed {
+            na
+        } else {
+            1
+        };
+        let h = &opts.preset.hexapod;
+        let workers = (0..n_workers)
+            .map(|_| {
+                let rng = SplitMix64::new(seeder.next_u64());
+                SequenceWorker::new(
+                    net.clone(),
+                    Pool::new(h.pool_episodes),
+                    rng,
+                    h.sequence,
+                    opts.preset.loss.clone(),
+                )
+            })
+            .collect();
+        let acting_ws = net.workspace(1);
+        Ok(Self {
+            opts,
+            env,
+            global,
+            acting: net,
+            acting_ws,
+            workers,
+            rng_env,
+            rng_act,
+            episode: 0,
+        })
+    }
+
+    /// Pushes per worker after each episode (the centralized worker gets as many pushes as
+    /// all leg workers together, so both see the same number of training samples).
+    pub fn updates_per_round(&self) -> usize {
+        let u = self.opts.preset.hexapod.updates_per_episode;
+        if self.opts.mode == Mode::Distributed {
+            u
+        } else {
+            u * self.env.agents()
+        }
+    }
+
+    fn on_ground_weight(&self) -> f32 {
+        let h = &self.opts.preset.hexapod;
+        let ep = self.episode as f64;
+        if ep < h.on_ground_decay_start {
+            1.0
+        } else {
+            (-(ep - h.on_ground_decay_start) / h.on_ground_decay_tau.max(1e-9)).exp() as f32
+        }
+    }
+
+    /// Runs one episode in the environment and stores it in the pools. Returns (ticks,
+    /// success, reward sums per leg).
+    pub fn collect_episode(&mut self) -> (usize, bool, Vec<f64>) {
+        self.acting.params.copy_from_slice(&self.global.params());
+        let (na, no, nact, naux) = (
+            self.env.agents(),
+            self.env.obs_size(),
+            self.env.actions(),
+            self.env.aux_size(),
+        );
+        let mode = self.opts.mode;
+        let override_on = self.opts.preset.hexapod.label_override;
+        self.env.reset(self.episode, &mut self.rng_env);
+        let cfg = self.acting.config().clone();
+        let n_rec = if mode == Mode::Distributed { na } else { 1 };
+        let (obs_rec, heads_rec, aux_rec) = if mode == Mode::Distributed {
+            (no, 1, naux)
+        } else {
+            (no * na, cfg.policy_heads.len(), naux * na)
+        };
+        let mut recs: Vec<AgentEpisode> = (0..n_rec)
+            .map(|_| AgentEpisode::new(obs_rec, heads_rec, aux_rec, cfg.lstm))
+            .collect();
+        let mut states: Vec<LstmState> = (0..n_rec).map(|_| self.acting.zero_state()).collect();
+        let mut obs = vec![0.0; na * no];
+        let mut labels = vec![0.0; na * naux];
+        let mut leg_actions = vec![0usize; na];
+        let mut overridden = vec![false; na];
+        let mut probs = vec![0.0f32; cfg.policy_outputs()];
+        loop {
+            self.env.observe(&mut obs);
+            self.env.labels(&mut labels);
+            for r in 0..n_rec {
+                let x = if mode == Mode::Distributed {
+                    &obs[r * no..(r + 1) * no]
+                } else {
+                    &obs[..]
+                };
+                let rec = &mut recs[r];
+                rec.states.extend_from_slice(&states[r].h);
+                rec.states.extend_from_slice(&states[r].c);
+                rec.obs.extend_from_slice(x);
+                let out = self.acting.forward(x, 1, &states[r], &mut self.acting_ws);
+                // Sample the policy, leg by leg.
+                match mode {
+                    Mode::Distributed => {
+                        softmax(out.policy_logits, &mut probs);
+                        leg_actions[r] = sample_categorical(&probs, self.rng_act.next_f64());
+                    }
+                    Mode::Joint729 => {
+                        softmax(out.policy_logits, &mut probs);
+                        let j = sample_categorical(&probs, self.rng_act.next_f64());
+                        decode_joint(j, nact, &mut leg_actions);
+                    }
+                    Mode::Factored => {
+                        for (l, z) in out.policy_logits.chunks_exact(nact).enumerate() {
+                            softmax(z, &mut probs[..nact]);
+                            leg_actions[l] =
+                                sample_categorical(&probs[..nact], self.rng_act.next_f64());
+                        }
+                    }
+                }
+                // The B6 exploration rule on the auxiliary predictions.
+                let legs: Vec<usize> = if mode == Mode::Distributed {
+                    vec![r]
+                } else {
+                    (0..na).collect()
+                };
+                let aux_off = |l: usize| {
+                    if mode == Mode::Distributed {
+                        0
+                    } else {
+                        l * naux
+                    }
+                };
+                let mut vw = 1.0;
+                for &l in &legs {
+                    overridden[l] = false;
+                    if !override_on {
+                        continue;
+                    }
+                    for j in 0..naux {
+                        let y = labels[l * naux + j];
+                        if y == 0.5 {
+                            continue;
+                        }
+                        let p = sigmoid(out.aux_logits[aux_off(l) + j]);
+                        if (p > 0.5) != (y > 0.5) {
+                            overridden[l] = true;
+                            break;
+                        }
+                    }
+                    if overridden[l] {
+                        leg_actions[l] = (self.rng_act.next_u64() % nact as u64) as usize;
+                        vw = 0.0;
+                    }
+                }
+                states[r] = self.acting_ws.final_state();
+                match mode {
+                    Mode::Distributed => rec.actions.push(leg_actions[r]),
+                    Mode::Joint729 => rec
+                        .actions
+                        .push(leg_actions.iter().rev().fold(0, |acc, &a| acc * nact + a)),
+                    Mode::Factored => rec.actions.extend_from_slice(&leg_actions),
+                }
+                rec.value_weights.push(vw);
+                if mode == Mode::Distributed {
+                    rec.aux_labels
+                        .extend_from_slice(&labels[r * naux..(r + 1) * naux]);
+                } else {
+                    rec.aux_labels.extend_from_slice(&labels);
+                }
+            }
+            if self.env.step(&leg_actions) {
+                break;
+            }
+        }
+        let ticks = self.env.ticks();
+        let success = self.env.success();
+        let rewards = self.env.episode_rewards();
+        self.env.observe(&mut obs);
+        let og = self.on_ground_weight();
+        let mut aux_w_leg = vec![1.0f32; naux];
+        if naux >= 2 {
+            aux_w_leg[1] = og;
+        }
+        for (r, rec) in recs.iter_mut().enumerate() {
+            rec.rewards = if mode == Mode::Distributed {
+                rewards[r].clone()
+            } else {
+                // The team reward: the mean of the legs' rewards (same scale as one leg's).
+                (0..ticks)
+                    .map(|t| rewards.iter().map(|rl| rl[t]).sum::<f32>() / na as f32)
+                    .collect()
+            };
+            rec.terminal = success;
+            rec.final_obs = if mode == Mode::Distributed {
+                obs[r * no..(r + 1) * no].to_vec()
+            } else {
+                obs.clone()
+            };
+            rec.final_state = [states[r].h.clone(), states[r].c.clone()].concat();
+            rec.aux_weights = (0..aux_rec / naux.max(1))
+                .flat_map(|_| aux_w_leg.iter().copied())
+                .collect();
+        }
+        for (w, rec) in self.workers.iter_mut().zip(recs) {
+            w.pool.push(rec);
+        }
+        let sums = rewards
+            .iter()
+            .map(|r| r.iter().map(|&v| v as f64).sum())
+            .collect();
+        (ticks, success, sums)
+    }
+
+    /// The greedy policy of the current global weights.
+    pub fn policy(&self) -> FloatPolicy {
+        let mut net = self.acting.clone();
+        net.params.copy_from_slice(&self.global.params());
+        FloatPolicy::new(net, self.opts.mode, self.env.actions())
+    }
+
+    /// Greedy evaluation of the current weights on `starts` random starts (its own RNG
+    /// derived from the seed and the episode, so it does not disturb training).
+    pub fn evaluate_now(&mut self, starts: usize) -> EvalResult {
+        let mut pol = self.policy();
+        let mut rng = SplitMix64::new(self.opts.seed ^ 0xE7A1_0000_0000_0000 ^ self.episode);
+        evaluate(
+            &mut self.env,
+            &mut pol,
+            starts,
+            1_000_000 + self.episode * 1000,
+            &mut rng,
+        )
+    }
+
+    /// One full training episode: collect, train, (evaluate).
+    pub fn train_episode(&mut self) -> EpisodeSummary {
+        let (ticks, success, rewards) = self.collect_episode();
+        let updates = self.updates_per_round();
+        let reps: Vec<WorkerReport> =
+            run_workers(&self.global, &mut self.workers, updates, self.opts.schedule);
+        self.episode += 1;
+        let mut s = EpisodeSummary {
+            episode: self.episode,
+            ticks,
+            success,
+            reward_per_agent: rewards,
+            ..Default::default()
+        };
+        for r in &reps {
+            s.applied += r.applied;
+            s.skipped += r.skipped;
+            s.max_norm = s.max_norm.max(r.max_norm);
+            s.stats.total += r.stats.total;
+            s.stats.policy += r.stats.policy;
+            s.stats.value += r.stats.value;
+            s.stats.aux += r.stats.aux;
+            s.stats.entropy += r.stats.entropy;
+            s.stats.samples += r.stats.samples;
+        }
+        let n = s.applied.max(1) as f64;
+        s.entropy_per_sample = s.stats.entropy / s.stats.samples.max(1) as f64;
+        for v in [
+            &mut s.stats.total,
+            &mut s.stats.policy,
+            &mut s.stats.value,
+            &mut s.stats.aux,
+            &mut s.stats.entropy,
+        ] {
+            *v /= n;
+        }
+        let h = &self.opts.preset.hexapod;
+        if h.eval_starts > 0 && h.eval_every > 0 && self.episode % h.eval_every == 0 {
+            s.eval_success = Some(self.evaluate_now(h.eval_starts).success_rate());
+        }
+        s
+    }
+
+    /// The checkpoint of the current state.
+    pub fn checkpoint(&self) -> Checkpoint {
+        let mut state = Vec::new();
+        let mut pools = Vec::new();
+        for (w, worker) in self.workers.iter().enumerate() {
+            let mut pm = Vec::new();
+            for (e, ep) in worker.pool.episodes.iter().enumerate() {
+                let p = |f: &str| format!("pool.{w}.{e}.{f}");
+                let mut put = |f: &str, d: Vec<f32>| {
+                    state.push(NamedTensor {
+                        name: p(f),
+                        shape: vec![d.len()],
+                        data: d,
+                    })
+                };
+                put("obs", ep.obs.clone());
+                put("actions", ep.actions.iter().map(|&a| a as f32).collect());
+                put("rewards", ep.rewards.clone());
+                put("value_weights", ep.value_weights.clone());
+                put("aux_labels", ep.aux_labels.clone());
+                put("states", ep.states.clone());
+                put("final_obs", ep.final_obs.clone());
+                put("final_state", ep.final_state.clone());
+                put("aux_weights", ep.aux_weights.clone());
+                pm.push(PoolEntryMeta {
+                    ticks: ep.len(),
+                    terminal: ep.terminal,
+                });
+            }
+            pools.push(pm);
+        }
+        let meta = Meta {
+            format: META_FORMAT.into(),
+            mode: self.opts.mode,
+            seed: self.opts.seed,
+            hidden: self.opts.hidden,
+            lstm: self.opts.lstm,
+            agents: self.env.agents(),
+            obs_size: self.env.obs_size(),
+            actions: self.env.actions(),
+            aux_size: self.env.aux_size(),
+            episode: self.episode,
+            counters: self.global.counters(),
+            rng_env: self.rng_env.0,
+            rng_act: self.rng_act.0,
+            worker_rngs: self.workers.iter().map(|w| w.rng.0).collect(),
+            pools,
+            preset: self.opts.preset.clone(),
+        };
+        Checkpoint {
+            net: self.opts.mode.name().into(),
+            layout: self.global.layout().clone(),
+            params: self.global.params(),
+            optimizer: self.global.optimizer_state(),
+            state,
+            meta: serde_json::to_value(&meta).unwrap_or(serde_json::Value::Null),
+        }
+    }
+
+    /// Continues from a checkpoint directory: weights, optimizer, counters, RNG states and
+    /// replay pools. The preset and seed stored in the checkpoint replace `opts`'s (the
+    /// episode budget and the progress flag are kept from `opts`).
+    pub fn resume(env: E, mut opts: TrainOptions, dir: &Path) -> anyhow::Result<Self> {
+        let c = checkpoint::locate(dir)?;
+        let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
+            .context("checkpoint metadata")?;
+        ensure!(
+            meta.format == META_FORMAT,
+            "not a hexapod training checkpoint: {}",
+            meta.format
+        );
+        ensure!(
+            meta.agents == env.agents() && meta.obs_size == env.obs_size(),
+            "checkpoint was trained with {} agents, environment has {}",
+            meta.agents,
+            env.agents()
+        );
+        let episodes = opts.preset.hexapod.episodes;
+        opts.preset = meta.preset.clone();
+        opts.preset.hexapod.episodes = episodes;
+        opts.mode = meta.mode;
+        opts.seed = meta.seed;
+        opts.hidden = meta.hidden;
+        opts.lstm = meta.lstm;
+        let mut t = Self::new(env, opts)?;
+        let ck = checkpoint::load(&c, t.global.layout())?;
+        t.global.restore(&ck.params, &ck.optimizer, meta.counters)?;
+        t.episode = meta.episode;
+        t.rng_env = SplitMix64(meta.rng_env);
+        t.rng_act = SplitMix64(meta.rng_act);
+        ensure!(
+            meta.worker_rngs.len() == t.workers.len() && meta.pools.len() == t.workers.len(),
+            "worker count mismatch"
+        );
+        let find = |name: String| -> anyhow::Result<Vec<f32>> {
+            ck.state
+                .iter()
+                .find(|x| x.name == name)
+                .map(|x| x.data.clone())
+                .ok_or_else(|| anyhow!("checkpoint lacks {name}"))
+        };
+        for (w, (worker, pm)) in t.workers.iter_mut().zip(&meta.pools).enumerate() {
+            worker.rng = SplitMix64(meta.worker_rngs[w]);
+            worker.pool.episodes.clear();
+            let cfg = worker.net.config().clone();
+            for (e, m) in pm.iter().enumerate() {
+                let g = |f: &str| find(format!("pool.{w}.{e}.{f}"));
+                let ep = AgentEpisode {
+                    obs_size: cfg.inputs,
+                    heads: cfg.policy_heads.len(),
+                    aux: cfg.aux,
+                    state_size: cfg.lstm,
+                    obs: g("obs")?,
+                    actions: g("actions")?.iter().map(|&a| a as usize).collect(),
+                    rewards: g("rewards")?,
+                    value_weights: g("value_weights")?,
+                    aux_labels: g("aux_labels")?,
+                    states: g("states")?,
+                    terminal: m.terminal,
+                    final_obs: g("final_obs")?,
+                    final_state: g("final_state")?,
+                    aux_weights: g("aux_weights")?,
+                };
+                ensure!(ep.len() == m.ticks, "pool episode length mismatch");
+                worker.pool.episodes.push_back(ep);
+            }
+        }
+        Ok(t)
+    }
+
+    /// Trains up to `opts.preset.hexapod.episodes` episodes in total, writing
+    /// `run_dir/metrics.csv`, `run_dir/preset.toml` and checkpoints; returns the summaries
+    /// of the episodes run by this call.
+    pub fn run(&mut self, run_dir: &Path) -> anyhow::Result<Vec<EpisodeSummary>> {
+        std::fs::create_dir_all(run_dir)?;
+        std::fs::write(run_dir.join("preset.toml"), self.opts.preset.to_toml()?)?;
+        let legs = self.env.agents();
+        let cols = metrics_columns(legs);
+        let colrefs: Vec<&str> = cols.iter().map(String::as_str).collect();
+        let resume_after = if self.episode > 0 {
+            Some(self.episode)
+        } else {
+            None
+        };
+        let mut metrics =
+            MetricsWriter::open(&run_dir.join("metrics.csv"), &colrefs, resume_after)?;
+        let total = self.opts.preset.hexapod.episodes;
+        let every = self.opts.preset.hexapod.checkpoint_every.max(1);
+        let bar = crate::train::progress_bar(
+            total,
+            self.episode,
+            self.opts.progress,
+            self.opts.mode.name(),
+        );
+        let start = Instant::now();
+        let mut out = Vec::new();
+        let mut recent: std::collections::VecDeque<f64> = Default::default();
+        while self.episode < total {
+            let s = self.train_episode();
+            let mean_r = s.reward_per_agent.iter().sum::<f64>() / legs as f64;
+            let mut row = vec![
+                s.episode as f64,
+                s.ticks as f64,
+                s.success as u8 as f64,
+                mean_r,
+            ];
+            row.extend(s.reward_per_agent.iter().copied());
+            row.extend([
+                s.stats.total,
+                s.stats.policy,
+                s.stats.value,
+                s.stats.aux,
+                s.entropy_per_sample,
+                s.max_norm,
+                s.applied as f64,
+                s.skipped as f64,
+                s.eval_success.unwrap_or(f64::NAN),
+                start.elapsed().as_secs_f64(),
+            ]);
+            metrics.row(&row)?;
+            recent.push_back(mean_r);
+            if recent.len() > 10 {
+                recent.pop_front();
+            }
+            bar.set_position(self.episode);
+            let last_eval = s
+                .eval_success
+                .map(|v| format!(" eval {:.0}%", 100.0 * v))
+                .unwrap_or_default();
+            bar.set_message(format!(
+                "reward(10) {:.3}{last_eval}",
+                recent.iter().sum::<f64>() / recent.len() as f64
+            ));
+            if self.episode % every == 0 || self.episode == total {
+                checkpoint::save(run_dir, &self.checkpoint())?;
+            }
+            out.push(s);
+        }
+        bar.finish();
+        Ok(out)
+    }
+}
+
+/// Loads the greedy float policy of a checkpoint (any mode) and its mode.
+pub fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, Mode, usize)> {
+    let c = checkpoint::locate(dir)?;
+    let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
+        .context("checkpoint metadata")?;
+    let cfg = net_config(
+        meta.mode,
+        meta.agents,
+        meta.obs_size,
+        meta.actions,
+        meta.aux_size,
+        meta.hidden,
+        meta.lstm,
+    );
+    let mut net = RecurrentNet::new(cfg, &mut SplitMix64::new(0));
+    let (_, tensors) = checkpoint::load_weights(&c)?;
+    let layout = net.layout().clone();
+    checkpoint::fill_flat(&layout, &tensors, "", &mut net.params)?;
+    Ok((
+        FloatPolicy::new(net, meta.mode, meta.actions),
+        meta.mode,
+        meta.agents,
+    ))
+}
+
+/// The default run directory for a mode and seed.
+pub fn default_run_dir(mode: Mode, seed: u64) -> PathBuf {
+    PathBuf::from(format!("runs/hexapod-{}-s{seed}", mode.name()))
+}

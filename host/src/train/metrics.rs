@@ -1,0 +1,153 @@
+//! Per-episode metrics as CSV (`RUN_DIR/metrics.csv`), read back by `ganglion plot`.
+//!
+//! The first column is always `episode`; the others are named by the trainer. Values are
+//! written with Rust's shortest round-trip float format; a missing value is `nan`.
+
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{ensure, Context};
+
+/// Appends rows to a metrics CSV.
+#[derive(Debug)]
+pub struct MetricsWriter {
+    file: std::fs::File,
+    columns: Vec<String>,
+}
+
+impl MetricsWriter {
+    /// Opens `path` for the given columns (the first must be `episode`). With `resume_after
+    /// = Some(n)`, an existing file with the same header is kept up to and including
+    /// episode `n` (rows written after the checkpoint being resumed are dropped); otherwise
+    /// the file is started afresh.
+    pub fn open(path: &Path, columns: &[&str], resume_after: Option<u64>) -> anyhow::Result<Self> {
+        ensure!(
+            columns.first() == Some(&"episode"),
+            "the first metrics column must be `episode`"
+        );
+        let header = columns.join(",");
+        let mut kept = String::new();
+        if let (Some(n), Ok(text)) = (resume_after, std::fs::read_to_string(path)) {
+            let mut lines = text.lines();
+            if lines.next() == Some(header.as_str()) {
+                for l in lines {
+                    let ep: Option<u64> = l.split(',').next().and_then(|v| v.parse().ok());
+                    if ep.is_some_and(|e| e <= n) {
+                        kept.push_str(l);
+                        kept.push('\n');
+                    }
+                }
+            }
+        }
+        let mut file =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        writeln!(file, "{header}")?;
+        file.write_all(kept.as_bytes())?;
+        Ok(Self {
+            file,
+            columns: columns.iter().map(|s| s.to_string()).collect(),
+        })
+    }
+
+    /// The column names.
+    pub fn columns(&self) -> &[String] {
+        &self.columns
+    }
+
+    /// Writes one row (one value per column) and flushes it.
+    pub fn row(&mut self, values: &[f64]) -> anyhow::Result<()> {
+        ensure!(
+            values.len() == self.columns.len(),
+            "metrics row has {} values for {} columns",
+            values.len(),
+            self.columns.len()
+        );
+        let line: Vec<String> = values
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                if i == 0 {
+                    format!("{}", *v as u64)
+                } else if v.is_nan() {
+                    "nan".into()
+                } else {
+                    format!("{v}")
+                }
+            })
+            .collect();
+        writeln!(self.file, "{}", line.join(","))?;
+        self.file.flush()?;
+        Ok(())
+    }
+}
+
+/// A metrics CSV read back: column names and rows.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MetricsTable {
+    /// Column names.
+    pub columns: Vec<String>,
+    /// Rows.
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl MetricsTable {
+    /// Reads a metrics CSV.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let mut lines = text.lines();
+        let columns: Vec<String> = lines
+            .next()
+            .unwrap_or("")
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows = lines
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.trim().parse::<f64>().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect();
+        Ok(Self { columns, rows })
+    }
+
+    /// The values of column `name`.
+    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
+        let i = self.columns.iter().position(|c| c == name)?;
+        Some(
+            self.rows
+                .iter()
+                .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
+                .collect(),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn write_read_and_resume_truncation() {
+        let p = std::env::temp_dir().join(format!("ganglion-metrics-{}.csv", std::process::id()));
+        let cols = ["episode", "reward", "loss"];
+        let mut w = MetricsWriter::open(&p, &cols, None).unwrap();
+        for e in 1..=5 {
+            w.row(&[e as f64, -0.5 * e as f64, f64::NAN]).unwrap();
+        }
+        drop(w);
+        let t = MetricsTable::read(&p).unwrap();
+        assert_eq!(t.rows.len(), 5);
+        assert_eq!(t.column("reward").unwrap()[2], -1.5);
+        assert!(t.column("loss").unwrap()[0].is_nan());
+        let mut w = MetricsWriter::open(&p, &cols, Some(3)).unwrap();
+        w.row(&[4.0, 9.0, 1.0]).unwrap();
+        drop(w);
+        let t = MetricsTable::read(&p).unwrap();
+        assert_eq!(t.column("episode").unwrap(), vec![1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(t.column("reward").unwrap()[3], 9.0);
+        std::fs::remove_file(&p).unwrap();
+    }
+}

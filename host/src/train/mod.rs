@@ -1,0 +1,41 @@
+//! The trainer: A3C with body parts as workers.
+//!
+//! - [`a3c`]: the generic core, independent of robot and network: the shared [`a3c::Global`]
+//!   network (weights + Adam/Nadam + clipping, behind a mutex), the [`a3c::Worker`] trait
+//!   (one body part: local copy, gradient), and [`a3c::run_workers`] (one thread per worker,
+//!   asynchronous or deterministic round-robin pushes). A non-finite update is skipped.
+//! - [`pool`]: per-agent replay pools of the latest episodes and contiguous sequences.
+//! - [`hexapod`]: the online hexapod trainer (distributed legs, centralized baselines),
+//!   greedy evaluation, checkpoint save/resume.
+//! - [`checkpoint`]: safetensors weights + optimizer + state + JSON metadata, atomic.
+//! - [`metrics`]: per-episode CSV.
+//! - [`config`]: TOML presets (`paper-hexapod`, `paper-snake`).
+//! - [`plot`]: SVG curves from one or several run directories.
+
+pub mod a3c;
+pub mod checkpoint;
+pub mod config;
+pub mod hexapod;
+pub mod metrics;
+pub mod plot;
+pub mod pool;
+
+pub use a3c::{run_workers, Global, PushOutcome, Schedule, UpdateStats, Worker, WorkerReport};
+pub use config::Preset;
+
+/// A progress bar over `total` items starting at `pos` (hidden when `show` is false), with
+/// the rate, the ETA and a message slot for the recent reward.
+pub fn progress_bar(total: u64, pos: u64, show: bool, label: &str) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total);
+    let style = indicatif::ProgressStyle::with_template(
+        "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} ({per_sec}, eta {eta}) {msg}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar.set_prefix(label.to_string());
+    bar.set_position(pos);
+    bar
+}
