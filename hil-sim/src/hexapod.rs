@@ -11,7 +11,7 @@
 //!   length `l2`, which at q = 0 makes `alpha = pi/2 - THETA_E` with the downward vertical.
 //!
 //! Module torque: the MIT impedance law `kp (p_des - p) + kd (v_des - v) + t_ff`, saturated
-//! at the peak torque, is evaluated every physics sub-step (16 per control tick) and applied
+//! at the peak torque, is evaluated every physics sub-step (8 per control tick, 2.45 ms) and applied
 //! as equal and opposite torques on the joint's two bodies; the sensed torque is its mean
 //! over the tick plus noise. (Rapier's own position motors were tried first: their stored
 //! impulses did not give the commanded stiffness in 0.36 with the TGS sub-stepping, so the
@@ -76,7 +76,7 @@ impl Default for HexapodParams {
         HexapodParams {
             desc: HexapodDescription::PAPER,
             dt: core::f32::consts::PI / 160.0,
-            substeps: 16,
+            substeps: 8,
             terrain: Terrain::Flat,
             foot_friction: 0.8,
             foot_radius: 0.02,
