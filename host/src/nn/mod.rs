@@ -38,6 +38,7 @@
 //! assert!(l.policy.is_finite());
 //! ```
 
+mod export;
 mod float;
 mod ftz;
 pub mod layers;

@@ -261,6 +261,11 @@ impl<T: Float> RecurrentNet<T> {
         Self::new(RecurrentConfig::hexapod(), rng)
     }
 
+    /// Names, shapes and offsets of the parameters.
+    pub fn layout_ref(&self) -> &Layout {
+        &self.layout
+    }
+
     /// Its shape.
     pub fn config(&self) -> &RecurrentConfig {
         &self.cfg
