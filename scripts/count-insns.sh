@@ -39,3 +39,14 @@ lstm measure_lstm128 131072
 hexapod measure_hexapod_6legs 1287936
 snake measure_snake_6windows 1836
 LIST
+
+# Whole control ticks: each image builds a node, runs 5 warm-up ticks, then REPS measured
+# ticks; the difference between REPS=10 and REPS=0 images is 10 whole ticks (feedback handling
+# between ticks included).
+for kind in hexapod_tick snake_tick; do
+    (cd "$BOARD" && GANGLION_MEASURE=$kind GANGLION_REPS=0 cargo build --release --quiet); cp "$ELF" "$CARGO_TARGET_DIR/${kind}0.elf"
+    (cd "$BOARD" && GANGLION_MEASURE=$kind GANGLION_REPS=10 cargo build --release --quiet); cp "$ELF" "$CARGO_TARGET_DIR/${kind}10.elf"
+    w0=$(total "$CARGO_TARGET_DIR/${kind}0.elf" main)
+    w10=$(total "$CARGO_TARGET_DIR/${kind}10.elf" main)
+    awk -v k="$kind" -v a="$w0" -v b="$w10" 'BEGIN { printf "%-12s %12.0f insns/tick (%.2f ms at 480 MHz, 1 insn/cycle)\n", k, (b - a) / 10, (b - a) / 10 / 480e3 }'
+done

@@ -310,3 +310,33 @@ pub fn quantize(
         },
     ))
 }
+
+/// The reference blobs every build measures and checksums (the `qemu-mps2` image, the host's
+/// `tick_checksum` example, the benches): the hexapod network with seed 2019 calibrated on
+/// gait-like inputs (policy id 2), and the authors' snake actor from `snake_json` (policy
+/// id 1). Deterministic: the same bytes on every machine.
+pub fn reference_blobs(snake_json: &str) -> Result<(Vec<u8>, Vec<u8>), FloatNetError> {
+    let mut rng = super::Rng::new(3);
+    let calib: Vec<Vec<Vec<f32>>> = vec![(0..60)
+        .map(|t| {
+            let w = t as f64 * 0.114;
+            (0..7)
+                .map(|k| (libm::sin(w + k as f64) * 0.5 + (rng.uniform() - 0.5) * 0.1) as f32)
+                .collect()
+        })
+        .collect()];
+    let (hex, _) = quantize(
+        &FloatNet::hexapod(2019),
+        &calib,
+        &QuantOptions { policy_id: 2, ..Default::default() },
+    )?;
+    let snake = FloatNet::from_paper_snake_json(snake_json)?;
+    let states: Vec<Vec<f32>> = (0..60)
+        .map(|t| {
+            let tau = (t % 20) as f32 / 20.0;
+            vec![tau, 1.5708, 9.4248, 3.5 - 0.05 * t as f32, 0.02 * t as f32 - 0.6, 0.7854, 9.4248]
+        })
+        .collect();
+    let (sb, _) = quantize(&snake, &[states], &QuantOptions { policy_id: 1, ..Default::default() })?;
+    Ok((hex, sb))
+}

@@ -116,3 +116,45 @@ impl ScriptedModules {
         [imu, mocap]
     }
 }
+
+/// Run `ticks` control ticks of a node against [`ScriptedModules`] on a virtual clock (timer
+/// ticks; feedback 100 µs after each command; sensor frames at the end of each tick) and
+/// return the checksum of every actuator command the node sent, with its counters.
+///
+/// No bus, no heap: the same call runs on the host and in the `qemu-mps2` image, and CI
+/// compares the two checksums.
+pub fn run_ticks(node: &mut super::Node<'_>, ticks: u32) -> (Checksum, super::NodeStats) {
+    let (first, count, limits) = node.body().joint_layout();
+    let imu = node.body().kind() == ganglion_protocol::robot::RobotKind::Hexapod;
+    let mut modules = ScriptedModules::new(first, count, limits, imu, !imu);
+    let mut sum = Checksum::default();
+    let period = node.period_ns();
+    for k in 0..u64::from(ticks) {
+        let now = k * period;
+        node.poll(now);
+        while let Some(f) = node.pop_tx() {
+            if ids::cmd_module(f.id()).is_some() {
+                sum.add(&f);
+                if let Some(fb) = modules.on_frame(&f) {
+                    node.on_frame(now + 100_000, &fb);
+                }
+            }
+        }
+        for f in modules.end_tick().into_iter().flatten() {
+            node.on_frame(now + period / 2, &f);
+        }
+    }
+    (sum, node.stats())
+}
+
+/// The node settings of the reference runs: learned mode (sampling, seed 1), timer ticks.
+pub fn reference_config(kind: ganglion_protocol::robot::RobotKind) -> super::NodeConfig {
+    use super::body::{BodyConfig, HexapodConfig, SnakeConfig};
+    let body = match kind {
+        ganglion_protocol::robot::RobotKind::Snake => BodyConfig::Snake(SnakeConfig::default()),
+        ganglion_protocol::robot::RobotKind::Hexapod => BodyConfig::Hexapod(HexapodConfig::default()),
+    };
+    let mut cfg = super::NodeConfig::new(body);
+    cfg.mode = ganglion_protocol::msg::Mode::Learned;
+    cfg
+}

@@ -17,7 +17,11 @@ use cortex_m_semihosting::{debug, hprintln};
 use ganglion_firmware::nn::dense::{dense_i8, Clamp, MAX_ROWS};
 use ganglion_firmware::nn::lstm::{lstm_step, LstmParams, LstmScratch};
 use ganglion_firmware::nn::{AgentState, Output, Plan, Policy, Workspace};
+use ganglion_firmware::nn::PolicyBank;
+use ganglion_firmware::node::script::{reference_config, run_ticks, ScriptedModules};
+use ganglion_firmware::node::Node;
 use ganglion_firmware::protocol::blob::Blob;
+use ganglion_firmware::protocol::robot::RobotKind;
 
 mod reps {
     include!(concat!(env!("OUT_DIR"), "/reps.rs"));
@@ -116,6 +120,53 @@ fn measure_snake_6windows(
     sum
 }
 
+/// One whole hexapod control tick: 6 legs of inference, CPG, IK, leveling estimator,
+/// command and telemetry encoding.
+#[inline(never)]
+fn measure_hexapod_tick(node: &mut Node<'_>, now: u64) {
+    node.poll(now);
+}
+
+/// One whole snake control tick: Jacobian projection, 6 windows of inference, serpenoid.
+#[inline(never)]
+fn measure_snake_tick(node: &mut Node<'_>, now: u64) {
+    node.poll(now);
+}
+
+/// Run `warmup` ticks, then `reps` measured ticks through `measure` (feedback answered
+/// outside the measured call). Returns the command checksum.
+fn tick_loop(node: &mut Node<'_>, warmup: u32, reps: u32, measure: fn(&mut Node<'_>, u64)) -> u32 {
+    let (mut sum, _) = run_ticks(node, warmup);
+    let (first, count, limits) = node.body().joint_layout();
+    let mut modules = ScriptedModules::new(first, count, limits, true, true);
+    let period = node.period_ns();
+    for k in 0..u64::from(reps) {
+        let now = (u64::from(warmup) + k) * period;
+        measure(node, now);
+        while let Some(f) = node.pop_tx() {
+            sum.add(&f);
+            if let Some(fb) = modules.on_frame(&f) {
+                node.on_frame(now + 100_000, &fb);
+            }
+        }
+        for f in modules.end_tick().into_iter().flatten() {
+            node.on_frame(now + period / 2, &f);
+        }
+    }
+    sum.0
+}
+
+/// Build a node for `kind` with `blob` live.
+fn with_node<R>(kind: RobotKind, blob: &[u8], f: impl FnOnce(&mut Node<'_>) -> R) -> R {
+    let mut a = PolicyBank::new();
+    let mut b = PolicyBank::new();
+    if a.load_from(blob).is_err() {
+        fail("policy bank");
+    }
+    let mut node = Node::new(reference_config(kind), &mut a, &mut b);
+    f(&mut node)
+}
+
 fn fail(msg: &str) -> ! {
     hprintln!("error: {}", msg);
     debug::exit(debug::EXIT_FAILURE);
@@ -204,6 +255,33 @@ fn main() -> ! {
             ));
         }
     }
+    #[cfg(measure = "ticks")]
+    {
+        // The cross-check with the host build: same line as `tick_checksum`.
+        let n = reps::REPS;
+        let (h, hs) = with_node(RobotKind::Hexapod, HEX, |node| run_ticks(node, n));
+        let (s, ss) = with_node(RobotKind::Snake, SNAKE, |node| run_ticks(node, n));
+        hprintln!(
+            "hexapod ticks={} checksum={:#010x} snake ticks={} checksum={:#010x}",
+            hs.ticks,
+            h.0,
+            ss.ticks,
+            s.0
+        );
+        check = h.0 ^ s.0;
+    }
+    #[cfg(measure = "hexapod_tick")]
+    {
+        check = with_node(RobotKind::Hexapod, HEX, |node| {
+            tick_loop(node, 5, reps::REPS, measure_hexapod_tick)
+        });
+    }
+    #[cfg(measure = "snake_tick")]
+    {
+        check = with_node(RobotKind::Snake, SNAKE, |node| {
+            tick_loop(node, 5, reps::REPS, measure_snake_tick)
+        });
+    }
     // Keep every measured function in the image whatever the build measures.
     if black_box(false) {
         measure_dense128(&hp, &hb, &x.0, &mut acc, &mut y);
@@ -233,6 +311,12 @@ const MEASURE: &str = "lstm";
 const MEASURE: &str = "hexapod";
 #[cfg(measure = "snake")]
 const MEASURE: &str = "snake";
+#[cfg(measure = "ticks")]
+const MEASURE: &str = "ticks";
+#[cfg(measure = "hexapod_tick")]
+const MEASURE: &str = "hexapod_tick";
+#[cfg(measure = "snake_tick")]
+const MEASURE: &str = "snake_tick";
 
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo) -> ! {
