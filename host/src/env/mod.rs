@@ -7,7 +7,7 @@
 
 use crate::nn::SplitMix64;
 
-// pub mod hexapod;
+pub mod hexapod;
 pub mod toy;
 
 /// A robot whose body parts are agents acting in lockstep.

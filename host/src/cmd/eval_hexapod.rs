@@ -1,0 +1,181 @@
+//! `ganglion eval hexapod`: success rate and time to stabilize of a per-leg policy from
+//! seeded random starts, on 6 or 4 legs and any terrain.
+//!
+//! A `.gnw` policy blob runs in the FIRMWARE's fixed-point engine
+//! (`ganglion_firmware::nn`), exactly as on the controller; a checkpoint directory runs its
+//! float network. Greedy actions (argmax), as deployed. "Stabilized" is the environment's
+//! definition (see [`crate::env::hexapod`]): every fitted leg's |VE| < 7.07 mm after ≥ 10
+//! ticks, within `--max-ticks` (250) ticks.
+
+use std::path::PathBuf;
+
+use ganglion_firmware::nn::{AgentState, Output, PolicyBank, Workspace};
+
+use crate::env::hexapod::{parse_terrain, HexapodEnv, HexapodEnvConfig};
+use crate::env::MultiAgentEnv;
+use crate::nn::SplitMix64;
+use crate::train::hexapod::{evaluate, load_policy, EvalPolicy, Mode};
+
+/// Arguments of `ganglion eval hexapod`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// A policy blob (.gnw), run by the firmware's fixed-point engine.
+    #[arg(long, conflicts_with = "checkpoint", required_unless_present_any = ["checkpoint", "hold"])]
+    pub policy: Option<PathBuf>,
+    /// A training run or checkpoint directory (float network).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Legs fitted: 6, or 4 (middle pair removed; the same per-leg policy, not retrained).
+    #[arg(long, default_value_t = 6)]
+    pub legs: usize,
+    /// Terrain: flat, slope:DEG, rocks, rocks:AMPLITUDE.
+    #[arg(long, default_value = "flat")]
+    pub terrain: String,
+    /// Random starts.
+    #[arg(long, default_value_t = 50)]
+    pub starts: usize,
+    /// Seed of the starts (and of the rocks).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Tick limit per start.
+    #[arg(long, default_value_t = 250)]
+    pub max_ticks: usize,
+    /// Action magnitude, rad/s: 1 as trained; the paper deploys 0.3 on the real robot.
+    #[arg(long, default_value_t = 1.0)]
+    pub action_rate: f32,
+    /// Evaluate the do-nothing baseline instead of a policy (every action 1: the shoulder
+    /// offsets stay where the random start put them).
+    #[arg(long, conflicts_with_all = ["policy", "checkpoint"])]
+    pub hold: bool,
+    /// Print one JSON line instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The firmware's fixed-point engine as an [`EvalPolicy`] (one LSTM state per leg).
+pub struct FixedPolicy {
+    bank: Box<PolicyBank>,
+    ws: Box<Workspace>,
+    states: Vec<AgentState>,
+}
+
+impl FixedPolicy {
+    /// Loads a blob.
+    pub fn load(blob: &[u8]) -> anyhow::Result<Self> {
+        let mut bank = Box::new(PolicyBank::new());
+        bank.load_from(blob)
+            .map_err(|e| anyhow::anyhow!("policy blob: {e}"))?;
+        Ok(Self {
+            bank,
+            ws: Box::new(Workspace::new()),
+            states: vec![],
+        })
+    }
+}
+
+impl EvalPolicy for FixedPolicy {
+    fn reset(&mut self, agents: usize) {
+        self.states = (0..agents).map(|_| AgentState::new()).collect();
+    }
+    fn act(&mut self, obs: &[f32], actions: &mut [usize]) {
+        let no = obs.len() / actions.len().max(1);
+        let Some(policy) = self.bank.policy() else {
+            actions.iter_mut().for_each(|a| *a = 1);
+            return;
+        };
+        let mut out = Output::new();
+        for (l, a) in actions.iter_mut().enumerate() {
+            *a = match policy.run(
+                &mut self.ws,
+                &mut self.states[l],
+                &obs[l * no..(l + 1) * no],
+                &mut out,
+            ) {
+                Ok(()) => out.argmax,
+                // A policy that cannot run holds the offsets (action 1 = no change).
+                Err(_) => 1,
+            };
+        }
+    }
+}
+
+/// The do-nothing baseline.
+struct Hold;
+
+impl EvalPolicy for Hold {
+    fn reset(&mut self, _agents: usize) {}
+    fn act(&mut self, _obs: &[f32], actions: &mut [usize]) {
+        actions.iter_mut().for_each(|a| *a = 1);
+    }
+}
+
+/// Runs `ganglion eval hexapod`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut env = HexapodEnv::new(HexapodEnvConfig {
+        legs: args.legs,
+        terrain: parse_terrain(&args.terrain, args.seed)?,
+        max_ticks: args.max_ticks,
+        action_rate: args.action_rate,
+        ..Default::default()
+    })?;
+    let (mut policy, engine): (Box<dyn EvalPolicy>, &str) = match (&args.policy, &args.checkpoint) {
+        _ if args.hold => (Box::new(Hold), "hold (no action)"),
+        (Some(p), _) => (
+            Box::new(FixedPolicy::load(&std::fs::read(p)?)?),
+            "firmware fixed-point",
+        ),
+        (None, Some(c)) => {
+            let (pol, mode, agents) = load_policy(c)?;
+            anyhow::ensure!(
+                mode == Mode::Distributed || agents == env.agents(),
+                "a centralized {} policy only runs on the {agents}-legged robot it was trained on",
+                mode.name()
+            );
+            (Box::new(pol), "float checkpoint")
+        }
+        (None, None) => anyhow::bail!("give --policy P.gnw or --checkpoint DIR"),
+    };
+    let bar = crate::train::progress_bar(args.starts as u64, 0, !args.json, "eval");
+    let mut rng = SplitMix64::new(args.seed);
+    let mut res = crate::train::hexapod::EvalResult {
+        starts: 0,
+        ..Default::default()
+    };
+    for k in 0..args.starts {
+        let r = evaluate(&mut env, policy.as_mut(), 1, k as u64, &mut rng);
+        res.starts += 1;
+        res.successes += r.successes;
+        res.ticks_to_stabilize.extend(r.ticks_to_stabilize);
+        bar.set_position(k as u64 + 1);
+        bar.set_message(format!("{:.0} % stabilized", 100.0 * res.success_rate()));
+    }
+    bar.finish_and_clear();
+    let mut t = res.ticks_to_stabilize.clone();
+    t.sort_unstable();
+    let median = t.get(t.len() / 2).copied();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "engine": engine, "legs": args.legs, "terrain": args.terrain, "starts": res.starts,
+                "stabilized": res.successes, "success_rate": res.success_rate(),
+                "mean_ticks": res.mean_ticks(), "median_ticks": median,
+            })
+        );
+    } else {
+        println!(
+            "engine: {engine}; legs {}; terrain {}; {} random starts (seed {})",
+            args.legs, args.terrain, res.starts, args.seed
+        );
+        println!(
+            "stabilized: {}/{} = {:.1} %; time to stabilize: mean {:.1} ticks ({:.2} s), median {}",
+            res.successes,
+            res.starts,
+            100.0 * res.success_rate(),
+            res.mean_ticks(),
+            res.mean_ticks() * 0.02,
+            median.map_or("-".into(), |m| format!("{m} ticks"))
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,422 @@
+//! The in-process hexapod environment: the simulator's rapier3d world
+//! ([`ganglion_hil_sim::hexapod::HexapodWorld`], direct calls, no frames) driven by the
+//! firmware's own gait code ([`ganglion_firmware::hexapod::HexapodGait`]: CPG, IK, leveling
+//! estimator, 7-value observations), so what is trained is what the controller runs.
+//!
+//! Episode protocol (DESIGN.md §3, SPEC B6/B7):
+//! - start: the B7 random stance (rejection-sampled by the firmware's
+//!   `random_initial_pose`), redrawn until at least 3 fitted feet lie within 1 cm of the
+//!   lowest one (the B7 sampler does not check it); the robot is yawed by
+//!   `episode · yaw_step` (π/4 between episodes), dropped onto the terrain and left to
+//!   settle for `settle_ticks` ticks holding that pose, so the episode starts from rest on
+//!   its feet;
+//! - each tick: sense (joint angles and torques, IMU) → the gait's observation of every
+//!   fitted leg → actions → one CPG step → joint commands (MIT impedance, `kp`, `kd`) → one
+//!   physics tick (0.02 s);
+//! - a leg is done when it has acted ≥ 10 ticks and (10 VE)² < 5e-3, i.e. |VE| < 7.07 mm;
+//!   the episode ends **stabilized** when every fitted leg is done, or unstabilized after
+//!   `max_ticks` (250).
+//!
+//! "Stabilizing" therefore means: within 250 ticks (5 s), the controller's own vertical
+//! error of every leg, VE_l = PE_l + BE_l (posture from the IMU plus height over the stance
+//! plane against h* = 0.18 m), is under 7.07 mm. With shoulders 0.27 m apart across and
+//! 0.194 m along, that bounds the body's tilt to about 3° and its height error to 7 mm.
+//!
+//! Labels (B6): too-high from VE (0.5 within ±15 mm); on-ground from the simulator's foot
+//! contact (1/0: the authors estimated the foot force from torques through the robot's
+//! Jacobian; the simulator knows the contact exactly, which is a cleaner training label).
+//! Rewards (B6): the firmware's filtered reward r_i = (−0.02 + clip(Δf/dt, ±5)) · on_ground_i
+//! over the episode, with Z_n included (the authors' dead-bootstrap bug fixed) and dt the
+//! control tick.
+
+use ganglion_firmware::hexapod::train as fwtrain;
+use ganglion_firmware::hexapod::{HexapodGait, HexapodOptions, CONTROL_DT, JOINTS, LEGS};
+use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
+use ganglion_protocol::actuator::Command;
+use ganglion_protocol::robot::HexapodDescription;
+
+use super::MultiAgentEnv;
+use crate::nn::SplitMix64;
+
+/// Parses a terrain name: `flat`, `slope:DEG`, `rocks` or `rocks:AMPLITUDE_M`.
+pub fn parse_terrain(s: &str, seed: u64) -> anyhow::Result<Terrain> {
+    let s = s.trim();
+    if s == "flat" {
+        return Ok(Terrain::Flat);
+    }
+    if let Some(d) = s.strip_prefix("slope:") {
+        return Ok(Terrain::Slope(d.parse()?));
+    }
+    if s == "rocks" {
+        return Ok(Terrain::Rocks {
+            seed,
+            amplitude: 0.02,
+        });
+    }
+    if let Some(a) = s.strip_prefix("rocks:") {
+        return Ok(Terrain::Rocks {
+            seed,
+            amplitude: a.parse()?,
+        });
+    }
+    anyhow::bail!("unknown terrain {s:?} (flat, slope:DEG, rocks, rocks:AMPLITUDE)")
+}
+
+/// Settings of [`HexapodEnv`].
+#[derive(Clone, Debug)]
+pub struct HexapodEnvConfig {
+    /// 6 legs, or 4 (middle pair removed).
+    pub legs: usize,
+    /// Ground.
+    pub terrain: Terrain,
+    /// Tick limit of an episode.
+    pub max_ticks: usize,
+    /// Yaw added per episode, rad.
+    pub yaw_step: f32,
+    /// Action magnitude, rad/s (1 training, 0.3 deployed).
+    pub action_rate: f32,
+    /// Module stiffness sent with every command, N m/rad.
+    pub kp: f32,
+    /// Module damping, N m s/rad.
+    pub kd: f32,
+    /// Ticks of settling (holding the start pose) before the episode's first tick.
+    pub settle_ticks: usize,
+    /// Physics sub-steps per tick.
+    pub substeps: u32,
+}
+
+impl Default for HexapodEnvConfig {
+    fn default() -> Self {
+        Self {
+            legs: 6,
+            terrain: Terrain::Flat,
+            max_ticks: 250,
+            yaw_step: core::f32::consts::FRAC_PI_4,
+            action_rate: 1.0,
+            kp: 30.0,
+            kd: 0.5,
+            settle_ticks: 25,
+            substeps: 8,
+        }
+    }
+}
+
+/// The hexapod as a [`MultiAgentEnv`]: one agent per fitted leg.
+pub struct HexapodEnv {
+    cfg: HexapodEnvConfig,
+    desc: HexapodDescription,
+    legs: Vec<usize>,
+    world: Option<HexapodWorld>,
+    gait: HexapodGait,
+    obs: [[f32; 7]; LEGS],
+    /// Z = (10 VE)² per fitted agent, Z_0..Z_t.
+    z: Vec<Vec<f32>>,
+    /// On-ground label per agent per tick.
+    ground: Vec<Vec<f32>>,
+    ticks: usize,
+    success: bool,
+    done: bool,
+    /// True roll and pitch (rad) and body height (m) at the last tick (for reports).
+    pub truth: (f32, f32, f32),
+}
+
+impl std::fmt::Debug for HexapodEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HexapodEnv")
+            .field("cfg", &self.cfg)
+            .field("ticks", &self.ticks)
+            .finish()
+    }
+}
+
+impl HexapodEnv {
+    /// An environment (the world is built at the first reset).
+    pub fn new(cfg: HexapodEnvConfig) -> anyhow::Result<Self> {
+        let desc = match cfg.legs {
+            6 => HexapodDescription::PAPER,
+            4 => HexapodDescription::four_legged(),
+            n => anyhow::bail!("legs must be 6 or 4, not {n}"),
+        };
+        let legs = (0..LEGS).filter(|&l| desc.legs_present[l]).collect();
+        let mut o = HexapodOptions::training(desc);
+        o.action_step = cfg.action_rate;
+        Ok(Self {
+            gait: HexapodGait::new(o),
+            cfg,
+            desc,
+            legs,
+            world: None,
+            obs: [[0.0; 7]; LEGS],
+            z: vec![],
+            ground: vec![],
+            ticks: 0,
+            success: false,
+            done: false,
+            truth: (0.0, 0.0, 0.0),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &HexapodEnvConfig {
+        &self.cfg
+    }
+
+    /// The simulated world of the current episode.
+    pub fn world(&self) -> Option<&HexapodWorld> {
+        self.world.as_ref()
+    }
+
+    fn gait_options(&self) -> HexapodOptions {
+        let mut o = HexapodOptions::training(self.desc);
+        o.action_step = self.cfg.action_rate;
+        o
+    }
+
+    fn command(&mut self, q: &[f32; JOINTS]) {
+        let (kp, kd) = (self.cfg.kp, self.cfg.kd);
+        if let Some(w) = self.world.as_mut() {
+            for (j, &p) in q.iter().enumerate() {
+                w.set_command(
+                    j,
+                    Command {
+                        p_des: p,
+                        v_des: 0.0,
+                        kp,
+                        kd,
+                        t_ff: 0.0,
+                    },
+                );
+            }
+        }
+    }
+
+    fn sense(&mut self) {
+        let Some(w) = self.world.as_mut() else { return };
+        let mut q = [0.0f32; JOINTS];
+        let mut t = [0.0f32; JOINTS];
+        for (j, s) in w.joints().iter().enumerate() {
+            q[j] = s.p;
+            t[j] = s.t;
+        }
+        let (quat, _) = w.imu();
+        self.obs = self.gait.observe(&q, &t, quat);
+        let (r, p) = w.roll_pitch();
+        self.truth = (r, p, w.body_position()[2]);
+        let ve = self.gait.vertical_errors();
+        for (a, &l) in self.legs.iter().enumerate() {
+            self.z[a].push(fwtrain::z_err(ve[l]));
+        }
+    }
+
+    fn ground_labels(&self) -> Vec<f32> {
+        let w = self.world.as_ref();
+        self.legs
+            .iter()
+            .map(|&l| {
+                if w.is_some_and(|w| w.foot_contact(l)) {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    }
+}
+
+impl MultiAgentEnv for HexapodEnv {
+    fn agents(&self) -> usize {
+        self.legs.len()
+    }
+    fn obs_size(&self) -> usize {
+        7
+    }
+    fn actions(&self) -> usize {
+        3
+    }
+    fn aux_size(&self) -> usize {
+        2
+    }
+
+    fn reset(&mut self, episode: u64, rng: &mut SplitMix64) {
+        let mut fw = fwtrain::SplitMix64::new(rng.next_u64());
+        // B7 pose, redrawn until ≥ 3 fitted feet are within 1 cm of the lowest.
+        let pose = loop {
+            let p = fwtrain::random_initial_pose(&mut fw);
+            let zs: Vec<f32> = self
+                .legs
+                .iter()
+                .map(|&l| {
+                    self.desc
+                        .foot_position(l, [p.q[3 * l], p.q[3 * l + 1], p.q[3 * l + 2]])[2]
+                })
+                .collect();
+            let low = zs.iter().copied().fold(f32::MAX, f32::min);
+            if zs.iter().filter(|&&z| z < low + 0.01).count() >= 3 {
+                break p;
+            }
+        };
+        let mut q = [[0.0f32; 3]; LEGS];
+        for (l, leg) in q.iter_mut().enumerate() {
+            leg.copy_from_slice(&pose.q[3 * l..3 * l + 3]);
+        }
+        let params = HexapodParams {
+            desc: self.desc,
+            dt: CONTROL_DT,
+            substeps: self.cfg.substeps,
+            terrain: self.cfg.terrain,
+            ..HexapodParams::default()
+        };
+        let yaw =
+            (episode as f64 * self.cfg.yaw_step as f64).rem_euclid(core::f64::consts::TAU) as f32;
+        let mut w = HexapodWorld::new(params, q, 0.5, yaw, rng.next_u64());
+        // Clearance above the highest ground under the feet (slopes and rocks), then settle.
+        let clearance = match self.cfg.terrain {
+            Terrain::Flat => 0.0,
+            Terrain::Slope(deg) => 0.3 * deg.to_radians().tan().abs() + 0.01,
+            Terrain::Rocks { amplitude, .. } => amplitude + 0.01,
+        };
+        w.drop_to(clearance);
+        self.world = Some(w);
+        self.gait = HexapodGait::with_state(self.gait_options(), pose.cpg);
+        let hold = self.gait.commands();
+        self.command(&hold);
+        for _ in 0..self.cfg.settle_ticks {
+            if let Some(w) = self.world.as_mut() {
+                w.step();
+            }
+        }
+        // The estimator starts from this state (its median buffer starts at h*).
+        self.gait = HexapodGait::with_state(self.gait_options(), pose.cpg);
+        self.z = vec![vec![]; self.legs.len()];
+        self.ground = vec![vec![]; self.legs.len()];
+        self.ticks = 0;
+        self.success = false;
+        self.done = false;
+        self.sense();
+    }
+
+    fn observe(&self, obs: &mut [f32]) {
+        for (o, &l) in obs.chunks_exact_mut(7).zip(&self.legs) {
+            o.copy_from_slice(&self.obs[l]);
+        }
+    }
+
+    fn labels(&self, labels: &mut [f32]) {
+        let ve = self.gait.vertical_errors();
+        let g = self.ground_labels();
+        for ((lab, &l), &gl) in labels.chunks_exact_mut(2).zip(&self.legs).zip(&g) {
+            lab[0] = fwtrain::too_high_label(ve[l]);
+            lab[1] = gl;
+        }
+    }
+
+    fn step(&mut self, actions: &[usize]) -> bool {
+        if self.done {
+            return true;
+        }
+        let g = self.ground_labels();
+        for (a, gl) in g.into_iter().enumerate() {
+            self.ground[a].push(gl);
+        }
+        let mut acts = [1u8; LEGS];
+        for (&l, &a) in self.legs.iter().zip(actions) {
+            acts[l] = a.min(2) as u8;
+        }
+        let q = self.gait.step(&acts);
+        self.command(&q);
+        if let Some(w) = self.world.as_mut() {
+            w.step();
+        }
+        self.ticks += 1;
+        self.sense();
+        let all_done = self
+            .z
+            .iter()
+            .all(|z| z.last().is_some_and(|&v| fwtrain::leg_done(v, self.ticks)));
+        self.success = all_done;
+        self.done = all_done || self.ticks >= self.cfg.max_ticks;
+        self.done
+    }
+
+    fn ticks(&self) -> usize {
+        self.ticks
+    }
+
+    fn success(&self) -> bool {
+        self.success
+    }
+
+    fn episode_rewards(&self) -> Vec<Vec<f32>> {
+        self.z
+            .iter()
+            .zip(&self.ground)
+            .map(|(z, g)| {
+                let mut out = vec![0.0; g.len()];
+                fwtrain::rewards(z, g, CONTROL_DT, true, &mut out);
+                out
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episode_protocol_on_six_and_four_legs() {
+        for legs in [6, 4] {
+            let mut env = HexapodEnv::new(HexapodEnvConfig {
+                legs,
+                max_ticks: 20,
+                ..Default::default()
+            })
+            .unwrap();
+            assert_eq!(env.agents(), legs);
+            let mut rng = SplitMix64::new(1);
+            env.reset(0, &mut rng);
+            let w = env.world().unwrap();
+            assert!(w.feet_down() >= 3, "{} feet down", w.feet_down());
+            let mut obs = vec![0.0; legs * 7];
+            let mut lab = vec![0.0; legs * 2];
+            let mut done = false;
+            while !done {
+                env.observe(&mut obs);
+                env.labels(&mut lab);
+                assert!(obs.iter().all(|v| v.is_finite()));
+                assert!(lab.iter().all(|&v| v == 0.0 || v == 0.5 || v == 1.0));
+                done = env.step(&vec![1; legs]);
+            }
+            assert!(env.ticks() <= 20);
+            let r = env.episode_rewards();
+            assert_eq!(r.len(), legs);
+            assert!(r
+                .iter()
+                .all(|r| r.len() == env.ticks() && r.iter().all(|v| v.is_finite())));
+        }
+    }
+
+    #[test]
+    fn same_seed_same_episode() {
+        let run = || {
+            let mut env = HexapodEnv::new(HexapodEnvConfig {
+                max_ticks: 15,
+                ..Default::default()
+            })
+            .unwrap();
+            let mut rng = SplitMix64::new(9);
+            env.reset(3, &mut rng);
+            let mut obs = vec![0.0; 42];
+            let mut trace = vec![];
+            for t in 0..15 {
+                env.observe(&mut obs);
+                trace.extend(obs.iter().map(|v| v.to_bits()));
+                if env.step(&[t % 3, 0, 2, 1, 1, 0]) {
+                    break;
+                }
+            }
+            trace
+        };
+        assert_eq!(run(), run());
+    }
+}
