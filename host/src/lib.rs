@@ -7,3 +7,7 @@ pub mod nn;
 pub mod socketcan;
 pub mod train;
 pub mod env;
+pub mod bus;
+pub mod online;
+pub mod softctl;
+pub mod uploader;

@@ -1,0 +1,172 @@
+//! `ganglion controller`: the firmware's controller node on Linux (the soft controller).
+//!
+//! ```text
+//! ganglion controller --robot hexapod --bus vcan0                 # real time, timer ticks
+//! ganglion controller --robot snake --bus vcan0 --lockstep        # ticks on the sim's SYNC
+//! ganglion controller --robot snake --bus mem --seconds 10        # with the simulator in process
+//! ganglion controller --robot hexapod --bus mem --policy p.gnw --candump run.log
+//! ```
+//!
+//! With `--bus mem` the robot runs in this process on the in-memory bus (the snake simulator;
+//! for the hexapod the scripted modules, until the simulator has a hexapod), in lockstep on
+//! virtual time (`--lockstep`) or in real time. On an interface the controller is alone in
+//! this process and the robot (real, or `ganglion sim`) is on the bus.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use ganglion_protocol::msg::Mode;
+
+use crate::bus::{BusArgs, BusSpec};
+use crate::softctl::{node_config, Banks, Clock, Rig, Robot, RobotParty, SoftController};
+
+/// Arguments of `ganglion controller`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct Args {
+    /// The robot the controller drives.
+    #[arg(long, value_enum)]
+    pub robot: Robot,
+    /// Bus and capture.
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// A policy blob (`.gnw`) to start with (as if flashed); the controller then runs in
+    /// learned mode.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Tick on SYNC frames from the simulator instead of the timer.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Stop after this many seconds (0 = run until killed).
+    #[arg(long, default_value_t = 0.0)]
+    pub seconds: f64,
+    /// Controller node number (selects its link ids).
+    #[arg(long, default_value_t = 0)]
+    pub node: u8,
+    /// Run the baseline gait even when a policy is given.
+    #[arg(long)]
+    pub baseline: bool,
+    /// Print a status line every this many seconds (0 = only at the end).
+    #[arg(long, default_value_t = 5.0)]
+    pub status_every: f64,
+}
+
+/// Run the soft controller.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut open = args.bus.open()?;
+    let mut banks = match &args.policy {
+        Some(p) => {
+            let blob = std::fs::read(p).with_context(|| format!("read {}", p.display()))?;
+            Banks::with_policy(&blob)?
+        }
+        None => Banks::new(),
+    };
+    let mode = if args.policy.is_some() && !args.baseline {
+        Mode::Learned
+    } else {
+        Mode::Baseline
+    };
+    let mut cfg = node_config(args.robot, mode, args.lockstep);
+    cfg.node = args.node;
+    let in_process = matches!(open.spec(), BusSpec::Mem { .. });
+    let ctl_bus = open.endpoint("controller")?;
+    let ctl = SoftController::new(cfg, &mut banks, ctl_bus);
+    let robot = if in_process {
+        Some(RobotParty::new(
+            args.robot,
+            open.endpoint("robot")?,
+            args.lockstep,
+            1,
+        ))
+    } else {
+        None
+    };
+    // On the in-memory bus lockstep runs on virtual time (as fast as it computes); otherwise
+    // the wall clock with absolute deadlines.
+    let mut clock = if in_process && args.lockstep {
+        Clock::virtual_time(100_000)
+    } else {
+        Clock::real_time()
+    };
+    let until = if args.seconds > 0.0 {
+        (args.seconds * 1e9) as u64
+    } else {
+        u64::MAX
+    };
+    let status_ns = (args.status_every * 1e9) as u64;
+    println!(
+        "controller: {:?} node {} on {} ({}), {:?} mode{}",
+        args.robot,
+        args.node,
+        args.bus.bus,
+        if args.lockstep {
+            "SYNC ticks"
+        } else {
+            "timer ticks"
+        },
+        mode,
+        if in_process { ", robot in process" } else { "" }
+    );
+    let mem = open.mem().cloned();
+    let mut next_status = status_ns;
+    let print_status = |ctl: &SoftController<'_, _>, now: u64| {
+        let st = ctl.stats();
+        println!(
+            "[{:8.2} s] ticks {} overruns {} trips {} swaps {} safe {} live {:?} | {}",
+            now as f64 / 1e9,
+            st.ticks,
+            st.overruns,
+            st.trips,
+            st.swaps,
+            ctl.node().is_safe_state(),
+            ctl.node().live_policy().map(|p| (p.policy_id, p.version)),
+            ctl.jitter().summary()
+        );
+    };
+    match robot {
+        Some(robot) => {
+            let mut rig = Rig { ctl, robot };
+            while clock.now() < until {
+                let now = clock.now();
+                let wake = rig.poll(now)?;
+                if status_ns > 0 && now >= next_status {
+                    print_status(&rig.ctl, now);
+                    next_status += status_ns;
+                }
+                clock.advance(wake, mem.as_ref());
+            }
+            print_status(&rig.ctl, clock.now());
+            summary(&rig.ctl, &clock);
+        }
+        None => {
+            let mut ctl = ctl;
+            while clock.now() < until {
+                let now = clock.now();
+                ctl.step(now);
+                if status_ns > 0 && now >= next_status {
+                    print_status(&ctl, now);
+                    next_status += status_ns;
+                }
+                clock.advance(ctl.next_wakeup(now), mem.as_ref());
+            }
+            print_status(&ctl, clock.now());
+            summary(&ctl, &clock);
+        }
+    }
+    open.flush()?;
+    if open.logged_lines() > 0 {
+        println!("candump: {} frames logged", open.logged_lines());
+    }
+    Ok(())
+}
+
+fn summary<B: ganglion_protocol::frame::CanBus>(ctl: &SoftController<'_, B>, clock: &Clock) {
+    let st = ctl.stats();
+    let l = ctl.link();
+    println!(
+        "done: {} ticks, {} overruns (missed deadlines), {} watchdog trips, {} swaps; frames rx {} tx {} lost {}",
+        st.ticks, st.overruns, st.trips, st.swaps, l.rx_frames, l.tx_frames, l.tx_lost
+    );
+    if clock.is_real_time() {
+        println!("tick jitter: {}", ctl.jitter().summary());
+    }
+}

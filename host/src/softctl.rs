@@ -1,0 +1,855 @@
+//! The soft controller: the firmware's controller node ([`Node`]) on Linux, on any
+//! [`CanBus`], and the clock that drives it and the other parties of a run.
+//!
+//! ```text
+//!  Clock::advance(next_wakeup) ─> now ─┬─> SoftController::step(now)   (bus rx -> node -> bus tx)
+//!   (virtual: MemBus time;             ├─> robot party poll(now)       (simulator / modules)
+//!    real time: absolute deadlines)    └─> host party poll(now)        (uploader, telemetry)
+//! ```
+//!
+//! The node is sans-IO; this module is where the I/O and the time come in. In real-time mode
+//! the clock sleeps to the node's next absolute deadline (never "period after the last tick",
+//! which would drift) and the controller records how late each tick started: p50 / p99 /
+//! max and the missed ticks. With [`TickSource::Sync`] the node ticks on SYNC frames from
+//! the simulator (lockstep) and the clock only paces the loop.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use ganglion_firmware::nn::PolicyBank;
+use ganglion_firmware::node::body::{BodyConfig, HexapodConfig, SnakeConfig};
+use ganglion_firmware::node::script::ScriptedModules;
+use ganglion_firmware::node::{Node, NodeConfig, NodeStats, TickSource};
+use ganglion_hil_sim::node::SimRobot;
+use ganglion_protocol::actuator::{Command, Feedback, Limits};
+use ganglion_protocol::frame::{CanBus, Frame, TxError};
+use ganglion_protocol::ids;
+use ganglion_protocol::mem::MemBus;
+use ganglion_protocol::msg::Mode;
+use ganglion_protocol::robot::{HexapodDescription, SnakeDescription};
+use ganglion_protocol::sensors::{ImuAttitude, Mocap, Sync};
+
+/// The two weight banks a node swaps between, on the heap (each is a whole bank of RAM).
+pub struct Banks {
+    a: Box<PolicyBank>,
+    b: Box<PolicyBank>,
+}
+
+impl Default for Banks {
+    fn default() -> Self {
+        Banks::new()
+    }
+}
+
+impl std::fmt::Debug for Banks {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Banks(a: {}, b: {})",
+            self.a.plan().is_some(),
+            self.b.plan().is_some()
+        )
+    }
+}
+
+impl Banks {
+    /// Two empty banks.
+    pub fn new() -> Banks {
+        Banks {
+            a: Box::new(PolicyBank::new()),
+            b: Box::new(PolicyBank::new()),
+        }
+    }
+
+    /// Bank A pre-loaded with `blob` (as if flashed), bank B empty.
+    pub fn with_policy(blob: &[u8]) -> anyhow::Result<Banks> {
+        let mut banks = Banks::new();
+        banks
+            .a
+            .load_from(blob)
+            .map_err(|e| anyhow::anyhow!("policy blob rejected: {e:?}"))?;
+        Ok(banks)
+    }
+}
+
+/// Which robot, for the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Robot {
+    /// 6-legged robot, 18 modules (ids 1..=18), 50 Hz.
+    Hexapod,
+    /// 16-module snake (ids 1..=16), pi/160 s ticks.
+    Snake,
+}
+
+impl Robot {
+    /// The node's body settings.
+    pub fn body(self) -> BodyConfig {
+        match self {
+            Robot::Hexapod => BodyConfig::Hexapod(HexapodConfig::default()),
+            Robot::Snake => BodyConfig::Snake(SnakeConfig::default()),
+        }
+    }
+
+    /// The modules' fixed-point ranges.
+    pub fn limits(self) -> Limits {
+        match self {
+            Robot::Hexapod => HexapodDescription::PAPER.limits,
+            Robot::Snake => SnakeDescription::PAPER.limits,
+        }
+    }
+
+    /// Module ids `1..=n`.
+    pub fn modules(self) -> usize {
+        match self {
+            Robot::Hexapod => 18,
+            Robot::Snake => 16,
+        }
+    }
+}
+
+/// A node configuration for `robot`: `mode`, ticking on the timer or on SYNC.
+pub fn node_config(robot: Robot, mode: Mode, lockstep: bool) -> NodeConfig {
+    let mut cfg = NodeConfig::new(robot.body());
+    cfg.mode = mode;
+    cfg.tick = if lockstep {
+        TickSource::Sync
+    } else {
+        TickSource::Timer
+    };
+    cfg
+}
+
+/// How late ticks started against their absolute deadlines.
+#[derive(Clone, Debug, Default)]
+pub struct Jitter {
+    samples: Vec<u64>,
+    period_ns: u64,
+    missed: u64,
+}
+
+/// Summary of a [`Jitter`] record, ns.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct JitterSummary {
+    /// Ticks measured.
+    pub ticks: u64,
+    /// Median lateness.
+    pub p50_ns: u64,
+    /// 99th percentile.
+    pub p99_ns: u64,
+    /// Largest.
+    pub max_ns: u64,
+    /// Ticks that started a whole period or more late (a missed tick).
+    pub missed: u64,
+}
+
+impl std::fmt::Display for JitterSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} ticks, lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, {} missed",
+            self.ticks,
+            self.p50_ns as f64 / 1e6,
+            self.p99_ns as f64 / 1e6,
+            self.max_ns as f64 / 1e6,
+            self.missed
+        )
+    }
+}
+
+impl Jitter {
+    /// Record of ticks with period `period_ns`.
+    pub fn new(period_ns: u64) -> Jitter {
+        Jitter {
+            samples: Vec::new(),
+            period_ns,
+            missed: 0,
+        }
+    }
+
+    /// One tick started `late_ns` after its deadline.
+    pub fn record(&mut self, late_ns: u64) {
+        if self.period_ns > 0 && late_ns >= self.period_ns {
+            self.missed += 1;
+        }
+        self.samples.push(late_ns);
+    }
+
+    /// Forget what was recorded (e.g. after a warm-up).
+    pub fn clear(&mut self) {
+        self.samples.clear();
+        self.missed = 0;
+    }
+
+    /// Percentiles (nearest rank).
+    pub fn summary(&self) -> JitterSummary {
+        let mut s = self.samples.clone();
+        s.sort_unstable();
+        let pick = |q: f64| -> u64 {
+            if s.is_empty() {
+                return 0;
+            }
+            let rank = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len());
+            s.get(rank - 1).copied().unwrap_or(0)
+        };
+        JitterSummary {
+            ticks: s.len() as u64,
+            p50_ns: pick(0.50),
+            p99_ns: pick(0.99),
+            max_ns: s.last().copied().unwrap_or(0),
+            missed: self.missed,
+        }
+    }
+}
+
+/// Bus-side counters of the soft controller.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// Frames received and given to the node.
+    pub rx_frames: u64,
+    /// Frames sent.
+    pub tx_frames: u64,
+    /// Frames lost because the bus refused them (bus-off): a real controller loses them too.
+    pub tx_lost: u64,
+    /// Receive errors (bus-off reported on receive).
+    pub rx_errors: u64,
+    /// Largest number of frames that waited in the outbox.
+    pub outbox_max: usize,
+}
+
+/// Frames waiting for room in an adapter's transmit queue, in order.
+#[derive(Debug, Default)]
+pub struct Outbox {
+    q: VecDeque<Frame>,
+}
+
+impl Outbox {
+    /// Queue a frame.
+    pub fn push(&mut self, f: Frame) {
+        self.q.push_back(f);
+    }
+    /// Frames waiting.
+    pub fn len(&self) -> usize {
+        self.q.len()
+    }
+    /// True when nothing waits.
+    pub fn is_empty(&self) -> bool {
+        self.q.is_empty()
+    }
+    /// Send what the bus takes; returns (sent, lost). A frame the bus refuses with an error
+    /// (bus-off) is dropped, as a CAN controller drops it.
+    pub fn flush<B: CanBus>(&mut self, bus: &mut B) -> (u64, u64) {
+        let (mut sent, mut lost) = (0, 0);
+        while let Some(f) = self.q.front() {
+            match bus.try_send(f) {
+                Ok(()) => {
+                    sent += 1;
+                    self.q.pop_front();
+                }
+                Err(TxError::Full) => break,
+                Err(TxError::Bus(_)) => {
+                    lost += 1;
+                    self.q.pop_front();
+                }
+            }
+        }
+        (sent, lost)
+    }
+}
+
+/// The firmware node on a bus.
+pub struct SoftController<'a, B: CanBus> {
+    node: Node<'a>,
+    bus: B,
+    outbox: Outbox,
+    jitter: Jitter,
+    link: LinkStats,
+    /// Frames received in the current step, for callers that watch the bus through the
+    /// controller (none kept unless enabled).
+    tap: Option<Vec<Frame>>,
+}
+
+impl<'a, B: CanBus> SoftController<'a, B> {
+    /// The node `cfg` over `banks` on `bus`.
+    pub fn new(cfg: NodeConfig, banks: &'a mut Banks, bus: B) -> Self {
+        let node = Node::new(cfg, &mut banks.a, &mut banks.b);
+        let period = node.period_ns();
+        SoftController {
+            node,
+            bus,
+            outbox: Outbox::default(),
+            jitter: Jitter::new(period),
+            link: LinkStats::default(),
+            tap: None,
+        }
+    }
+
+    /// The node.
+    pub fn node(&self) -> &Node<'a> {
+        &self.node
+    }
+    /// The node, mutably (mode changes from a test).
+    pub fn node_mut(&mut self) -> &mut Node<'a> {
+        &mut self.node
+    }
+    /// The bus adapter.
+    pub fn bus_mut(&mut self) -> &mut B {
+        &mut self.bus
+    }
+    /// Node counters.
+    pub fn stats(&self) -> NodeStats {
+        self.node.stats()
+    }
+    /// Bus counters.
+    pub fn link(&self) -> LinkStats {
+        self.link
+    }
+    /// Tick lateness record (timer mode).
+    pub fn jitter(&self) -> &Jitter {
+        &self.jitter
+    }
+    /// Tick lateness record, mutably (to clear after a warm-up).
+    pub fn jitter_mut(&mut self) -> &mut Jitter {
+        &mut self.jitter
+    }
+    /// Keep the frames received from now on (see [`Self::take_received`]).
+    pub fn keep_received(&mut self, on: bool) {
+        self.tap = if on { Some(Vec::new()) } else { None };
+    }
+    /// Frames received since the last call (when [`Self::keep_received`] is on).
+    pub fn take_received(&mut self) -> Vec<Frame> {
+        self.tap.as_mut().map(std::mem::take).unwrap_or_default()
+    }
+
+    /// When the loop must wake up next for this party: the node's next tick deadline, or
+    /// soon if frames wait for room on the bus.
+    pub fn next_wakeup(&self, now_ns: u64) -> Option<u64> {
+        if !self.outbox.is_empty() {
+            return Some(now_ns + 50_000);
+        }
+        self.node.next_deadline()
+    }
+
+    /// One pass at `now_ns`: hand every received frame to the node, run the tick if due
+    /// (recording how late it started), and send what the node produced. Returns true when
+    /// a tick ran.
+    pub fn step(&mut self, now_ns: u64) -> bool {
+        loop {
+            match self.bus.try_recv() {
+                Ok(Some(f)) => {
+                    self.link.rx_frames += 1;
+                    self.node.on_frame(now_ns, &f);
+                    if let Some(t) = self.tap.as_mut() {
+                        t.push(f);
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    self.link.rx_errors += 1;
+                    break;
+                }
+            }
+        }
+        let deadline = self.node.next_deadline();
+        let before = self.node.stats().ticks;
+        self.node.poll(now_ns);
+        let ticked = self.node.stats().ticks != before;
+        if ticked {
+            if let Some(d) = deadline {
+                self.jitter.record(now_ns.saturating_sub(d));
+            }
+        }
+        while let Some(f) = self.node.pop_tx() {
+            self.outbox.push(f);
+        }
+        self.link.outbox_max = self.link.outbox_max.max(self.outbox.len());
+        let (sent, lost) = self.outbox.flush(&mut self.bus);
+        self.link.tx_frames += sent;
+        self.link.tx_lost += lost;
+        ticked
+    }
+}
+
+/// What drives time for all parties of a run.
+#[derive(Debug)]
+pub enum Clock {
+    /// Virtual time in fixed steps (ns); an in-memory bus is advanced to it. Deterministic.
+    Virtual {
+        /// Current time.
+        now: u64,
+        /// Step.
+        step_ns: u64,
+    },
+    /// The monotonic wall clock from the run's start, sleeping to absolute wake-up times.
+    RealTime {
+        /// Start of the run.
+        start: Instant,
+        /// Longest sleep between looks at the bus (frames arrive between ticks).
+        poll_ns: u64,
+        /// Spin (yield) instead of sleeping this close to a wake-up: the kernel's sleep
+        /// overshoots by tens of microseconds, more under load.
+        spin_ns: u64,
+    },
+}
+
+impl Clock {
+    /// Virtual time in `step_ns` steps from 0.
+    pub fn virtual_time(step_ns: u64) -> Clock {
+        Clock::Virtual { now: 0, step_ns }
+    }
+
+    /// Wall-clock time from now: looks at the bus every 0.5 ms, spins the last 0.2 ms.
+    pub fn real_time() -> Clock {
+        Clock::RealTime {
+            start: Instant::now(),
+            poll_ns: 500_000,
+            spin_ns: 200_000,
+        }
+    }
+
+    /// Current time, ns.
+    pub fn now(&self) -> u64 {
+        match self {
+            Clock::Virtual { now, .. } => *now,
+            Clock::RealTime { start, .. } => start.elapsed().as_nanos() as u64,
+        }
+    }
+
+    /// True for wall-clock time.
+    pub fn is_real_time(&self) -> bool {
+        matches!(self, Clock::RealTime { .. })
+    }
+
+    /// Move time on: a virtual clock by one step; a real one sleeps until `wake` (absolute)
+    /// or the next look at the bus, whichever is first. An in-memory bus is then run up to
+    /// the new time. Returns the new time.
+    pub fn advance(&mut self, wake: Option<u64>, mem: Option<&MemBus>) -> u64 {
+        let now = match self {
+            Clock::Virtual { now, step_ns } => {
+                *now += *step_ns;
+                *now
+            }
+            Clock::RealTime {
+                start,
+                poll_ns,
+                spin_ns,
+            } => {
+                let t0 = start.elapsed().as_nanos() as u64;
+                let poll_at = t0 + *poll_ns;
+                let target = wake.map_or(poll_at, |w| w.min(poll_at)).max(t0);
+                // Spin only for deadlines, not for the periodic look at the bus.
+                let spin = if wake.is_some_and(|w| w <= poll_at) {
+                    *spin_ns
+                } else {
+                    0
+                };
+                if target > t0 + spin {
+                    std::thread::sleep(Duration::from_nanos(target - t0 - spin));
+                }
+                loop {
+                    let t = start.elapsed().as_nanos() as u64;
+                    if t >= target {
+                        break t;
+                    }
+                    std::thread::yield_now();
+                }
+            }
+        };
+        if let Some(bus) = mem {
+            bus.run_until(now);
+        }
+        now
+    }
+}
+
+/// The robot stand-in without physics: the firmware's scripted modules (first-order
+/// position lag, spring torque, IMU wobble, mocap drift) answering on their own endpoint.
+/// Sends its IMU and mocap frames once per `period_ns`.
+pub struct ScriptedRobot<B: CanBus> {
+    /// The modules (set `silent` to make modules stop answering).
+    pub script: ScriptedModules,
+    bus: B,
+    outbox: Outbox,
+    period_ns: u64,
+    next_ns: u64,
+    /// Commands answered.
+    pub answered: u64,
+}
+
+impl<B: CanBus> ScriptedRobot<B> {
+    /// `robot`'s modules on `bus`, sensor frames every `period_ns`.
+    pub fn new(robot: Robot, bus: B, period_ns: u64) -> Self {
+        let imu = robot == Robot::Hexapod;
+        ScriptedRobot {
+            script: ScriptedModules::new(1, robot.modules(), robot.limits(), imu, true),
+            bus,
+            outbox: Outbox::default(),
+            period_ns,
+            next_ns: period_ns,
+            answered: 0,
+        }
+    }
+
+    /// The bus adapter.
+    pub fn bus_mut(&mut self) -> &mut B {
+        &mut self.bus
+    }
+
+    /// Next time this party has something to do.
+    pub fn next_wakeup(&self, now_ns: u64) -> Option<u64> {
+        if self.outbox.is_empty() {
+            Some(self.next_ns)
+        } else {
+            Some(now_ns + 50_000)
+        }
+    }
+
+    /// Answer received commands; send sensor frames when their time comes.
+    pub fn poll(&mut self, now_ns: u64) {
+        while let Ok(Some(f)) = self.bus.try_recv() {
+            if let Some(fb) = self.script.on_frame(&f) {
+                self.answered += 1;
+                self.outbox.push(fb);
+            }
+        }
+        if now_ns >= self.next_ns {
+            for f in self.script.end_tick().into_iter().flatten() {
+                self.outbox.push(f);
+            }
+            self.next_ns += self.period_ns;
+            if self.next_ns <= now_ns {
+                self.next_ns = now_ns + self.period_ns;
+            }
+        }
+        self.outbox.flush(&mut self.bus);
+    }
+}
+
+/// Puts hil-sim's snake (8 planar modules, odd ids) in front of a controller that drives all
+/// 16 modules and decodes `ganglion_protocol::sensors` payloads:
+///
+/// - the modules the simulation does not model (even ids 2..=16, the vertical joints of the
+///   planar model) answer every command with feedback at the commanded angle;
+/// - hil-sim's own SYNC (4-byte tick), IMU (i16/32767) and mocap (i24 10 µm) payloads are
+///   re-encoded as the protocol's Sync (tick + time µs), ImuAttitude (Q14) and Mocap (i32 µm).
+///
+/// When hil-sim sends the protocol's payloads itself, turn `translate_wire` off.
+pub struct SimBridge<B: CanBus> {
+    inner: B,
+    pending: VecDeque<Frame>,
+    limits: Limits,
+    /// Module ids (bit m) answered here instead of by the simulation.
+    pub virtual_modules: u64,
+    /// Virtual modules that stop answering (bit m), for fault tests.
+    pub silent: u64,
+    /// Time stamped into re-encoded SYNC frames, ns (set by the caller each poll).
+    pub now_ns: u64,
+    /// Re-encode hil-sim's sensor payloads (turn off once hil-sim sends the protocol's).
+    pub translate_wire: bool,
+}
+
+impl<B: CanBus> SimBridge<B> {
+    /// Bridge for the snake on `inner`.
+    pub fn snake(inner: B) -> Self {
+        let mut virt = 0u64;
+        for m in (2..=16).step_by(2) {
+            virt |= 1 << m;
+        }
+        SimBridge {
+            inner,
+            pending: VecDeque::new(),
+            limits: SnakeDescription::PAPER.limits,
+            virtual_modules: virt,
+            silent: 0,
+            now_ns: 0,
+            translate_wire: true,
+        }
+    }
+
+    fn translate(&self, f: &Frame) -> Frame {
+        use ganglion_hil_sim::wire;
+        if !self.translate_wire || f.id().is_extended() {
+            return *f;
+        }
+        let d = f.data();
+        let out = match f.id().raw() as u16 {
+            ids::SYNC => wire::decode_sync(d).ok().and_then(|tick| {
+                Sync {
+                    tick,
+                    time_us: (self.now_ns / 1000) as u32,
+                }
+                .to_frame()
+                .ok()
+            }),
+            ids::IMU => wire::decode_imu(d).ok().and_then(|q| {
+                ImuAttitude {
+                    quat: [q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32],
+                }
+                .to_frame()
+                .ok()
+            }),
+            ids::MOCAP => wire::decode_mocap(d).ok().and_then(|m| {
+                Mocap {
+                    xy: [m[0] as f32, m[1] as f32],
+                }
+                .to_frame()
+                .ok()
+            }),
+            _ => None,
+        };
+        out.unwrap_or(*f)
+    }
+}
+
+impl<B: CanBus> CanBus for SimBridge<B> {
+    type Error = B::Error;
+
+    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError<B::Error>> {
+        let f = self.translate(frame);
+        self.inner.try_send(&f)
+    }
+
+    fn try_recv(&mut self) -> Result<Option<Frame>, B::Error> {
+        // Flush the virtual modules' answers first.
+        while let Some(f) = self.pending.front() {
+            match self.inner.try_send(f) {
+                Ok(()) => {
+                    self.pending.pop_front();
+                }
+                Err(_) => break,
+            }
+        }
+        let f = self.inner.try_recv()?;
+        if let Some(f) = &f {
+            if let Some(m) = ids::cmd_module(f.id()) {
+                let bit = 1u64.checked_shl(u32::from(m)).unwrap_or(0);
+                if self.virtual_modules & bit != 0 && self.silent & bit == 0 {
+                    if let Ok(c) = Command::decode(f.data(), &self.limits) {
+                        let fb = Feedback {
+                            module: m,
+                            p: c.p_des,
+                            v: 0.0,
+                            t: 0.0,
+                        };
+                        if let Some(id) = ids::actuator_fb(m) {
+                            if let Ok(ff) = Frame::new(id, &fb.encode(&self.limits)) {
+                                self.pending.push_back(ff);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok(f)
+    }
+}
+
+/// The simulated snake on a bus, behind a [`SimBridge`].
+pub type SnakeSim<B> =
+    ganglion_hil_sim::node::SimNode<SimBridge<B>, ganglion_hil_sim::snake::SnakeWorld>;
+
+/// The snake simulator (open ground unless `pegs`) on `bus`, ticking in lockstep (the
+/// caller calls `tick`) or on its own clock.
+pub fn snake_sim<B: CanBus>(bus: B, pegs: bool, seed: u64, lockstep: bool) -> SnakeSim<B> {
+    use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode};
+    use ganglion_hil_sim::snake::{PegArray, PegArrayParams, Serpenoid, SnakeParams, SnakeWorld};
+    let peg_array = if pegs {
+        PegArray::generate(&PegArrayParams::default(), seed)
+    } else {
+        PegArray::empty()
+    };
+    let pose = Serpenoid::default().pose(0.0, [0.0, 0.0], 0.0);
+    let world = SnakeWorld::new(SnakeParams::default(), peg_array, pose, seed);
+    let cfg = SimConfig {
+        clock: if lockstep {
+            SimClock::Lockstep
+        } else {
+            SimClock::RealTime
+        },
+        seed,
+        ..SimConfig::default()
+    };
+    SimNode::new(SimBridge::snake(bus), world, cfg)
+}
+
+/// Period of a simulated robot's tick, ns.
+pub fn sim_period_ns<R: SimRobot>(r: &R) -> u64 {
+    (r.dt() * 1e9).round() as u64
+}
+
+/// The robot party of a run: the scripted modules (hexapod; no hexapod physics on the bus
+/// yet) or the snake simulator.
+pub enum RobotParty<B: CanBus> {
+    /// Scripted modules.
+    Scripted(ScriptedRobot<B>),
+    /// The snake simulator; in lockstep it steps when `next_tick_ns` passes and sends SYNC.
+    Snake {
+        /// The simulator behind its bridge.
+        sim: Box<SnakeSim<B>>,
+        /// Lockstep (the party steps the physics) or real time (the simulator does).
+        lockstep: bool,
+        /// Next physics tick in lockstep, ns.
+        next_tick_ns: u64,
+    },
+}
+
+impl<B: CanBus> RobotParty<B> {
+    /// The in-process robot for `robot`: scripted hexapod modules sending sensor frames every
+    /// 20 ms, or the snake on open ground.
+    pub fn new(robot: Robot, bus: B, lockstep: bool, seed: u64) -> RobotParty<B> {
+        match robot {
+            Robot::Hexapod => RobotParty::Scripted(ScriptedRobot::new(robot, bus, 20_000_000)),
+            Robot::Snake => {
+                let sim = snake_sim(bus, false, seed, lockstep);
+                let p = sim_period_ns(sim.robot());
+                RobotParty::Snake {
+                    sim: Box::new(sim),
+                    lockstep,
+                    next_tick_ns: p,
+                }
+            }
+        }
+    }
+
+    /// One pass at `now`; returns when it wants to run next.
+    pub fn poll(&mut self, now: u64) -> anyhow::Result<Option<u64>> {
+        match self {
+            RobotParty::Scripted(r) => {
+                r.poll(now);
+                Ok(r.next_wakeup(now))
+            }
+            RobotParty::Snake {
+                sim,
+                lockstep,
+                next_tick_ns,
+            } => {
+                sim.bus_mut().now_ns = now;
+                let p = sim_period_ns(sim.robot());
+                if *lockstep && now >= *next_tick_ns {
+                    sim.tick(now)
+                        .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;
+                    *next_tick_ns += p;
+                }
+                sim.poll(now)
+                    .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;
+                let next = if *lockstep {
+                    *next_tick_ns
+                } else {
+                    sim.next_tick_ns()
+                };
+                Ok(Some(sim.next_due_ns().map_or(next, |d| d.min(next))))
+            }
+        }
+    }
+}
+
+/// The controller and the robot of an in-process run, polled together (the host side —
+/// uploader, telemetry collection — is the caller's, on its own endpoint).
+pub struct Rig<'a, B: CanBus, R: CanBus = B> {
+    /// The soft controller.
+    pub ctl: SoftController<'a, B>,
+    /// The robot.
+    pub robot: RobotParty<R>,
+}
+
+impl<'a, B: CanBus, R: CanBus> Rig<'a, B, R> {
+    /// Poll both parties at `now`; returns the earliest time either wants to run again.
+    pub fn poll(&mut self, now: u64) -> anyhow::Result<Option<u64>> {
+        let r = self.robot.poll(now)?;
+        self.ctl.step(now);
+        Ok([r, self.ctl.next_wakeup(now)].into_iter().flatten().min())
+    }
+
+    /// Run until `clock` reaches `until_ns`, calling `host(now)` each pass (return its next
+    /// wake-up).
+    pub fn run_until(
+        &mut self,
+        clock: &mut Clock,
+        mem: Option<&MemBus>,
+        until_ns: u64,
+        mut host: impl FnMut(u64) -> Option<u64>,
+    ) -> anyhow::Result<()> {
+        while clock.now() < until_ns {
+            let now = clock.now();
+            let w = self.poll(now)?;
+            let h = host(now);
+            let wake = [w, h, Some(until_ns)].into_iter().flatten().min();
+            clock.advance(wake, mem);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ganglion_protocol::mem::BusConfig;
+
+    #[test]
+    fn jitter_percentiles_and_missed_ticks() {
+        let mut j = Jitter::new(20_000_000);
+        for i in 1..=100u64 {
+            j.record(i * 1000);
+        }
+        j.record(25_000_000);
+        let s = j.summary();
+        assert_eq!(s.ticks, 101);
+        assert_eq!(s.p50_ns, 51_000);
+        assert_eq!(s.p99_ns, 100_000);
+        assert_eq!(s.max_ns, 25_000_000);
+        assert_eq!(s.missed, 1);
+    }
+
+    #[test]
+    fn hexapod_controller_walks_scripted_modules_without_misses() {
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let mut banks = Banks::new();
+        let cfg = node_config(Robot::Hexapod, Mode::Baseline, false);
+        let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("ctrl"));
+        let mut robot = ScriptedRobot::new(Robot::Hexapod, bus.endpoint("modules"), 20_000_000);
+        let mut clock = Clock::virtual_time(100_000);
+        while clock.now() < 2_000_000_000 {
+            let now = clock.now();
+            ctl.step(now);
+            robot.poll(now);
+            clock.advance(None, Some(&bus));
+        }
+        let st = ctl.stats();
+        assert!(st.ticks >= 99, "{st:?}");
+        assert_eq!((st.overruns, st.trips), (0, 0), "{st:?}");
+        assert!(robot.answered >= 18 * 98, "{}", robot.answered);
+        assert_eq!(ctl.jitter().summary().missed, 0);
+        assert!(!ctl.node().is_safe_state());
+    }
+
+    #[test]
+    fn snake_controller_drives_the_simulated_snake_in_lockstep() {
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let mut banks = Banks::new();
+        let cfg = node_config(Robot::Snake, Mode::Baseline, true);
+        let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("ctrl"));
+        let mut sim = snake_sim(bus.endpoint("sim"), false, 3, true);
+        let period = sim_period_ns(sim.robot());
+        let mut clock = Clock::virtual_time(100_000);
+        let mut next_tick = period;
+        let start = sim.robot().mocap();
+        while sim.ticks() < 250 {
+            let now = clock.now();
+            sim.bus_mut().now_ns = now;
+            if now >= next_tick {
+                sim.tick(now).unwrap();
+                next_tick += period;
+            }
+            sim.poll(now).unwrap();
+            ctl.step(now);
+            clock.advance(None, Some(&bus));
+        }
+        let st = ctl.stats();
+        assert!(st.ticks >= 245, "{st:?}");
+        assert_eq!((st.overruns, st.trips), (0, 0), "{st:?}");
+        assert!(sim.stats().commands >= 8 * 240, "{:?}", sim.stats());
+        let end = sim.robot().mocap();
+        let moved = ((end[0] - start[0]).powi(2) + (end[1] - start[1]).powi(2)).sqrt();
+        println!("snake moved {moved:.3} m in {} ticks; {st:?}", sim.ticks());
+        assert!(moved > 0.02, "the snake did not move: {moved}");
+    }
+}

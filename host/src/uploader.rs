@@ -1,0 +1,467 @@
+//! The upload driver: streams a policy blob to a controller over any [`CanBus`] with the
+//! protocol's [`UploadSender`], shows a progress bar, resumes after faults, and checks that
+//! the controller reports the blob's CRC-32 and version as its live policy at the end.
+//!
+//! ```text
+//!  Uploader::poll(now, bus)  ── frames ──> bus            (paced, chunk size by frame kind)
+//!  Uploader::on_frame(now, f) <── STATUS ── controller    (missing-chunk windows)
+//!      sender gave up (no answer)? ──> new sender, same blob: its BEGIN resumes the
+//!                                      transfer where the controller's bitmap left it
+//!      STATUS{Committed, active = this blob}? ──> Done(UploadReport)
+//! ```
+//!
+//! Sans-IO like the sender: the caller owns the clock and the bus ([`upload_blocking`] is
+//! the loop the `upload` command uses).
+
+use anyhow::{anyhow, bail};
+use ganglion_protocol::blob::Blob;
+use ganglion_protocol::crc::crc32;
+use ganglion_protocol::frame::{CanBus, Frame};
+use ganglion_protocol::ids;
+use ganglion_protocol::mem::{frame_time_ns, BusConfig, MemBus};
+use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, PolicyInfo, UploadState};
+use ganglion_protocol::transfer::{FrameKind, Reassembler};
+use ganglion_protocol::upload::{
+    Pacing, Progress, SendFailure, SenderConfig, SenderState, UploadSender,
+};
+
+use crate::softctl::{Clock, Outbox};
+
+/// Chunk size for a link: the protocol's full-frame defaults on a clean link; on a lossy one
+/// small chunks, because a chunk is lost when any of its frames is (at 5 % loss a 73-frame
+/// classic chunk survives 1 time in 40; a 48-byte chunk, 8 frames, 2 times in 3).
+pub fn chunk_size_for(kind: FrameKind, lossy: bool) -> u16 {
+    match (kind, lossy) {
+        (FrameKind::Classic, false) => SenderConfig::classic(0).chunk_size,
+        (FrameKind::Classic, true) => 48,
+        (FrameKind::Fd { .. }, false) => SenderConfig::fd(0).chunk_size,
+        // 3 FD frames.
+        (FrameKind::Fd { .. }, true) => 180,
+    }
+}
+
+/// Upload settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UploadOptions {
+    /// Controller node number.
+    pub node: u8,
+    /// Frame kind.
+    pub kind: FrameKind,
+    /// Bytes per chunk (`None`: [`chunk_size_for`]).
+    pub chunk_size: Option<u16>,
+    /// The link loses frames: use small chunks.
+    pub lossy: bool,
+    /// Keep out of the control traffic's way (see [`Pacing`]).
+    pub pacing: Pacing,
+    /// How long to wait for an answer before repeating, ns.
+    pub reply_timeout_ns: u64,
+    /// Timeouts in a row before one sender gives up (then the next attempt re-BEGINs).
+    pub retries_per_attempt: u32,
+    /// Senders to try before giving up.
+    pub attempts: u32,
+    /// After the commit, how long to wait for the controller to report the blob live, ns.
+    pub live_timeout_ns: u64,
+    /// Show a progress bar.
+    pub progress_bar: bool,
+}
+
+impl UploadOptions {
+    /// Defaults for `node` on a classic bus.
+    pub fn classic(node: u8) -> UploadOptions {
+        UploadOptions {
+            node,
+            kind: FrameKind::Classic,
+            chunk_size: None,
+            lossy: false,
+            pacing: Pacing::NONE,
+            reply_timeout_ns: 50_000_000,
+            retries_per_attempt: 20,
+            attempts: 20,
+            live_timeout_ns: 2_000_000_000,
+            progress_bar: false,
+        }
+    }
+
+    fn sender_config(&self) -> SenderConfig {
+        let mut c = match self.kind {
+            FrameKind::Classic => SenderConfig::classic(self.node),
+            FrameKind::Fd { .. } => SenderConfig::fd(self.node),
+        };
+        c.kind = self.kind;
+        c.chunk_size = self
+            .chunk_size
+            .unwrap_or_else(|| chunk_size_for(self.kind, self.lossy));
+        c.pacing = self.pacing;
+        c.reply_timeout_ns = self.reply_timeout_ns;
+        c.max_retries = self.retries_per_attempt;
+        c
+    }
+}
+
+/// What an upload achieved.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UploadReport {
+    /// Blob bytes.
+    pub bytes: usize,
+    /// From the first frame to the controller reporting the blob live, s.
+    pub seconds: f64,
+    /// Frames the host sent (all attempts).
+    pub frames: u64,
+    /// Bus time those frames took, s (from the frame-bit model of the bus config).
+    pub frame_seconds: f64,
+    /// Senders used (1 = no resume needed).
+    pub attempts: u32,
+    /// Timeouts over all attempts.
+    pub timeouts: u32,
+    /// Chunks sent again.
+    pub chunks_resent: u32,
+    /// Chunks in the blob.
+    pub chunks: u32,
+    /// Chunk size used.
+    pub chunk_size: u16,
+    /// What the controller reports live at the end (CRC and version checked equal).
+    pub live: PolicyInfo,
+}
+
+impl UploadReport {
+    /// Payload rate, bytes/s.
+    pub fn throughput(&self) -> f64 {
+        if self.seconds > 0.0 {
+            self.bytes as f64 / self.seconds
+        } else {
+            0.0
+        }
+    }
+
+    /// Share of the bus the upload's frames took over its duration.
+    pub fn bus_share(&self) -> f64 {
+        if self.seconds > 0.0 {
+            self.frame_seconds / self.seconds
+        } else {
+            0.0
+        }
+    }
+}
+
+impl std::fmt::Display for UploadReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} bytes in {:.2} s: {:.1} kB/s, bus share {:.1} %, {} frames, {} chunks of {} B \
+             ({} resent, {} timeouts, {} attempt(s)); live policy {} v{} crc32 {:08x}",
+            self.bytes,
+            self.seconds,
+            self.throughput() / 1000.0,
+            100.0 * self.bus_share(),
+            self.frames,
+            self.chunks,
+            self.chunk_size,
+            self.chunks_resent,
+            self.timeouts,
+            self.attempts,
+            self.live.policy_id,
+            self.live.version,
+            self.live.crc32
+        )
+    }
+}
+
+/// The architecture descriptor the sender announces: a hash of the blob's layer table, its
+/// layer count, input width and the width of its last layer.
+pub fn arch_of(blob: &[u8]) -> anyhow::Result<ArchDescriptor> {
+    let b = Blob::parse(blob).map_err(|e| anyhow!("not a policy blob: {e:?}"))?;
+    let n = b.n_ops();
+    let outputs = b.ops().last().map_or(0, |o| o.desc.out_dim);
+    Ok(ArchDescriptor {
+        hash: crc32(blob.get(32..32 + 16 * n).unwrap_or(&[])),
+        layers: n as u8,
+        inputs: b.header().input_dim,
+        outputs,
+    })
+}
+
+/// Where an upload is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum UploadPoll {
+    /// Still going.
+    Running,
+    /// The controller reports the blob live.
+    Done(UploadReport),
+}
+
+/// One upload in progress.
+pub struct Uploader<'b> {
+    blob: &'b [u8],
+    opts: UploadOptions,
+    policy_id: u32,
+    version: u32,
+    crc: u32,
+    arch: ArchDescriptor,
+    sender: UploadSender<'b>,
+    attempts: u32,
+    done_before: Progress,
+    outbox: Outbox,
+    reasm: Reassembler<256, 2>,
+    started: Option<u64>,
+    committed_at: Option<u64>,
+    live: Option<PolicyInfo>,
+    frames: u64,
+    frame_ns: u64,
+    bus_cfg: BusConfig,
+    bar: indicatif::ProgressBar,
+    last_error: Option<ErrorCode>,
+}
+
+impl<'b> Uploader<'b> {
+    /// An upload of `blob` (its policy id and version are read from its header).
+    pub fn new(blob: &'b [u8], opts: UploadOptions) -> anyhow::Result<Uploader<'b>> {
+        let parsed = Blob::parse(blob).map_err(|e| anyhow!("not a policy blob: {e:?}"))?;
+        let (policy_id, version) = (parsed.header().policy_id, parsed.header().policy_version);
+        let arch = arch_of(blob)?;
+        let sender = UploadSender::new(blob, policy_id, version, arch, opts.sender_config())
+            .map_err(|e| anyhow!("cannot send this blob: {e:?}"))?;
+        let bar = crate::train::progress_bar(
+            u64::from(sender.progress().chunks_total),
+            0,
+            opts.progress_bar,
+            "upload",
+        );
+        Ok(Uploader {
+            blob,
+            policy_id,
+            version,
+            crc: crc32(blob),
+            arch,
+            sender,
+            attempts: 1,
+            done_before: Progress {
+                state: SenderState::Beginning,
+                chunks_total: 0,
+                chunks_confirmed: 0,
+                chunks_sent: 0,
+                chunks_resent: 0,
+                frames_sent: 0,
+                status_received: 0,
+                timeouts: 0,
+            },
+            outbox: Outbox::default(),
+            reasm: Reassembler::new(),
+            started: None,
+            committed_at: None,
+            live: None,
+            frames: 0,
+            frame_ns: 0,
+            bus_cfg: if matches!(opts.kind, FrameKind::Fd { .. }) {
+                BusConfig::FD_1M_5M
+            } else {
+                BusConfig::CLASSIC_1M
+            },
+            bar,
+            last_error: None,
+            opts,
+        })
+    }
+
+    /// The bus timing used to compute the bus share (default: 1 Mbit/s classic, or 1/5
+    /// Mbit/s FD).
+    pub fn set_bus_config(&mut self, cfg: BusConfig) {
+        self.bus_cfg = cfg;
+    }
+
+    /// The current sender's progress.
+    pub fn progress(&self) -> Progress {
+        self.sender.progress()
+    }
+
+    /// Senders used so far.
+    pub fn attempts(&self) -> u32 {
+        self.attempts
+    }
+
+    /// CRC-32 of the blob.
+    pub fn crc32(&self) -> u32 {
+        self.crc
+    }
+
+    /// Give a frame received from the bus.
+    pub fn on_frame(&mut self, now: u64, f: &Frame) {
+        if Some(f.id()) != ids::ctrl_to_host(self.opts.node)
+            && Some(f.id()) != ids::heartbeat(self.opts.node)
+        {
+            return;
+        }
+        if Some(f.id()) == ids::ctrl_to_host(self.opts.node) {
+            let _ = self.sender.on_frame(now, f);
+        }
+        // Read the STATUS (and errors) ourselves too: the live policy it reports is what the
+        // CRC / version check is made on.
+        if let Ok(Some(t)) = self.reasm.push(f) {
+            match CtrlMsg::decode(t.payload) {
+                Ok(CtrlMsg::Status {
+                    state: UploadState::Committed,
+                    active,
+                    ..
+                }) => {
+                    if let Some(a) = active {
+                        self.live = Some(a);
+                    }
+                }
+                Ok(CtrlMsg::Status { active, .. }) => {
+                    if let Some(a) = active {
+                        self.live = Some(a);
+                    }
+                }
+                Ok(CtrlMsg::Error { code }) => self.last_error = Some(code),
+                _ => {}
+            }
+        }
+    }
+
+    fn matches(&self, p: &PolicyInfo) -> bool {
+        p.crc32 == self.crc && p.version == self.version && p.policy_id == self.policy_id
+    }
+
+    fn restart(&mut self) -> anyhow::Result<()> {
+        let p = self.sender.progress();
+        self.done_before.frames_sent += p.frames_sent;
+        self.done_before.timeouts += p.timeouts;
+        self.done_before.chunks_resent += p.chunks_resent;
+        self.sender = UploadSender::new(
+            self.blob,
+            self.policy_id,
+            self.version,
+            self.arch,
+            self.opts.sender_config(),
+        )
+        .map_err(|e| anyhow!("cannot send this blob: {e:?}"))?;
+        self.attempts += 1;
+        Ok(())
+    }
+
+    /// Send what is due at `now`. Errors: the controller refused the blob, it never
+    /// answered over all attempts, or it committed something else.
+    pub fn poll<B: CanBus>(&mut self, now: u64, bus: &mut B) -> anyhow::Result<UploadPoll> {
+        let started = *self.started.get_or_insert(now);
+        match self.sender.state() {
+            SenderState::Failed(SendFailure::Rejected(code)) => {
+                bail!("the controller refused the policy: {code:?}")
+            }
+            SenderState::Failed(SendFailure::Aborted) => bail!("upload aborted"),
+            SenderState::Failed(SendFailure::NoResponse) => {
+                if self.attempts >= self.opts.attempts {
+                    bail!(
+                        "no answer from controller node {} after {} attempts",
+                        self.opts.node,
+                        self.attempts
+                    );
+                }
+                // Resume: a new BEGIN for the same blob; the controller answers with the
+                // chunks it still misses.
+                self.restart()?;
+            }
+            SenderState::Done => {
+                let at = *self.committed_at.get_or_insert(now);
+                if let Some(live) = self.live {
+                    if self.matches(&live) {
+                        self.bar.finish_and_clear();
+                        return Ok(UploadPoll::Done(self.report(now - started, live)));
+                    }
+                }
+                if now.saturating_sub(at) > self.opts.live_timeout_ns {
+                    bail!(
+                        "the controller committed but reports {:?} live, not policy {} v{} crc32 {:08x}",
+                        self.live,
+                        self.policy_id,
+                        self.version,
+                        self.crc
+                    );
+                }
+            }
+            _ => {}
+        }
+        while self.outbox.len() < 8 {
+            match self.sender.poll_transmit(now) {
+                Some(f) => {
+                    self.frames += 1;
+                    self.frame_ns += frame_time_ns(&f, &self.bus_cfg);
+                    self.outbox.push(f);
+                }
+                None => break,
+            }
+        }
+        self.outbox.flush(bus);
+        let p = self.sender.progress();
+        self.bar.set_position(u64::from(p.chunks_confirmed));
+        Ok(UploadPoll::Running)
+    }
+
+    /// When [`Self::poll`] has something to do next.
+    pub fn next_wakeup(&self, now: u64) -> Option<u64> {
+        if !self.outbox.is_empty() {
+            return Some(now + 20_000);
+        }
+        match self.sender.state() {
+            SenderState::Done | SenderState::Failed(_) => Some(now + 1_000_000),
+            _ => self.sender.next_wakeup(now),
+        }
+    }
+
+    fn report(&self, ns: u64, live: PolicyInfo) -> UploadReport {
+        let p = self.sender.progress();
+        UploadReport {
+            bytes: self.blob.len(),
+            seconds: ns as f64 / 1e9,
+            frames: self.frames,
+            frame_seconds: self.frame_ns as f64 / 1e9,
+            attempts: self.attempts,
+            timeouts: self.done_before.timeouts + p.timeouts,
+            chunks_resent: self.done_before.chunks_resent + p.chunks_resent,
+            chunks: p.chunks_total,
+            chunk_size: self.opts.sender_config().chunk_size,
+            live,
+        }
+    }
+}
+
+/// Upload `blob` over `bus`, driving time with `clock` (advancing `mem` if the bus is the
+/// in-memory one) and calling `others(now)` every pass so the other parties of an
+/// in-process run (soft controller, simulator) get their turn. Gives up after `timeout_ns`.
+pub fn upload_blocking<B: CanBus>(
+    bus: &mut B,
+    blob: &[u8],
+    opts: UploadOptions,
+    clock: &mut Clock,
+    mem: Option<&MemBus>,
+    timeout_ns: u64,
+    mut others: impl FnMut(u64) -> Option<u64>,
+) -> anyhow::Result<UploadReport> {
+    let mut up = Uploader::new(blob, opts)?;
+    if let Some(m) = mem {
+        up.set_bus_config(m.config());
+    }
+    let t0 = clock.now();
+    loop {
+        let now = clock.now();
+        if now - t0 > timeout_ns {
+            bail!(
+                "upload timed out after {:.1} s: {:?}",
+                (now - t0) as f64 / 1e9,
+                up.progress()
+            );
+        }
+        // A receive error (bus-off) is a fault like a lost frame: the sender's timeouts
+        // and the resume deal with it.
+        while let Ok(Some(f)) = bus.try_recv() {
+            up.on_frame(now, &f);
+        }
+        if let UploadPoll::Done(r) = up.poll(now, bus)? {
+            return Ok(r);
+        }
+        let other_wake = others(now);
+        let wake = [up.next_wakeup(now), other_wake]
+            .into_iter()
+            .flatten()
+            .min();
+        clock.advance(wake, mem);
+    }
+}

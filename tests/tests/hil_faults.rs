@@ -1,0 +1,146 @@
+//! HIL (d): faults on the bus. 5 % frame loss during an upload; a module that stops
+//! answering (watchdog -> safe state -> recovery); the controller bus-off for 100 ms; the
+//! host killed mid-upload and restarted (the old policy keeps running, the retry completes).
+
+use ganglion_host::softctl::{Banks, Robot};
+use ganglion_host::uploader::{UploadOptions, Uploader};
+use ganglion_protocol::crc::crc32;
+use ganglion_protocol::msg::Mode;
+use ganglion_tests::{hexapod_blob, on_vcan, Hil};
+
+fn budget(mem_s: u64) -> u64 {
+    if on_vcan() {
+        4 * mem_s * 1_000_000_000
+    } else {
+        mem_s * 1_000_000_000
+    }
+}
+
+fn upload_until_done(
+    hil: &mut Hil<'_>,
+    up: &mut Uploader<'_>,
+    limit: u64,
+) -> ganglion_host::uploader::UploadReport {
+    let mut spent = 0;
+    while spent < limit {
+        if let Some(r) = hil.run_for(250_000_000, Some(up)).unwrap() {
+            return r;
+        }
+        spent += 250_000_000;
+    }
+    panic!("upload did not finish: {:?}", up.progress());
+}
+
+#[test]
+fn upload_completes_through_five_percent_frame_loss() {
+    if on_vcan() {
+        // Same code path over vcan; the long lossy transfer is kept to the in-memory run.
+        return;
+    }
+    let v1 = hexapod_blob(1, 7, 1);
+    let v2 = hexapod_blob(2, 7, 2);
+    let mut banks = Banks::with_policy(&v1).unwrap();
+    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Baseline).unwrap();
+    hil.faults().lossy(0.05, 42);
+    hil.run_for(200_000_000, None).unwrap();
+    let mut opts = UploadOptions::classic(0);
+    opts.lossy = true;
+    let mut up = Uploader::new(&v2, opts).unwrap();
+    let r = upload_until_done(&mut hil, &mut up, budget(120));
+    println!("lossy upload: {r}");
+    assert_eq!((r.live.version, r.live.crc32), (2, crc32(&v2)));
+    assert!(r.chunks_resent > 0, "5 % loss but nothing resent: {r}");
+    let lost = hil.faults().ctl_rx.as_ref().unwrap().stats();
+    println!(
+        "controller rx faults: {lost:?}; controller {:?}",
+        hil.rig.ctl.stats()
+    );
+    assert_eq!(hil.rig.ctl.stats().overruns, 0);
+    assert_eq!(hil.rig.ctl.stats().swaps, 1);
+}
+
+#[test]
+fn silent_module_trips_the_watchdog_and_recovery_follows() {
+    let mut banks = Banks::new();
+    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Baseline).unwrap();
+    hil.run_for(400_000_000, None).unwrap();
+    assert!(!hil.rig.ctl.node().is_safe_state());
+    assert_eq!(hil.rig.ctl.stats().trips, 0);
+    hil.script().unwrap().silent = 1 << 4;
+    hil.run_for(300_000_000, None).unwrap();
+    assert!(hil.rig.ctl.node().is_safe_state(), "watchdog did not trip");
+    assert_eq!(hil.rig.ctl.stats().trips, 1);
+    hil.script().unwrap().silent = 0;
+    hil.run_for(300_000_000, None).unwrap();
+    assert!(!hil.rig.ctl.node().is_safe_state(), "no recovery");
+    assert_eq!(hil.rig.ctl.stats().trips, 1);
+    assert!(hil.ticks.iter().any(|t| t.safe));
+    assert!(!hil.ticks.last().unwrap().safe);
+}
+
+#[test]
+fn bus_off_for_100_ms_trips_then_recovers() {
+    let mut banks = Banks::new();
+    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Baseline).unwrap();
+    hil.run_for(400_000_000, None).unwrap();
+    let t = hil.clock.now();
+    hil.faults().ctl_bus_off = Some((t, t + 100_000_000));
+    hil.run_for(100_000_000, None).unwrap();
+    // Nothing in or out for 100 ms: no feedback, so the watchdog holds the robot.
+    assert!(
+        hil.rig.ctl.node().is_safe_state(),
+        "no safe state during bus-off"
+    );
+    let lost = hil.faults().bus_off_lost;
+    assert!(lost.0 > 0 && lost.1 > 0, "{lost:?}");
+    hil.run_for(300_000_000, None).unwrap();
+    assert!(
+        !hil.rig.ctl.node().is_safe_state(),
+        "no recovery after bus-off"
+    );
+    let st = hil.rig.ctl.stats();
+    println!("bus-off: lost {lost:?}; {st:?}");
+    assert_eq!(st.trips, 1);
+    assert_eq!(st.overruns, 0, "the controller's own ticks never stop");
+}
+
+#[test]
+fn host_killed_mid_upload_old_policy_runs_and_retry_completes() {
+    let v1 = hexapod_blob(1, 7, 1);
+    let v2 = hexapod_blob(2, 7, 2);
+    let mut banks = Banks::with_policy(&v1).unwrap();
+    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Learned).unwrap();
+    hil.run_for(200_000_000, None).unwrap();
+    {
+        let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
+        let mut spent = 0;
+        // Run until part of the blob is sent, then the host "dies".
+        while up.progress().chunks_sent < 150 && spent < budget(10) {
+            assert!(hil.run_for(50_000_000, Some(&mut up)).unwrap().is_none());
+            spent += 50_000_000;
+        }
+        let p = up.progress();
+        assert!(
+            p.chunks_sent >= 150 && p.chunks_sent < p.chunks_total,
+            "{p:?}"
+        );
+    }
+    let before = hil.rig.ctl.stats().ticks;
+    hil.run_for(500_000_000, None).unwrap();
+    assert!(hil.rig.ctl.stats().ticks >= before + 20);
+    assert_eq!(hil.rig.ctl.node().live_policy().map(|p| p.version), Some(1));
+    assert_eq!(hil.rig.ctl.stats().swaps, 0);
+    // The restarted host's BEGIN resumes: fewer chunks than the whole blob are sent.
+    let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
+    let r = upload_until_done(&mut hil, &mut up, budget(20));
+    println!("retry: {r}; {:?}", up.progress());
+    assert_eq!((r.live.version, r.live.crc32), (2, crc32(&v2)));
+    assert!(
+        up.progress().chunks_sent < r.chunks,
+        "resume resent everything: {:?}",
+        up.progress()
+    );
+    let st = hil.rig.ctl.stats();
+    assert_eq!((st.swaps, st.overruns, st.trips), (1, 0, 0));
+    assert_eq!(hil.version_changes(), vec![(st.last_swap_tick, Some(2))]);
+}
