@@ -96,10 +96,13 @@ impl Default for SnakeParams {
             dt: CONTROL_DT,
             substeps: 8,
             gravity: 9.81,
-            // The real robot wore a low-friction sleeve: low and nearly isotropic friction,
-            // so progress comes from pushing on pegs.
-            mu_t: 0.1,
-            mu_n: 0.12,
+            // Calibrated (examples/calibrate_snake.rs, tests/snake_calibration.rs): the real
+            // robot's sleeve slides easily along the body (mu_t = 0.05) and resists sideways
+            // slip more (mu_n = 0.4). With the default peg array and the firmware's compliant
+            // controller this gives 3.68 gait cycles/m over 15 arrays (robot: 2.75-3.73).
+            // mu_t sets cycles/m most: 0.1 -> 5.9 cycles/m with pegs, 0.03 -> 3.8 at mu_n 0.2.
+            mu_t: 0.05,
+            mu_n: 0.4,
             friction_eps: 0.005,
             peg_mu: 0.1,
             peg_stiffness: 2.0e4,
@@ -131,11 +134,14 @@ pub struct PegArrayParams {
 
 impl Default for PegArrayParams {
     fn default() -> Self {
+        // Like the paper's arrays: pegs of 8 cm diameter about 0.31 m apart (a triangular
+        // lattice at 12 pegs/m^2), nearly regular (jitter 0.1 of the spacing), over 6 x 6 m so
+        // a 12 s run never leaves the array.
         PegArrayParams {
-            density: 10.0,
-            radius: 0.03,
+            density: 12.0,
+            radius: 0.04,
             min_spacing: 0.15,
-            jitter: 0.25,
+            jitter: 0.1,
             half_extent: 3.0,
         }
     }
