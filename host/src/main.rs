@@ -1,21 +1,70 @@
 //! The `ganglion` command-line tool.
-use clap::Parser;
+use clap::{Parser, Subcommand};
+use ganglion_host::cmd;
 
 /// Learn decentralized robot controllers and run them on a microcontroller.
 #[derive(Parser)]
-#[command(name = "ganglion", version)]
+#[command(name = "ganglion", version, about)]
 enum Cli {
-    /// Print the CAN-ID plan.
-    Ids,
+    /// The main job: train the hexapod online in the simulator through the firmware core,
+    /// stream the policy over the in-memory CAN bus, evaluate on a slope, rocks and 4 legs.
+    Demo(cmd::demo::Args),
+    /// Run a simulated robot (snake in peg arrays, hexapod on slopes and rocks).
+    Sim(cmd::sim::Args),
+    /// Run the firmware control core on Linux against a bus (the soft controller).
+    Controller(cmd::controller::Args),
+    /// Stream a policy blob to a controller over CAN.
+    Upload(cmd::upload::Args),
+    /// Record a replay database with the compliant controller in the simulator.
+    Collect(cmd::collect::Args),
+    /// Train a policy with A3C (body parts as workers).
+    #[command(subcommand)]
+    Train(TrainTarget),
+    /// Evaluate a policy against the baseline in the simulator.
+    #[command(subcommand)]
+    Eval(EvalTarget),
+    /// Quantize a checkpoint into a policy blob (.gnw) and report the error.
+    Export(cmd::export::Args),
+    /// Policy blob tools: import the paper's actor, probabilities for a CSV of states.
+    Policy(cmd::policy::Args),
+    /// Plot the metrics of one or more run directories.
+    Plot(cmd::plot::Args),
+    /// Metrics from run logs (the paper's gait cycles per metre).
+    Log(cmd::log::Args),
+}
+
+#[derive(Subcommand)]
+enum TrainTarget {
+    /// The hexapod, online, in the in-process simulator (or over a bus with `--bus`).
+    Hexapod(cmd::train::HexapodArgs),
+    /// The snake, offline, from a replay database.
+    Snake(cmd::train_snake::Args),
+}
+
+#[derive(Subcommand)]
+enum EvalTarget {
+    /// Learned policy vs the compliant controller on seeded peg arrays.
+    Snake(cmd::eval_snake::Args),
+    /// Success rate and time to stabilize from random starts.
+    Hexapod(cmd::eval_hexapod::Args),
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse() {
-        Cli::Ids => {
-            for c in ganglion_protocol::ids::Class::ALL {
-                println!("{}", c.name());
-            }
-        }
+        Cli::Demo(a) => cmd::demo::run(a),
+        Cli::Sim(a) => cmd::sim::run(a),
+        Cli::Controller(a) => cmd::controller::run(a),
+        Cli::Upload(a) => cmd::upload::run(a),
+        Cli::Collect(a) => cmd::collect::run(a),
+        Cli::Train(TrainTarget::Hexapod(a)) => cmd::train::run(cmd::train::Args {
+            target: cmd::train::Target::Hexapod(a),
+        }),
+        Cli::Train(TrainTarget::Snake(a)) => cmd::train_snake::run(a),
+        Cli::Eval(EvalTarget::Snake(a)) => cmd::eval_snake::run(a),
+        Cli::Eval(EvalTarget::Hexapod(a)) => cmd::eval_hexapod::run(a),
+        Cli::Export(a) => cmd::export::run(a),
+        Cli::Policy(a) => cmd::policy::run(a),
+        Cli::Plot(a) => cmd::plot::run(a),
+        Cli::Log(a) => cmd::log::run(a),
     }
-    Ok(())
 }

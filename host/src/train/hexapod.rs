@@ -323,6 +323,11 @@ impl FloatPolicy {
             actions_per_agent,
         }
     }
+
+    /// The network.
+    pub fn net(&self) -> &RecurrentNet {
+        &self.net
+    }
 }
 
 fn decode_joint(mut idx: usize, k: usize, out: &mut [usize]) {
@@ -828,7 +833,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
             *v /= n;
         }
         let h = &self.opts.preset.hexapod;
-        if h.eval_starts > 0 && h.eval_every > 0 && self.episode % h.eval_every == 0 {
+        if h.eval_starts > 0 && h.eval_every > 0 && self.episode.is_multiple_of(h.eval_every) {
             s.eval_success = Some(self.evaluate_now(h.eval_starts).success_rate());
         }
         s
@@ -1027,7 +1032,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                 "reward(10) {:.3}{last_eval}",
                 recent.iter().sum::<f64>() / recent.len() as f64
             ));
-            if self.episode % every == 0 || self.episode == total {
+            if self.episode.is_multiple_of(every) || self.episode == total {
                 checkpoint::save(run_dir, &self.checkpoint())?;
             }
             out.push(s);

@@ -1,0 +1,184 @@
+//! `ganglion demo`: the main job on the built-in defaults, no hardware needed.
+//!
+//! 1. Train the hexapod's per-leg policy online with distributed A3C (one worker per leg) in
+//!    the in-process simulator, through the firmware's gait, estimator and observation code.
+//! 2. Export it: quantize to the controller's int8 policy blob and report the error.
+//! 3. Stream it over the in-memory CAN bus (classic, 1 Mbit/s) to the soft controller (the
+//!    firmware control node) while it drives the simulated hexapod on the same bus, beside
+//!    the control traffic; report time, rate, bus share and deadline misses.
+//! 4. Evaluate the fixed-point policy from random starts on flat ground, a 10° slope, rocks
+//!    and on the 4-legged robot (not retrained), against holding the start offsets.
+//! 5. Print the results table and write SVG plots of the training curves.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use crate::cmd::eval_hexapod::FixedPolicy;
+use crate::env::hexapod::{parse_terrain, HexapodEnv, HexapodEnvConfig};
+use crate::hexport;
+use crate::nn::SplitMix64;
+use crate::train::hexapod::{evaluate, EvalPolicy, EvalResult, HexapodTrainer, Mode, TrainOptions};
+use crate::train::Preset;
+
+/// Arguments of `ganglion demo`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Training episodes (the paper's distributed policy converged by episode 176).
+    #[arg(long, default_value_t = 176)]
+    pub episodes: u64,
+    /// Seed of everything.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output directory (run dir, policy blob, plots, results).
+    #[arg(long, default_value = "runs/demo")]
+    pub out: PathBuf,
+    /// Random starts per evaluation condition.
+    #[arg(long, default_value_t = 20)]
+    pub starts: usize,
+    /// Hide progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Holds the start offsets (action 1 = no change): the baseline of the table.
+struct Hold;
+
+impl EvalPolicy for Hold {
+    fn reset(&mut self, _agents: usize) {}
+    fn act(&mut self, _obs: &[f32], actions: &mut [usize]) {
+        actions.iter_mut().for_each(|a| *a = 1);
+    }
+}
+
+fn eval_env(legs: usize, terrain: &str, seed: u64) -> anyhow::Result<HexapodEnv> {
+    HexapodEnv::new(HexapodEnvConfig {
+        legs,
+        terrain: parse_terrain(terrain, seed)?,
+        ..Default::default()
+    })
+}
+
+fn fmt_eval(r: &EvalResult) -> String {
+    let t = r.mean_ticks();
+    let ticks = if t.is_nan() {
+        "-".to_string()
+    } else {
+        format!("{:.0} ticks ({:.2} s)", t, t * 0.02)
+    };
+    format!(
+        "{:>3.0} % ({:>2}/{:<2})  {:>18}",
+        100.0 * r.success_rate(),
+        r.successes,
+        r.starts,
+        ticks
+    )
+}
+
+/// Runs the demo.
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    std::fs::create_dir_all(&a.out)?;
+    let run_dir = a.out.join("train");
+
+    println!(
+        "[1/5] training the hexapod: distributed A3C, one worker per leg, {} episodes",
+        a.episodes
+    );
+    let mut preset = Preset::named("paper-hexapod")?;
+    preset.hexapod.episodes = a.episodes;
+    let mut opts = TrainOptions::new(preset.clone(), Mode::Distributed, a.seed);
+    opts.progress = !a.quiet;
+    let env = crate::cmd::train::make_env(&preset, a.seed)?;
+    let mut trainer = HexapodTrainer::new(env, opts)?;
+    let summaries = trainer.run(&run_dir)?;
+    let first_ok = summaries
+        .iter()
+        .find(|s| s.eval_success.is_some_and(|v| v >= 0.9))
+        .map(|s| s.episode);
+    println!(
+        "      {} episodes in {:.0} s; first greedy evaluation >= 90 %: {}",
+        summaries.len(),
+        t0.elapsed().as_secs_f64(),
+        first_ok.map_or("not reached".into(), |e| format!("episode {e}"))
+    );
+
+    println!("[2/5] exporting: int8 weights, int16 activations (firmware fixed-point engine)");
+    let mut policy = trainer.policy();
+    let mut calib_env = eval_env(6, "flat", a.seed ^ 0xCA1)?;
+    let calib = hexport::calibration(&mut calib_env, &mut policy, 4, a.seed ^ 0xCA1);
+    let (blob, rep) = hexport::export(policy.net(), &calib, 1, 1)?;
+    let blob_path = a.out.join("hexapod.gnw");
+    std::fs::write(&blob_path, &blob)?;
+    println!(
+        "      {} bytes -> {}; on {} calibration observations: argmax agreement {:.2} %, largest probability error {:.4}",
+        rep.blob_len,
+        blob_path.display(),
+        rep.samples,
+        100.0 * rep.argmax_agreement,
+        rep.max_prob_error
+    );
+
+    println!("[3/5] streaming the policy over the in-memory CAN bus to the soft controller");
+    let up = crate::hil::upload_while_standing(&blob, a.seed)?;
+    println!("      {}", up.summary());
+
+    println!(
+        "[4/5] evaluating the fixed-point policy from {} random starts per condition",
+        a.starts
+    );
+    let conditions = [
+        ("flat, 6 legs", 6, "flat"),
+        ("10° slope", 6, "slope:10"),
+        ("rocks", 6, "rocks"),
+        ("4 legs (not retrained)", 4, "flat"),
+    ];
+    let mut rows = Vec::new();
+    for (name, legs, terrain) in conditions {
+        let mut env = eval_env(legs, terrain, a.seed)?;
+        let mut rng = SplitMix64::new(a.seed ^ 0xE7A1);
+        let learned = evaluate(
+            &mut env,
+            &mut FixedPolicy::load(&blob)?,
+            a.starts,
+            0,
+            &mut rng,
+        );
+        let mut rng = SplitMix64::new(a.seed ^ 0xE7A1);
+        let hold = evaluate(&mut env, &mut Hold, a.starts, 0, &mut rng);
+        rows.push((name, learned, hold));
+    }
+
+    println!("[5/5] results");
+    let mut table = String::new();
+    table += &format!(
+        "{:<24} {:<40} {}\n",
+        "condition", "learned policy (fixed point)", "hold offsets (baseline)"
+    );
+    for (name, l, h) in &rows {
+        table += &format!("{:<24} {:<40} {}\n", name, fmt_eval(l), fmt_eval(h));
+    }
+    table += &format!(
+        "upload: {}\nexport: argmax agreement {:.2} %, max probability error {:.4}\ntotal {:.0} s\n",
+        up.summary(),
+        100.0 * rep.argmax_agreement,
+        rep.max_prob_error,
+        t0.elapsed().as_secs_f64()
+    );
+    print!("{table}");
+    std::fs::File::create(a.out.join("results.txt"))?.write_all(table.as_bytes())?;
+    for column in ["reward_mean", "ticks", "eval_success"] {
+        let plotted = crate::cmd::plot::run(crate::cmd::plot::Args {
+            run_dirs: vec![run_dir.clone()],
+            columns: vec![column.into()],
+            smooth: 10,
+            out: Some(a.out.clone()),
+        });
+        if let Err(e) = plotted {
+            // A short run may have no evaluation rows yet: say so, the rest still stands.
+            println!("no plot of {column}: {e}");
+        }
+    }
+    println!("stabilized = every fitted leg's |VE| < 7.07 mm after >= 10 ticks, within 250 ticks");
+    Ok(())
+}

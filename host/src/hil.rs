@@ -1,0 +1,167 @@
+//! The demo's bus step: the simulated hexapod (hil-sim, rapier3d) standing on a 10° slope
+//! behind its virtual CAN modules, the soft controller (the firmware node, ticking on the
+//! simulator's SYNC) driving it, and the host uploading a policy, all on one in-memory
+//! classic CAN bus at 1 Mbit/s. Everything crosses the bus as frames.
+
+use anyhow::{bail, Result};
+use ganglion_hil_sim::hexapod::{default_stance, HexapodParams, HexapodWorld, Terrain};
+use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode};
+use ganglion_protocol::ids::Class;
+use ganglion_protocol::mem::{BusConfig, LoadReport, MemBus};
+use ganglion_protocol::msg::Mode;
+use ganglion_protocol::robot::HexapodDescription;
+
+use crate::softctl::{node_config, Banks, Clock, Robot, SimBridge, SoftController};
+use crate::uploader::{UploadOptions, UploadPoll, UploadReport, Uploader};
+
+/// What the bus step measured.
+#[derive(Clone, Debug)]
+pub struct UploadSummary {
+    /// The uploader's report.
+    pub report: UploadReport,
+    /// Controller ticks during the run.
+    pub ticks: u32,
+    /// Controller deadlines missed (lost or unserviced SYNCs, overruns).
+    pub missed: u32,
+    /// Watchdog trips.
+    pub trips: u32,
+    /// Tick at which the uploaded policy went live.
+    pub swap_tick: u32,
+    /// Longest queue wait of an actuator command or feedback frame, ns.
+    pub worst_control_wait_ns: u64,
+    /// Bus load over the run.
+    pub load: LoadReport,
+    /// Bus utilisation by everything but the upload's bulk frames (control, sensors, SYNC,
+    /// heartbeats, telemetry, link answers).
+    pub control_share: f64,
+}
+
+impl UploadSummary {
+    /// Payload rate as a fraction of the capacity the other traffic leaves free: the
+    /// free bus time times the data-field byte rate of back-to-back 8-byte frames
+    /// (8 bytes per 125 bits at 1 Mbit/s: the bit count of an 8-byte frame with typical
+    /// stuffing, as the protocol README defines it).
+    pub fn fraction_of_free(&self) -> f64 {
+        let free = (1.0 - self.control_share).max(1e-9);
+        let capacity = free * 1e6 / 125.0 * 8.0;
+        self.report.throughput() / capacity
+    }
+
+    /// One line for tables.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} B in {:.2} s ({:.1} kB/s, {:.2} of the capacity the other traffic leaves free, bus share {:.0} %); \
+             live at tick {}; {} ticks, {} deadline misses, {} watchdog trips, worst control-frame wait {:.0} us",
+            self.report.bytes,
+            self.report.seconds,
+            self.report.throughput() / 1e3,
+            self.fraction_of_free(),
+            100.0 * self.report.bus_share(),
+            self.swap_tick,
+            self.ticks,
+            self.missed,
+            self.trips,
+            self.worst_control_wait_ns as f64 / 1e3
+        )
+    }
+}
+
+/// Upload `blob` to the soft controller while it holds the simulated hexapod standing on a
+/// 10° slope (baseline CPG until the policy goes live, then the policy).
+pub fn upload_while_standing(blob: &[u8], seed: u64) -> Result<UploadSummary> {
+    let bus = MemBus::new(BusConfig::CLASSIC_1M);
+    let desc = HexapodDescription::PAPER;
+    let params = HexapodParams {
+        dt: 0.02,
+        terrain: Terrain::Slope(10.0),
+        ..HexapodParams::default()
+    };
+    let world = HexapodWorld::new(params, default_stance(&desc), 0.25, 0.0, seed);
+    let mut bridge = SimBridge::snake(bus.endpoint("robot"));
+    bridge.virtual_modules = 0; // every hexapod joint is simulated
+    let mut sim = SimNode::new(
+        bridge,
+        world,
+        SimConfig {
+            clock: SimClock::Lockstep,
+            seed,
+            ..SimConfig::default()
+        },
+    );
+    let mut banks = Banks::new();
+    let cfg = node_config(Robot::Hexapod, Mode::Learned, true);
+    let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
+    let mut host = bus.endpoint("host");
+    let mut opts = UploadOptions::classic(0);
+    opts.progress_bar = false;
+    let mut up = Uploader::new(blob, opts)?;
+    up.set_bus_config(bus.config());
+    let mut clock = Clock::virtual_time(100_000);
+    let period = 20_000_000u64;
+    let mut next_tick = period;
+    let mut report = None;
+    let mut stop_at = u64::MAX;
+    let limit = 120_000_000_000u64;
+    while clock.now() < stop_at {
+        let now = clock.now();
+        if now > limit {
+            bail!(
+                "upload did not finish in {} s of bus time: {:?}",
+                limit / 1_000_000_000,
+                up.progress()
+            );
+        }
+        sim.bus_mut().now_ns = now;
+        if now >= next_tick {
+            sim.tick(now)
+                .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;
+            next_tick += period;
+        }
+        sim.poll(now)
+            .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;
+        ctl.step(now);
+        while let Ok(Some(f)) = ganglion_protocol::frame::CanBus::try_recv(&mut host) {
+            up.on_frame(now, &f);
+        }
+        let mut host_wake = None;
+        if report.is_none() {
+            if let UploadPoll::Done(r) = up.poll(now, &mut host)? {
+                report = Some(r);
+                // Keep running one more second on the new policy.
+                stop_at = now + 1_000_000_000;
+            } else {
+                host_wake = up.next_wakeup(now);
+            }
+        }
+        let wake = [
+            Some(next_tick),
+            sim.next_due_ns(),
+            ctl.next_wakeup(now),
+            host_wake,
+        ]
+        .into_iter()
+        .flatten()
+        .min();
+        clock.advance(wake, Some(&bus));
+    }
+    let Some(report) = report else {
+        bail!("upload did not finish");
+    };
+    let st = ctl.stats();
+    let load = bus.load();
+    let control = load.busy_ns() - load.class(Class::Bulk).busy_ns;
+    let worst = load
+        .class(Class::ActuatorCommand)
+        .max_wait_ns
+        .max(load.class(Class::ActuatorFeedback).max_wait_ns);
+    Ok(UploadSummary {
+        report,
+        ticks: st.ticks,
+        missed: st.overruns,
+        trips: st.trips,
+        swap_tick: st.last_swap_tick,
+        worst_control_wait_ns: worst,
+        control_share: control as f64 / load.elapsed_ns.max(1) as f64,
+        load,
+    })
+}
