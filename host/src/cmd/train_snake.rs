@@ -1,0 +1,83 @@
+//! `ganglion train snake`: offline A3C on a compliant-controller database.
+
+use crate::snake::db::Db;
+use crate::snake::train::{train, ShapeSource, TrainSpec};
+use crate::train::Preset;
+use clap::Args as ClapArgs;
+use std::path::PathBuf;
+
+/// Arguments of `ganglion train snake`.
+#[derive(Debug, ClapArgs)]
+pub struct Args {
+    /// The database (`ganglion collect snake`).
+    #[arg(long)]
+    pub db: PathBuf,
+    /// Episodes per worker (default: the preset's, 50000).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Seed of the weights and the episode draws.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Run directory (checkpoint, metrics.csv, preset.toml).
+    #[arg(long, default_value = "runs/snake")]
+    pub run_dir: PathBuf,
+    /// Fixed push order: repeatable, and --resume continues bit for bit.
+    #[arg(long)]
+    pub deterministic: bool,
+    /// Continue from the run directory's checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Preset name (paper-snake) or TOML file.
+    #[arg(long, default_value = "paper-snake")]
+    pub preset: String,
+    /// Critic: mlp (ours, default) or paper (the authors' 7-1-1-1-1 ReLU6 chain).
+    #[arg(long)]
+    pub critic: Option<String>,
+    /// The authors' reward bug: r0 from P_{-1} := P_88 (SPEC A10).
+    #[arg(long)]
+    pub reward_wraparound: bool,
+    /// The authors' reset bug: an episode's first state is its last one (SPEC A10).
+    #[arg(long)]
+    pub reset_returns_last: bool,
+    /// Label actions from the recorded shapes (with the window shifts' jumps), as the
+    /// authors did, instead of the cumulated shape changes.
+    #[arg(long)]
+    pub recorded_shapes: bool,
+    /// Episodes per worker between checkpoints.
+    #[arg(long, default_value_t = 500)]
+    pub checkpoint_every: u64,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Runs `ganglion train snake`.
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let preset = Preset::named(&a.preset)?;
+    let mut spec = TrainSpec::paper(a.seed)?;
+    spec.episodes = a.episodes.unwrap_or(preset.snake.episodes_per_worker);
+    spec.preset = preset;
+    if let Some(c) = a.critic {
+        spec.preset.snake.critic = c;
+    }
+    spec.deterministic = a.deterministic;
+    spec.env.reward_wraparound = a.reward_wraparound;
+    spec.env.reset_returns_last = a.reset_returns_last;
+    spec.shapes = if a.recorded_shapes {
+        ShapeSource::Recorded
+    } else {
+        ShapeSource::Cumulative
+    };
+    spec.round = a.checkpoint_every;
+    let db = Db::load(&a.db)?;
+    let s = train(&db, &a.db, &spec, &a.run_dir, a.resume, !a.quiet)?;
+    println!(
+        "{}: {} episodes per worker x {} workers, {:.1} s wall; last mean episode reward per window {:?}",
+        s.run_dir.display(),
+        s.episodes,
+        s.last_reward.len(),
+        s.wall_s,
+        s.last_reward.iter().map(|r| (r * 1000.0).round() / 1000.0).collect::<Vec<_>>()
+    );
+    Ok(())
+}

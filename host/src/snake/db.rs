@@ -1,0 +1,416 @@
+//! The snake replay database: compliant-controller trials in the simulator (`ganglion
+//! collect snake`), read by the offline trainer (`ganglion train snake`).
+//!
+//! # File format `GSNKDB`, version 1 (all little-endian)
+//! ```text
+//! header   (32 bytes)
+//!   0  [u8; 8]  magic  "GSNKDB\0\0"
+//!   8  u32      version = 1
+//!  12  u32      number of trials
+//!  16  u32      windows W = 6
+//!  20  u32      observation width = 7
+//!  24  u32      floats per tick record R = 70
+//!  28  f32      control period dt, s (π/160)
+//! then per trial, in trial order:
+//!   trial header (172 bytes)
+//!     u32       trial index (0-based)
+//!     u32       ticks T
+//!     u64       seed of the trial's peg array (and sensor noise)
+//!     f32 x 3   start position (motion capture before the first tick), m
+//!     f32 x 12  M diagonal  [A window 0..5, S window 0..5]
+//!     f32 x 12  B diagonal
+//!     f32 x 12  K diagonal
+//!   T tick records of R = 70 f32 each, in tick order:
+//!     [0]       modular time ph of the step (SPEC A8)
+//!     [1..4]    position x, y, z after the step (motion-capture centroid), m
+//!     [4..46]   the 6 window observations the step was taken on, 7 values each
+//!               [ph, A_w, S_w, τ_app,A w, τ_app,S w, π/4, 3π] (window-major)
+//!     [46..58]  the step's shape change [ΔA_0..5, ΔS_0..5] (admittance update, before
+//!               the step's window shift, so free of the shift's jump)
+//!     [58..70]  β after the step (after floor and shift) [A_0..5, S_0..5]
+//! ```
+//! The shape (A_w, S_w) and the projected torques of a tick are inside its observations.
+//! A reader must check magic, version, W, the observation width and R, and that the file
+//! ends exactly after the last trial. `ganglion collect export DB --npz OUT.npz` writes the
+//! same data as NumPy arrays (see [`crate::snake::npz`] and [`Db::to_npz`]).
+
+use anyhow::{bail, ensure, Context, Result};
+use ganglion_firmware::snake::{AdmittanceGains, SHAPE_DIM, WINDOWS};
+use std::path::Path;
+
+/// File magic.
+pub const MAGIC: [u8; 8] = *b"GSNKDB\0\0";
+/// Format version.
+pub const VERSION: u32 = 1;
+/// Observation width.
+pub const OBS: usize = 7;
+/// Floats per tick record.
+pub const RECORD: usize = 1 + 3 + WINDOWS * OBS + 2 * SHAPE_DIM;
+const HEADER_LEN: usize = 32;
+const TRIAL_HEADER_LEN: usize = 4 + 4 + 8 + 12 + 3 * SHAPE_DIM * 4;
+
+/// Offset of the position in a record.
+pub const R_POS: usize = 1;
+/// Offset of the observations in a record.
+pub const R_OBS: usize = 4;
+/// Offset of the shape change in a record.
+pub const R_CHANGE: usize = R_OBS + WINDOWS * OBS;
+/// Offset of β after the step in a record.
+pub const R_SHAPE: usize = R_CHANGE + SHAPE_DIM;
+
+/// One trial of the compliant controller.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trial {
+    /// Trial index.
+    pub index: u32,
+    /// Seed of its peg array.
+    pub seed: u64,
+    /// Admittance gains it ran with.
+    pub gains: AdmittanceGains,
+    /// Motion capture before the first tick.
+    pub start: [f32; 3],
+    /// `ticks × RECORD` floats.
+    pub records: Vec<f32>,
+}
+
+impl Trial {
+    /// Number of ticks.
+    pub fn ticks(&self) -> usize {
+        self.records.len() / RECORD
+    }
+    /// Record of tick `k`.
+    pub fn record(&self, k: usize) -> &[f32] {
+        &self.records[k * RECORD..(k + 1) * RECORD]
+    }
+    /// Observation of window `w` at tick `k`.
+    pub fn obs(&self, k: usize, w: usize) -> [f32; OBS] {
+        let r = self.record(k);
+        let mut o = [0.0; OBS];
+        o.copy_from_slice(&r[R_OBS + w * OBS..R_OBS + (w + 1) * OBS]);
+        o
+    }
+    /// Shape change (ΔA, ΔS) of window `w` at tick `k`.
+    pub fn change(&self, k: usize, w: usize) -> [f32; 2] {
+        let r = self.record(k);
+        [r[R_CHANGE + w], r[R_CHANGE + WINDOWS + w]]
+    }
+    /// β of window `w` after tick `k`.
+    pub fn shape_after(&self, k: usize, w: usize) -> [f32; 2] {
+        let r = self.record(k);
+        [r[R_SHAPE + w], r[R_SHAPE + WINDOWS + w]]
+    }
+    /// Planar position after tick `k`.
+    pub fn pos(&self, k: usize) -> [f32; 2] {
+        let r = self.record(k);
+        [r[R_POS], r[R_POS + 1]]
+    }
+}
+
+/// A whole database.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct Db {
+    /// Control period, s.
+    pub dt: f32,
+    /// Trials in index order.
+    pub trials: Vec<Trial>,
+}
+
+fn put_f32s(out: &mut Vec<u8>, v: &[f32]) {
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+        let s = self
+            .b
+            .get(self.at..self.at + n)
+            .with_context(|| format!("database truncated at byte {}", self.at))?;
+        self.at += n;
+        Ok(s)
+    }
+    fn u32(&mut self) -> Result<u32> {
+        let s = self.take(4)?;
+        Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn u64(&mut self) -> Result<u64> {
+        let s = self.take(8)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(s);
+        Ok(u64::from_le_bytes(a))
+    }
+    fn f32s(&mut self, out: &mut [f32]) -> Result<()> {
+        let s = self.take(4 * out.len())?;
+        for (o, c) in out.iter_mut().zip(s.chunks_exact(4)) {
+            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        }
+        Ok(())
+    }
+}
+
+impl Db {
+    /// Serialises the database (format above).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let n: usize = self
+            .trials
+            .iter()
+            .map(|t| t.records.len() * 4 + TRIAL_HEADER_LEN)
+            .sum();
+        let mut out = Vec::with_capacity(HEADER_LEN + n);
+        out.extend_from_slice(&MAGIC);
+        for v in [
+            VERSION,
+            self.trials.len() as u32,
+            WINDOWS as u32,
+            OBS as u32,
+            RECORD as u32,
+        ] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&self.dt.to_le_bytes());
+        for t in &self.trials {
+            out.extend_from_slice(&t.index.to_le_bytes());
+            out.extend_from_slice(&(t.ticks() as u32).to_le_bytes());
+            out.extend_from_slice(&t.seed.to_le_bytes());
+            put_f32s(&mut out, &t.start);
+            put_f32s(&mut out, &t.gains.m);
+            put_f32s(&mut out, &t.gains.b);
+            put_f32s(&mut out, &t.gains.k);
+            put_f32s(&mut out, &t.records);
+        }
+        out
+    }
+
+    /// Parses a database, checking the header and the length.
+    pub fn from_bytes(b: &[u8]) -> Result<Db> {
+        let mut r = Reader { b, at: 0 };
+        ensure!(r.take(8)? == MAGIC, "not a snake database (bad magic)");
+        let version = r.u32()?;
+        ensure!(
+            version == VERSION,
+            "snake database version {version}, this build reads {VERSION}"
+        );
+        let n = r.u32()? as usize;
+        let (w, o, rec) = (r.u32()?, r.u32()?, r.u32()?);
+        ensure!(
+            (w as usize, o as usize, rec as usize) == (WINDOWS, OBS, RECORD),
+            "database layout {w} windows / {o} obs / {rec} floats per tick, expected {WINDOWS}/{OBS}/{RECORD}"
+        );
+        let mut dt = [0f32; 1];
+        r.f32s(&mut dt)?;
+        let mut trials = Vec::with_capacity(n);
+        for _ in 0..n {
+            let index = r.u32()?;
+            let ticks = r.u32()? as usize;
+            let seed = r.u64()?;
+            let mut start = [0f32; 3];
+            r.f32s(&mut start)?;
+            let mut g = AdmittanceGains::CODE;
+            r.f32s(&mut g.m)?;
+            r.f32s(&mut g.b)?;
+            r.f32s(&mut g.k)?;
+            let mut records = vec![0f32; ticks * RECORD];
+            r.f32s(&mut records)?;
+            trials.push(Trial {
+                index,
+                seed,
+                gains: g,
+                start,
+                records,
+            });
+        }
+        if r.at != b.len() {
+            bail!("{} trailing bytes after the last trial", b.len() - r.at);
+        }
+        Ok(Db { dt: dt[0], trials })
+    }
+
+    /// Writes the database to `path` (through a temporary file, renamed).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, self.to_bytes())
+            .with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+        Ok(())
+    }
+
+    /// Reads a database file.
+    pub fn load(path: &Path) -> Result<Db> {
+        let b = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        Db::from_bytes(&b).with_context(|| format!("in {}", path.display()))
+    }
+
+    /// Total ticks over all trials.
+    pub fn total_ticks(&self) -> usize {
+        self.trials.iter().map(Trial::ticks).sum()
+    }
+
+    /// The database as NumPy arrays (names, shapes and dtypes in [`crate::snake::npz`]):
+    /// per tick (N = total ticks) `trial` i32 [N], `tick` i32 [N], `modular_time` f32 [N],
+    /// `position` f32 [N, 3], `obs` f32 [N, 6, 7], `shape` f32 [N, 6, 2] (the observation's
+    /// A_w, S_w), `shape_change` f32 [N, 6, 2], `shape_after` f32 [N, 6, 2],
+    /// `torque` f32 [N, 6, 2] (projected torques); per trial (n) `seed` u64 [n],
+    /// `start` f32 [n, 3], `gains` f32 [n, 3, 12] (M, B, K diagonals).
+    pub fn to_npz(&self) -> Vec<super::npz::Array> {
+        use super::npz::Array;
+        let n = self.total_ticks();
+        let (mut trial, mut tick, mut ph, mut pos) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut obs, mut shape, mut change, mut after, mut torque) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for t in &self.trials {
+            for k in 0..t.ticks() {
+                let r = t.record(k);
+                trial.push(t.index as i32);
+                tick.push(k as i32);
+                ph.push(r[0]);
+                pos.extend_from_slice(&r[R_POS..R_POS + 3]);
+                obs.extend_from_slice(&r[R_OBS..R_CHANGE]);
+                for w in 0..WINDOWS {
+                    let o = t.obs(k, w);
+                    shape.extend_from_slice(&[o[1], o[2]]);
+                    torque.extend_from_slice(&[o[3], o[4]]);
+                    change.extend_from_slice(&t.change(k, w));
+                    after.extend_from_slice(&t.shape_after(k, w));
+                }
+            }
+        }
+        let nt = self.trials.len();
+        let mut gains = Vec::with_capacity(nt * 36);
+        for t in &self.trials {
+            gains.extend_from_slice(&t.gains.m);
+            gains.extend_from_slice(&t.gains.b);
+            gains.extend_from_slice(&t.gains.k);
+        }
+        vec![
+            Array::i32("trial", vec![n], trial),
+            Array::i32("tick", vec![n], tick),
+            Array::f32("modular_time", vec![n], ph),
+            Array::f32("position", vec![n, 3], pos),
+            Array::f32("obs", vec![n, WINDOWS, OBS], obs),
+            Array::f32("shape", vec![n, WINDOWS, 2], shape),
+            Array::f32("shape_change", vec![n, WINDOWS, 2], change),
+            Array::f32("shape_after", vec![n, WINDOWS, 2], after),
+            Array::f32("torque", vec![n, WINDOWS, 2], torque),
+            Array::u64(
+                "seed",
+                vec![nt],
+                self.trials.iter().map(|t| t.seed).collect(),
+            ),
+            Array::f32(
+                "start",
+                vec![nt, 3],
+                self.trials.iter().flat_map(|t| t.start).collect(),
+            ),
+            Array::f32("gains", vec![nt, 3, SHAPE_DIM], gains),
+        ]
+    }
+}
+
+/// How `collect snake` draws the trials.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CollectSpec {
+    /// Number of trials.
+    pub trials: usize,
+    /// Simulated seconds per trial.
+    pub seconds: f64,
+    /// Master seed (gains and peg arrays of every trial derive from it).
+    pub seed: u64,
+    /// Range of every M, B, K diagonal entry (paper: U[0.5, 5]).
+    pub gain_range: (f32, f32),
+    /// Worker threads.
+    pub threads: usize,
+}
+
+impl Default for CollectSpec {
+    fn default() -> Self {
+        CollectSpec {
+            trials: 310,
+            seconds: 15.0,
+            seed: 0,
+            gain_range: (0.5, 5.0),
+            threads: 2,
+        }
+    }
+}
+
+/// The seed and gains of trial `i` (a pure function of the master seed and `i`).
+pub fn trial_setup(spec: &CollectSpec, i: usize) -> (u64, AdmittanceGains) {
+    let mut rng =
+        crate::nn::SplitMix64::new(spec.seed ^ (i as u64).wrapping_mul(0xA24B_AED4_963E_E407));
+    let peg_seed = rng.next_u64();
+    let (lo, hi) = (spec.gain_range.0 as f64, spec.gain_range.1 as f64);
+    let mut g = AdmittanceGains::CODE;
+    for d in [&mut g.m, &mut g.b, &mut g.k] {
+        for v in d.iter_mut() {
+            *v = rng.uniform(lo, hi) as f32;
+        }
+    }
+    (peg_seed, g)
+}
+
+/// Runs one trial.
+pub fn run_trial(setting: &super::sim::SimSetting, spec: &CollectSpec, i: usize) -> Trial {
+    let (seed, gains) = trial_setup(spec, i);
+    let ticks = (spec.seconds / setting.params.dt).round() as usize;
+    let mut records = Vec::with_capacity(ticks * RECORD);
+    let start = super::sim::run_compliant(setting, seed, ticks, &gains, |r| {
+        records.push(r.phase);
+        records.extend(r.pos.iter().map(|&p| p as f32));
+        for o in &r.obs {
+            records.extend_from_slice(o);
+        }
+        records.extend_from_slice(&r.change);
+        records.extend_from_slice(&r.shape_after);
+    });
+    Trial {
+        index: i as u32,
+        seed,
+        gains,
+        start: [start[0] as f32, start[1] as f32, start[2] as f32],
+        records,
+    }
+}
+
+/// Collects a database: trials run on `spec.threads` threads (each trial depends only on the
+/// master seed and its index, so the result is the same for any thread count), ordered by
+/// trial. `progress` is called once per finished trial.
+pub fn collect(
+    setting: &super::sim::SimSetting,
+    spec: &CollectSpec,
+    progress: &(dyn Fn() + Sync),
+) -> Db {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Mutex;
+    let next = AtomicUsize::new(0);
+    let slots: Mutex<Vec<Option<Trial>>> = Mutex::new(vec![None; spec.trials]);
+    std::thread::scope(|s| {
+        for _ in 0..spec.threads.max(1) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= spec.trials {
+                    break;
+                }
+                let t = run_trial(setting, spec, i);
+                slots.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(t);
+                progress();
+            });
+        }
+    });
+    let trials = slots
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .flatten()
+        .collect();
+    Db {
+        dt: setting.params.dt as f32,
+        trials,
+    }
+}

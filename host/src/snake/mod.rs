@@ -1,0 +1,37 @@
+//! The snake half of the trainer: the simulated compliant-controller database, the offline
+//! A3C trainer, the evaluation of a learned policy against the compliant baseline, and the
+//! conversion of actors into firmware blobs.
+//!
+//! - [`sim`]: one run of the firmware's [`SnakeGait`](ganglion_firmware::snake::SnakeGait)
+//!   (compliant or learned loop) in the `hil-sim` snake world among seeded pegs.
+//! - [`db`]: the replay database file (`GSNKDB`, format documented there) and its writer.
+//! - [`npz`]: a NumPy `.npz` writer (zip, stored) and reader, for `ganglion collect export`.
+//! - [`train`]: the offline A3C workers (worker j learns window j, SPEC A10).
+//! - [`policy`]: actor networks as [`FloatNet`](ganglion_firmware::nn::FloatNet), blobs,
+//!   fixed-point vs float comparisons, CSV of observations in and probabilities out.
+//! - [`eval`]: learned vs compliant on the same seeded peg arrays, gait cycles per metre.
+
+pub mod db;
+pub mod eval;
+pub mod npz;
+pub mod policy;
+pub mod sim;
+pub mod train;
+
+// The command modules (host/src/cmd/{collect,train_snake,eval_snake,export,policy}.rs) are
+// wired into `crate::cmd` by main's owner; compiling them here under `cfg(test)` as well
+// keeps them checked by this module's own tests whatever the wiring.
+#[cfg(test)]
+#[path = "../cmd"]
+mod cmd_check {
+    #[allow(dead_code)]
+    pub mod collect;
+    #[allow(dead_code)]
+    pub mod eval_snake;
+    #[allow(dead_code)]
+    pub mod export;
+    #[allow(dead_code)]
+    pub mod policy;
+    #[allow(dead_code)]
+    pub mod train_snake;
+}

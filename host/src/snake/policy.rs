@@ -1,0 +1,512 @@
+//! Policies as the firmware runs them: float actors ([`FloatNet`]) from our checkpoints or
+//! the authors' JSON, their quantized blobs, and the comparison of the two.
+//!
+//! A blob `P.gnw` written here always gets a float sidecar `P.gnw.float.json` (format
+//! `ganglion-float-mlp/1`: `input_dim`, then `layers`, each `{out, act, weights [out][in]
+//! row-major, bias}`, then a softmax head), so `ganglion policy probs --float` can compare
+//! the fixed-point engine with the float network the blob was made from.
+
+use anyhow::{bail, ensure, Context, Result};
+use ganglion_firmware::nn::{
+    quantize, Activation, AgentState, FloatNet, FloatOp, Output, PolicyBank, QuantOptions,
+    QuantReport, WeightType, Workspace,
+};
+use std::path::{Path, PathBuf};
+
+use super::db::Db;
+use super::train::load_nets;
+use crate::nn::{Activation as HostAct, Mlp};
+use ganglion_firmware::snake::WINDOWS;
+
+/// Header of a snake observation CSV (`policy probs --input`).
+pub const OBS_HEADER: [&str; 7] = [
+    "tau", "amp", "spfreq", "tau_amp", "tau_spf", "amp_nom", "spf_nom",
+];
+
+/// Format tag of the float sidecar.
+pub const FLOAT_FORMAT: &str = "ganglion-float-mlp/1";
+
+/// A host MLP actor (kernels `[in, out]`) as a firmware float network: dense layers with
+/// their activation, weights `wt`, then a softmax head.
+pub fn mlp_to_floatnet(actor: &Mlp, wt: WeightType) -> Result<FloatNet> {
+    let mut ops = Vec::new();
+    for (i, act) in actor.activations().iter().enumerate() {
+        let (k, b) = actor.layer(i);
+        let (n_in, n_out) = (actor.sizes()[i], actor.sizes()[i + 1]);
+        let mut w = vec![0f32; n_in * n_out];
+        for r in 0..n_in {
+            for c in 0..n_out {
+                w[c * n_in + r] = k[r * n_out + c];
+            }
+        }
+        let act = match act {
+            HostAct::Identity => Activation::None,
+            HostAct::Relu => Activation::Relu,
+            HostAct::Relu6 => Activation::Relu6,
+            a => bail!("activation {a:?} has no fixed-point form"),
+        };
+        ops.push(FloatOp::Dense {
+            input: i,
+            out_dim: n_out,
+            weights: w,
+            bias: b.to_vec(),
+            act,
+            weight_type: wt,
+        });
+    }
+    ops.push(FloatOp::Softmax { input: ops.len() });
+    let net = FloatNet {
+        input_dim: actor.inputs(),
+        ops,
+    };
+    net.dims().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(net)
+}
+
+/// Sets the weight storage of every dense layer.
+pub fn set_weight_type(net: &mut FloatNet, wt: WeightType) {
+    for op in &mut net.ops {
+        if let FloatOp::Dense { weight_type, .. } = op {
+            *weight_type = wt;
+        }
+    }
+}
+
+/// The float sidecar (JSON) of an MLP-with-softmax network.
+pub fn floatnet_to_json(net: &FloatNet) -> Result<serde_json::Value> {
+    let mut layers = Vec::new();
+    for op in &net.ops {
+        match op {
+            FloatOp::Dense { out_dim, weights, bias, act, weight_type, .. } => layers.push(serde_json::json!({
+                "out": out_dim,
+                "act": match act { Activation::None => "none", Activation::Relu => "relu", Activation::Relu6 => "relu6" },
+                "weights_type": if *weight_type == WeightType::I16 { "int16" } else { "int8" },
+                "weights": weights,
+                "bias": bias,
+            })),
+            FloatOp::Softmax { .. } => {}
+            _ => bail!("only dense chains with a softmax head have a float sidecar"),
+        }
+    }
+    Ok(
+        serde_json::json!({ "format": FLOAT_FORMAT, "input_dim": net.input_dim, "layers": layers, "head": "softmax" }),
+    )
+}
+
+/// Parses a float sidecar.
+pub fn floatnet_from_json(v: &serde_json::Value) -> Result<FloatNet> {
+    ensure!(
+        v.get("format").and_then(|f| f.as_str()) == Some(FLOAT_FORMAT),
+        "not a {FLOAT_FORMAT} file"
+    );
+    let input_dim = v
+        .get("input_dim")
+        .and_then(|x| x.as_u64())
+        .context("input_dim")? as usize;
+    let floats = |x: Option<&serde_json::Value>| -> Result<Vec<f32>> {
+        x.and_then(|a| a.as_array())
+            .context("array")?
+            .iter()
+            .map(|f| f.as_f64().map(|f| f as f32).context("number"))
+            .collect()
+    };
+    let mut ops = Vec::new();
+    for (i, l) in v
+        .get("layers")
+        .and_then(|l| l.as_array())
+        .context("layers")?
+        .iter()
+        .enumerate()
+    {
+        let act = match l.get("act").and_then(|a| a.as_str()) {
+            Some("none") => Activation::None,
+            Some("relu") => Activation::Relu,
+            Some("relu6") => Activation::Relu6,
+            a => bail!("layer {i}: activation {a:?}"),
+        };
+        let wt = if l.get("weights_type").and_then(|a| a.as_str()) == Some("int16") {
+            WeightType::I16
+        } else {
+            WeightType::I8
+        };
+        ops.push(FloatOp::Dense {
+            input: i,
+            out_dim: l.get("out").and_then(|x| x.as_u64()).context("out")? as usize,
+            weights: floats(l.get("weights"))?,
+            bias: floats(l.get("bias"))?,
+            act,
+            weight_type: wt,
+        });
+    }
+    ops.push(FloatOp::Softmax { input: ops.len() });
+    let net = FloatNet { input_dim, ops };
+    net.dims().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(net)
+}
+
+/// Path of the float sidecar of a blob.
+pub fn sidecar_path(blob: &Path) -> PathBuf {
+    let mut s = blob.as_os_str().to_owned();
+    s.push(".float.json");
+    PathBuf::from(s)
+}
+
+/// Quantizes `net` on `calibration` (window observations), writes `out` and its float
+/// sidecar, and returns the blob, the quantizer's report and the parity on `calibration`.
+pub fn export_blob(
+    net: &FloatNet,
+    calibration: &[Vec<f32>],
+    out: &Path,
+    policy_id: u32,
+) -> Result<(Vec<u8>, QuantReport, Parity)> {
+    ensure!(!calibration.is_empty(), "no calibration observations");
+    let opts = QuantOptions {
+        policy_id,
+        ..QuantOptions::default()
+    };
+    let (blob, rep) =
+        quantize(net, &[calibration.to_vec()], &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let parity = compare(net, &blob, calibration)?;
+    if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d)?;
+    }
+    std::fs::write(out, &blob).with_context(|| format!("writing {}", out.display()))?;
+    std::fs::write(
+        sidecar_path(out),
+        serde_json::to_vec(&floatnet_to_json(net)?)?,
+    )?;
+    Ok((blob, rep, parity))
+}
+
+/// A blob loaded into a firmware bank, runnable on single observations.
+pub struct Engine {
+    bank: Box<PolicyBank>,
+    ws: Box<Workspace>,
+    out: Output,
+}
+
+impl Engine {
+    /// Loads (and validates) blob bytes.
+    pub fn new(blob: &[u8]) -> Result<Engine> {
+        let mut bank = Box::new(PolicyBank::new());
+        bank.load_from(blob)
+            .map_err(|e| anyhow::anyhow!("policy blob: {e}"))?;
+        Ok(Engine {
+            bank,
+            ws: Box::new(Workspace::new()),
+            out: Output::new(),
+        })
+    }
+    /// Observation width.
+    pub fn input_dim(&self) -> usize {
+        self.bank.plan().map_or(0, |p| p.input_dim())
+    }
+    /// The fixed-point probabilities and argmax of one observation (stateless network).
+    pub fn probs(&mut self, obs: &[f32]) -> Result<(Vec<f32>, usize)> {
+        let p = self.bank.policy().context("no policy loaded")?;
+        let mut st = AgentState::new();
+        p.run(&mut self.ws, &mut st, obs, &mut self.out)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok((self.out.probabilities().to_vec(), self.out.argmax))
+    }
+    /// The bank (for the gait's learned loop).
+    pub fn bank(&self) -> &PolicyBank {
+        &self.bank
+    }
+}
+
+/// Float probabilities and argmax of one observation.
+pub fn float_probs(net: &FloatNet, obs: &[f32]) -> Result<(Vec<f64>, usize)> {
+    let mut st = net.new_state();
+    let x: Vec<f64> = obs.iter().map(|v| *v as f64).collect();
+    let o = net
+        .forward(&mut st, &x)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok((o.probs, o.argmax))
+}
+
+/// Fixed point against float on a set of observations.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Parity {
+    /// Observations compared.
+    pub n: usize,
+    /// Fraction with the same argmax.
+    pub argmax_agreement: f64,
+    /// Largest |p_fixed − p_float| over all observations and actions.
+    pub max_prob_error: f64,
+    /// Mean |p_fixed − p_float|.
+    pub mean_prob_error: f64,
+}
+
+impl std::fmt::Display for Parity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} observations: argmax agreement {:.3} %, largest probability error {:.5}, mean {:.2e}",
+            self.n,
+            100.0 * self.argmax_agreement,
+            self.max_prob_error,
+            self.mean_prob_error
+        )
+    }
+}
+
+/// Compares the blob (firmware engine) with the float network on `states`.
+pub fn compare(net: &FloatNet, blob: &[u8], states: &[Vec<f32>]) -> Result<Parity> {
+    let mut e = Engine::new(blob)?;
+    let (mut agree, mut max, mut sum, mut cnt) = (0usize, 0f64, 0f64, 0usize);
+    for s in states {
+        let (p, a) = e.probs(s)?;
+        let (q, b) = float_probs(net, s)?;
+        agree += usize::from(a == b);
+        for (x, y) in p.iter().zip(&q) {
+            let d = (*x as f64 - y).abs();
+            max = max.max(d);
+            sum += d;
+            cnt += 1;
+        }
+    }
+    Ok(Parity {
+        n: states.len(),
+        argmax_agreement: agree as f64 / states.len().max(1) as f64,
+        max_prob_error: max,
+        mean_prob_error: sum / cnt.max(1) as f64,
+    })
+}
+
+/// Reads a CSV of snake observations with the header [`OBS_HEADER`] (exactly, in order).
+pub fn read_states_csv(path: &Path) -> Result<Vec<Vec<f32>>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    parse_states_csv(&text).with_context(|| format!("in {}", path.display()))
+}
+
+/// [`read_states_csv`] on text.
+pub fn parse_states_csv(text: &str) -> Result<Vec<Vec<f32>>> {
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines
+        .next()
+        .context("empty file: no header")?
+        .split(',')
+        .map(str::trim)
+        .collect();
+    if head != OBS_HEADER {
+        bail!(
+            "wrong header `{}`: a snake observation CSV has the header `{}`",
+            head.join(","),
+            OBS_HEADER.join(",")
+        );
+    }
+    let mut out = Vec::new();
+    for (i, l) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let v: Vec<f32> = l
+            .split(',')
+            .map(|f| f.trim().parse::<f32>())
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("row {}: not a number", i + 2))?;
+        ensure!(
+            v.len() == OBS_HEADER.len(),
+            "row {}: {} values, expected {}",
+            i + 2,
+            v.len(),
+            OBS_HEADER.len()
+        );
+        out.push(v);
+    }
+    Ok(out)
+}
+
+/// Writes probabilities with the header `p0,...,p{n-1}`.
+pub fn write_probs_csv(path: &Path, rows: &[Vec<f64>]) -> Result<()> {
+    use std::fmt::Write as _;
+    let n = rows.first().map_or(9, |r| r.len());
+    let mut s = (0..n)
+        .map(|i| format!("p{i}"))
+        .collect::<Vec<_>>()
+        .join(",");
+    s.push('\n');
+    for r in rows {
+        let line: Vec<String> = r.iter().map(|p| format!("{p}")).collect();
+        let _ = writeln!(s, "{}", line.join(","));
+    }
+    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Every window state (columns `state_w{0..5}_{tau,...}`) of an ExperienceReplay CSV.
+pub fn experience_replay_states(path: &Path) -> Result<Vec<Vec<f32>>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().context("no header")?.split(',').collect();
+    let cols: Vec<Vec<usize>> = (0..6)
+        .map(|w| {
+            OBS_HEADER
+                .iter()
+                .map(|k| {
+                    head.iter()
+                        .position(|h| *h == format!("state_w{w}_{k}"))
+                        .with_context(|| format!("no column state_w{w}_{k}"))
+                })
+                .collect::<Result<Vec<_>>>()
+        })
+        .collect::<Result<_>>()?;
+    let mut out = Vec::new();
+    for l in lines.filter(|l| !l.trim().is_empty()) {
+        let v: Vec<&str> = l.split(',').collect();
+        for c in &cols {
+            out.push(
+                c.iter()
+                    .map(|&i| {
+                        v.get(i)
+                            .and_then(|s| s.trim().parse::<f32>().ok())
+                            .unwrap_or(f32::NAN)
+                    })
+                    .collect(),
+            );
+        }
+    }
+    Ok(out)
+}
+
+/// Up to `n` window observations spread evenly over the database (every window of every
+/// k-th tick).
+pub fn calibration_states(db: &Db, n: usize) -> Vec<Vec<f32>> {
+    let total = db.total_ticks() * WINDOWS;
+    let stride = (total / n.max(1)).max(1);
+    let mut out = Vec::new();
+    let mut i = 0usize;
+    for t in &db.trials {
+        for k in 0..t.ticks() {
+            for w in 0..WINDOWS {
+                if i % stride == 0 {
+                    out.push(t.obs(k, w).to_vec());
+                }
+                i += 1;
+            }
+        }
+    }
+    out
+}
+
+/// The float network behind `path`: a blob's sidecar, a sidecar itself, the authors' JSON,
+/// or a snake checkpoint directory.
+pub fn load_float(path: &Path) -> anyhow::Result<FloatNet> {
+    if path.is_dir() {
+        let (nets, _) = load_nets(path)?;
+        return mlp_to_floatnet(&nets.actor, WeightType::I8);
+    }
+    let json_path = if path.extension().is_some_and(|e| e == "json") {
+        path.to_path_buf()
+    } else {
+        sidecar_path(path)
+    };
+    let text = std::fs::read_to_string(&json_path).with_context(|| {
+        format!(
+            "no float network for {} (looked for {})",
+            path.display(),
+            json_path.display()
+        )
+    })?;
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    if v.get("tensors").is_some() {
+        FloatNet::from_paper_snake_json(&text).map_err(|e| anyhow::anyhow!("{e}"))
+    } else {
+        floatnet_from_json(&v)
+    }
+}
+
+fn calib_states(
+    files: &[PathBuf],
+    db: Option<&Path>,
+    weights: &Path,
+) -> anyhow::Result<Vec<Vec<f32>>> {
+    if let Some(d) = db {
+        return Ok(calibration_states(&Db::load(d)?, 20000));
+    }
+    let mut files = files.to_vec();
+    if files.is_empty() {
+        let dir = weights.parent().unwrap_or(Path::new("."));
+        for e in std::fs::read_dir(dir)? {
+            let p = e?.path();
+            let n = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            if n.starts_with("ExperienceReplay_") && n.ends_with(".csv") {
+                files.push(p);
+            }
+        }
+        files.sort();
+    }
+    let mut out = Vec::new();
+    for f in &files {
+        let head = std::fs::read_to_string(f)?
+            .lines()
+            .next()
+            .unwrap_or("")
+            .to_string();
+        if head.split(',').map(str::trim).eq(OBS_HEADER) {
+            out.extend(read_states_csv(f)?);
+        } else {
+            out.extend(experience_replay_states(f)?);
+        }
+    }
+    out.retain(|s| s.iter().all(|v| v.is_finite()));
+    if out.is_empty() {
+        bail!("no calibration states: give --calib CSVs or --db");
+    }
+    Ok(out)
+}
+
+/// `policy import-paper`; returns the parity on the calibration states.
+pub fn import_paper(
+    weights: &Path,
+    out: &Path,
+    calib: &[PathBuf],
+    db: Option<&Path>,
+    int16: bool,
+) -> anyhow::Result<Parity> {
+    let text = std::fs::read_to_string(weights)
+        .with_context(|| format!("reading {}", weights.display()))?;
+    let mut net = FloatNet::from_paper_snake_json(&text).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if int16 {
+        set_weight_type(&mut net, WeightType::I16);
+    }
+    let states = calib_states(calib, db, weights)?;
+    let (blob, _, parity) = export_blob(&net, &states, out, 1)?;
+    println!(
+        "{}: {} bytes, the authors' actor; on the {} calibration states: {parity}",
+        out.display(),
+        blob.len(),
+        states.len()
+    );
+    Ok(parity)
+}
+
+/// `policy probs`: returns the probabilities written.
+pub fn probs(
+    policy: &Path,
+    input: &Path,
+    output: &Path,
+    float: bool,
+) -> anyhow::Result<Vec<Vec<f64>>> {
+    let states = read_states_csv(input)?;
+    let mut rows = Vec::with_capacity(states.len());
+    if float {
+        let net = load_float(policy)?;
+        for s in &states {
+            rows.push(float_probs(&net, s)?.0);
+        }
+    } else {
+        let blob =
+            std::fs::read(policy).with_context(|| format!("reading {}", policy.display()))?;
+        let mut e = Engine::new(&blob)?;
+        anyhow::ensure!(
+            e.input_dim() == OBS_HEADER.len(),
+            "policy takes {} inputs, the snake observation has 7",
+            e.input_dim()
+        );
+        for s in &states {
+            rows.push(e.probs(s)?.0.iter().map(|p| *p as f64).collect());
+        }
+    }
+    write_probs_csv(output, &rows)?;
+    Ok(rows)
+}

@@ -1,0 +1,321 @@
+//! One run of the firmware's snake gait in the simulated world.
+//!
+//! The firmware gait gives 16 angles in unified order (θ_m for module m = 1..16; even
+//! modules 0, θ₁₆ = −π/2); the simulator's 8 planar joints are the odd modules 1, 3, …, 15,
+//! so planar joint j takes θ at 0-based index 2j. Torques go the other way: the sensed
+//! torque of planar joint j is τ_ext at index 2j, every other entry 0. This is the same
+//! mapping as the firmware node over CAN, where module ids carry the unified index. The sign
+//! is the module's own (torque the module applies, positive toward a larger angle), as the
+//! SEA modules report it: on the robot's logs θ·τ_ext is positive on average, as here.
+//!
+//! Both controllers start from the same pose (the gait's initial angles, at the origin,
+//! heading +x) in the same peg array, so a learned and a compliant run on one seed differ
+//! only by the controller.
+
+use ganglion_firmware::nn::{sample, AgentState, Output, Policy, Rng, Workspace};
+use ganglion_firmware::snake::{
+    admittance_step, floor_spatial_freq, AdmittanceGains, SnakeGait, SnakeOptions, DT, MODULES,
+    SHAPE_DIM, WINDOWS,
+};
+use ganglion_hil_sim::protocol::actuator::Command;
+use ganglion_hil_sim::snake::{
+    PegArray, PegArrayParams, SnakeParams, SnakePose, SnakeWorld, JOINTS,
+};
+
+/// The simulated setting shared by collection and evaluation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimSetting {
+    /// Physics of the snake.
+    pub params: SnakeParams,
+    /// How peg arrays are generated (one array per seed).
+    pub pegs: PegArrayParams,
+    /// Module stiffness sent with every command (the firmware node's snake default).
+    pub kp: f32,
+    /// Module damping sent with every command.
+    pub kd: f32,
+}
+
+impl Default for SimSetting {
+    fn default() -> Self {
+        SimSetting {
+            params: SnakeParams::default(),
+            pegs: PegArrayParams::default(),
+            // ganglion_firmware::node::body::SnakeConfig::default().gains (kp 20, kd 0.5).
+            kp: 20.0,
+            kd: 0.5,
+        }
+    }
+}
+
+/// What one control tick of a compliant run gives (all in the gait's f32 except positions).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TickRecord {
+    /// Modular time ph of the step (the observation's first value).
+    pub phase: f32,
+    /// Motion-capture centroid after the step, m.
+    pub pos: [f64; 3],
+    /// The 6 window observations the step was taken on (SPEC A8).
+    pub obs: [[f32; 7]; WINDOWS],
+    /// The shape change the step's admittance update made, per window: [ΔA_0..5, ΔS_0..5]
+    /// (before the step's shift, so it never contains a shift's jump).
+    pub change: [f32; SHAPE_DIM],
+    /// β after the step (after its floor and shift): [A_0..5, S_0..5].
+    pub shape_after: [f32; SHAPE_DIM],
+}
+
+/// The initial pose both controllers start from.
+pub fn start_pose(gait: &SnakeGait) -> SnakePose {
+    let th = gait.angles();
+    let mut joints = [0.0; JOINTS];
+    for (j, q) in joints.iter_mut().enumerate() {
+        *q = th[2 * j] as f64;
+    }
+    SnakePose {
+        centroid: [0.0, 0.0],
+        heading: 0.0,
+        joints,
+    }
+}
+
+/// The world of one trial: the peg array of `peg_seed` around the start pose.
+pub fn world(setting: &SimSetting, gait: &SnakeGait, peg_seed: u64) -> SnakeWorld {
+    let pegs = PegArray::generate(&setting.pegs, peg_seed);
+    SnakeWorld::new(setting.params, pegs, start_pose(gait), peg_seed)
+}
+
+fn sensed_torques(w: &SnakeWorld) -> [f32; MODULES] {
+    let mut tau = [0.0f32; MODULES];
+    for (j, s) in w.joints().iter().enumerate() {
+        if let Some(t) = tau.get_mut(2 * j) {
+            *t = s.t as f32;
+        }
+    }
+    tau
+}
+
+fn step_world(w: &mut SnakeWorld, setting: &SimSetting, theta: &[f32; MODULES]) {
+    let mut cmds = [Command::default(); JOINTS];
+    for (j, c) in cmds.iter_mut().enumerate() {
+        *c = Command {
+            p_des: theta[2 * j],
+            v_des: 0.0,
+            kp: setting.kp,
+            kd: setting.kd,
+            t_ff: 0.0,
+        };
+    }
+    w.step_with(&cmds);
+}
+
+/// Runs the compliant controller (`SnakeGait::compliant_tick`, [`SnakeOptions::data_collection`])
+/// for `ticks` steps with `gains`, calling `on_tick` after every step. Returns the start
+/// position (motion capture before the first step).
+pub fn run_compliant(
+    setting: &SimSetting,
+    peg_seed: u64,
+    ticks: usize,
+    gains: &AdmittanceGains,
+    mut on_tick: impl FnMut(&TickRecord),
+) -> [f64; 3] {
+    let opts = SnakeOptions::data_collection();
+    let mut gait = SnakeGait::new(opts);
+    let mut w = world(setting, &gait, peg_seed);
+    let start = w.mocap();
+    for _ in 0..ticks {
+        let tau = sensed_torques(&w);
+        let obs = gait.observe(&tau);
+        // The admittance update the tick is about to make, on copies (its β change, free of
+        // the shift's block move).
+        let (mut b, mut v) = (gait.beta(), gait.dbeta());
+        let before = b;
+        admittance_step(&mut b, &mut v, &opts.beta_nom, &gait.tau_app(), gains, DT);
+        floor_spatial_freq(&mut b);
+        let mut change = [0.0; SHAPE_DIM];
+        for ((c, a), z) in change.iter_mut().zip(&b).zip(&before) {
+            *c = a - z;
+        }
+        let theta = gait.compliant_tick(&tau, gains);
+        step_world(&mut w, setting, &theta);
+        on_tick(&TickRecord {
+            phase: obs[0][0],
+            pos: w.mocap(),
+            obs,
+            change,
+            shape_after: gait.beta(),
+        });
+    }
+    start
+}
+
+/// How the learned loop picks actions from the probabilities.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActionChoice {
+    /// Sample (as deployed; the authors' robot sampled), with this seed.
+    Sample(u64),
+    /// The most probable action.
+    Greedy,
+}
+
+/// One logged tick of any run (for the per-run CSV and the metric).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RunTick {
+    /// Motion capture after the step, m.
+    pub pos: [f64; 3],
+    /// β after the step.
+    pub beta: [f32; SHAPE_DIM],
+    /// The actions applied (after the limit rule); 4 (none) for the compliant loop.
+    pub actions: [u8; WINDOWS],
+}
+
+/// Runs the learned loop ([`SnakeOptions::deployment`]): every tick the six window
+/// observations go through the FIRMWARE fixed-point engine (`policy`), the actions through
+/// `SnakeGait::apply_actions`. Returns the start position and one record per tick.
+pub fn run_learned(
+    setting: &SimSetting,
+    peg_seed: u64,
+    ticks: usize,
+    policy: &Policy<'_>,
+    choice: ActionChoice,
+) -> anyhow::Result<([f64; 3], Vec<RunTick>)> {
+    let mut gait = SnakeGait::new(SnakeOptions::deployment());
+    let mut w = world(setting, &gait, peg_seed);
+    let start = w.mocap();
+    let mut ws = Box::new(Workspace::new());
+    let mut states: Vec<AgentState> = (0..WINDOWS).map(|_| AgentState::new()).collect();
+    let mut out = Output::new();
+    let mut rng = Rng::new(match choice {
+        ActionChoice::Sample(s) => s,
+        ActionChoice::Greedy => 0,
+    });
+    let mut log = Vec::with_capacity(ticks);
+    for _ in 0..ticks {
+        let tau = sensed_torques(&w);
+        let obs = gait.observe(&tau);
+        let mut actions = [4u8; WINDOWS];
+        for ((a, o), st) in actions.iter_mut().zip(&obs).zip(states.iter_mut()) {
+            policy
+                .run(&mut ws, st, o, &mut out)
+                .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
+            let k = match choice {
+                ActionChoice::Sample(_) => sample(&out, &mut rng),
+                ActionChoice::Greedy => out.argmax,
+            };
+            *a = k as u8;
+        }
+        let theta = gait.apply_actions(&actions);
+        step_world(&mut w, setting, &theta);
+        log.push(RunTick {
+            pos: w.mocap(),
+            beta: gait.beta(),
+            actions: gait.applied_actions(),
+        });
+    }
+    Ok((start, log))
+}
+
+/// Runs the compliant loop with `gains` and returns the same records as [`run_learned`].
+pub fn run_compliant_log(
+    setting: &SimSetting,
+    peg_seed: u64,
+    ticks: usize,
+    gains: &AdmittanceGains,
+) -> ([f64; 3], Vec<RunTick>) {
+    let mut log = Vec::with_capacity(ticks);
+    let start = run_compliant(setting, peg_seed, ticks, gains, |r| {
+        log.push(RunTick {
+            pos: r.pos,
+            beta: r.shape_after,
+            actions: [4; WINDOWS],
+        })
+    });
+    (start, log)
+}
+
+/// Header of a per-run CSV log (positions under the robot logs' `currentpos_*` names, so
+/// `ganglion log cycles` reads it).
+pub fn log_header() -> String {
+    let mut h = String::from("step,current_time_s,currentpos_x,currentpos_y,currentpos_z");
+    for w in 0..WINDOWS {
+        h.push_str(&format!(",amp_w{w}"));
+    }
+    for w in 0..WINDOWS {
+        h.push_str(&format!(",spf_w{w}"));
+    }
+    for w in 0..WINDOWS {
+        h.push_str(&format!(",action_w{w}"));
+    }
+    h
+}
+
+/// Writes a per-run CSV log.
+pub fn write_log(path: &std::path::Path, start: [f64; 3], log: &[RunTick]) -> anyhow::Result<()> {
+    use std::fmt::Write as _;
+    let mut s = log_header();
+    s.push('\n');
+    let _ = writeln!(
+        s,
+        "0,0,{},{},{}{}",
+        start[0],
+        start[1],
+        start[2],
+        ",nan".repeat(3 * WINDOWS)
+    );
+    for (k, t) in log.iter().enumerate() {
+        let _ = write!(
+            s,
+            "{},{},{},{},{}",
+            k + 1,
+            (k + 1) as f64 * DT as f64,
+            t.pos[0],
+            t.pos[1],
+            t.pos[2]
+        );
+        for b in t.beta {
+            let _ = write!(s, ",{b}");
+        }
+        for a in t.actions {
+            let _ = write!(s, ",{a}");
+        }
+        s.push('\n');
+    }
+    std::fs::write(path, s).map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+}
+
+/// Positions of a run, start first, for [`crate::logs::cycles_per_metre`].
+pub fn positions(start: [f64; 3], log: &[RunTick]) -> Vec<[f64; 3]> {
+    std::iter::once(start)
+        .chain(log.iter().map(|t| t.pos))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn compliant_run_records_changes_consistent_with_the_gait() {
+        let s = SimSetting::default();
+        let mut recs = Vec::new();
+        let start = run_compliant(&s, 3, 200, &AdmittanceGains::CODE, |r| recs.push(*r));
+        assert_eq!(recs.len(), 200);
+        let mut checked = 0;
+        for k in 1..recs.len() {
+            let (prev, cur) = (&recs[k - 1], &recs[k]);
+            // The next observation's β is the shape after the previous step.
+            for w in 0..WINDOWS {
+                assert_eq!(cur.obs[w][1], prev.shape_after[w]);
+                assert_eq!(cur.obs[w][2], prev.shape_after[WINDOWS + w]);
+            }
+            // Without a shift the change is exactly the β difference.
+            let no_shift = (0..WINDOWS)
+                .all(|w| (cur.shape_after[w] - cur.obs[w][1] - cur.change[w]).abs() < 1e-6);
+            if no_shift {
+                checked += 1;
+            }
+        }
+        assert!(checked > 150, "{checked}");
+        let end = recs.last().unwrap().pos;
+        let moved = ((end[0] - start[0]).powi(2) + (end[1] - start[1]).powi(2)).sqrt();
+        assert!(moved > 0.01 && moved.is_finite(), "moved {moved}");
+    }
+}

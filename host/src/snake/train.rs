@@ -1,0 +1,547 @@
+//! Offline A3C on the compliant-controller database (`ganglion train snake`), as in the
+//! paper and the authors' Deep-SEA-Snake code (SPEC A10), on the generic machinery of
+//! [`crate::train::a3c`].
+//!
+//! - 6 workers; worker j always learns window j. Each update is one episode of 89 steps
+//!   starting at a random tick of a random trial.
+//! - Logged actions (SPEC A10): the sign of the recorded shape change, quantised by
+//!   `label_actions` with a tracked state c. By default the shape fed to it is the start
+//!   shape plus the cumulated per-step changes of the database, so a window shift (the β
+//!   blocks move one window toward the tail every ~89 ticks) is not mistaken for a huge
+//!   shape change; `ShapeSource::Recorded` uses the recorded β as the authors did.
+//! - Reward r_k = tanh(100 (P_k − P_{k−1})), P_k = ‖p_k − p_start‖² from the positions. The
+//!   SPEC's two bugs are options, fixed by default: `reward_wraparound` (r₀ from P₋₁ := P₈₈)
+//!   and `reset_returns_last` (the first state of an episode is its last one). Fixed, r₀ is
+//!   the displacement of the first step itself (P measured from the position before it).
+//! - γ 0.995, Adam lr 1e-4, entropy 0.01 (preset `paper-snake`); value loss 0.5 Σ (R − V)²;
+//!   returns discounted over the episode, bootstrapped with V of the state after it.
+//! - Critic: ours (7-64-64-1, linear output) by default; `critic = "paper"` is the
+//!   authors' 7→1→1→1→1 ReLU6 chain, which cannot go negative and dies (outputs 0).
+//!
+//! The global network is one flat vector: the actor's tensors (`actor.dense*`), then the
+//! critic's (`critic.dense*`).
+
+use super::db::{Db, OBS};
+use crate::nn::{loss, Layout, Mlp, MlpWorkspace, Parameterized, SplitMix64};
+use crate::train::a3c::{run_workers, Global, Schedule, UpdateStats, Worker};
+use crate::train::checkpoint::{self, Checkpoint};
+use crate::train::metrics::MetricsWriter;
+use crate::train::Preset;
+use anyhow::{ensure, Context, Result};
+use ganglion_firmware::snake::train::{label_actions, rewards, TrainingOptions};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// Which shape trajectory the logged actions are read from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum ShapeSource {
+    /// Start shape + cumulated per-step changes (no shift jumps; default).
+    Cumulative,
+    /// The recorded β of the window (the authors; includes the shift jumps).
+    Recorded,
+}
+
+/// Everything the snake trainer needs besides the database.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainSpec {
+    /// Optimizer, loss and snake settings (preset `paper-snake`).
+    pub preset: Preset,
+    /// Episodes per worker (overrides the preset's when given).
+    pub episodes: u64,
+    /// Seed of the weights and of the workers' episode draws.
+    pub seed: u64,
+    /// Deterministic push order (repeatable, and resume continues bit for bit).
+    pub deterministic: bool,
+    /// The environment's bugs (fixed by default).
+    pub env: TrainingOptions,
+    /// Shape source of the logged actions.
+    pub shapes: ShapeSource,
+    /// Episodes per worker between checkpoints (and metric flushes).
+    pub round: u64,
+}
+
+impl TrainSpec {
+    /// The `paper-snake` preset with our defaults (bugs fixed, our critic).
+    pub fn paper(seed: u64) -> Result<TrainSpec> {
+        let preset = Preset::named("paper-snake")?;
+        Ok(TrainSpec {
+            episodes: preset.snake.episodes_per_worker,
+            preset,
+            seed,
+            deterministic: false,
+            env: TrainingOptions {
+                reward_wraparound: false,
+                reset_returns_last: false,
+            },
+            shapes: ShapeSource::Cumulative,
+            round: 500,
+        })
+    }
+}
+
+/// The actor and critic of one worker (or of the global network, flattened).
+#[derive(Clone, Debug)]
+pub struct SnakeNets {
+    /// Actor 7→9→9→9→9 (ReLU6, softmax in the loss).
+    pub actor: Mlp,
+    /// Critic.
+    pub critic: Mlp,
+}
+
+impl SnakeNets {
+    /// Fresh networks from `seed`; `critic` is `mlp` or `paper`.
+    pub fn new(seed: u64, critic: &str) -> Result<SnakeNets> {
+        let mut rng = SplitMix64::new(seed);
+        let actor = Mlp::snake_actor(&mut rng);
+        let critic = match critic {
+            "mlp" => Mlp::snake_critic(&mut rng),
+            "paper" => Mlp::paper_snake_critic(&mut rng),
+            c => anyhow::bail!("unknown critic {c:?} (mlp or paper)"),
+        };
+        Ok(SnakeNets { actor, critic })
+    }
+    /// The combined layout (actor tensors, then critic tensors).
+    pub fn layout(&self) -> Layout {
+        let mut l = Layout::new();
+        for s in self
+            .actor
+            .layout()
+            .specs()
+            .iter()
+            .chain(self.critic.layout().specs())
+        {
+            l.push(s.name.clone(), &s.shape);
+        }
+        l
+    }
+    /// Flat parameters (actor then critic).
+    pub fn flat(&self) -> Vec<f32> {
+        self.actor
+            .params
+            .iter()
+            .chain(&self.critic.params)
+            .copied()
+            .collect()
+    }
+    /// Loads flat parameters.
+    pub fn set_flat(&mut self, p: &[f32]) {
+        let n = self.actor.params.len();
+        self.actor.params.copy_from_slice(&p[..n]);
+        self.critic.params.copy_from_slice(&p[n..]);
+    }
+}
+
+/// Statistics of one episode of one worker.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EpisodeStat {
+    /// Sum of the rewards.
+    pub reward: f64,
+    /// Policy loss.
+    pub policy: f64,
+    /// Entropy (sum over steps).
+    pub entropy: f64,
+    /// Value loss.
+    pub value: f64,
+}
+
+/// One offline worker: window `window`, its own RNG and networks.
+pub struct SnakeWorker<'a> {
+    db: &'a Db,
+    window: usize,
+    nets: SnakeNets,
+    aws: MlpWorkspace,
+    cws: MlpWorkspace,
+    /// Episode draws.
+    pub rng: SplitMix64,
+    len: usize,
+    gamma: f64,
+    entropy: f64,
+    value_coef: f64,
+    env: TrainingOptions,
+    shapes: ShapeSource,
+    /// Episodes done (by this worker, in total).
+    pub episodes: u64,
+    /// Stats of the episodes since the last drain.
+    pub stats: Vec<EpisodeStat>,
+    // Scratch.
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    actions: Vec<usize>,
+    rew: Vec<f32>,
+    ret: Vec<f32>,
+    adv: Vec<f32>,
+}
+
+impl<'a> SnakeWorker<'a> {
+    /// Worker `window` over `db`.
+    pub fn new(
+        db: &'a Db,
+        window: usize,
+        nets: SnakeNets,
+        spec: &TrainSpec,
+        rng: SplitMix64,
+    ) -> Self {
+        let len = spec.preset.snake.episode_len;
+        SnakeWorker {
+            db,
+            window,
+            aws: nets.actor.workspace(len + 1),
+            cws: nets.critic.workspace(len + 1),
+            nets,
+            rng,
+            len,
+            gamma: spec.preset.loss.gamma,
+            entropy: spec.preset.loss.entropy,
+            value_coef: spec.preset.loss.value,
+            env: spec.env,
+            shapes: spec.shapes,
+            episodes: 0,
+            stats: Vec::new(),
+            obs: vec![0.0; len * OBS],
+            next_obs: vec![0.0; OBS],
+            actions: vec![4; len],
+            rew: vec![0.0; len],
+            ret: vec![0.0; len],
+            adv: vec![0.0; len],
+        }
+    }
+
+    /// Builds one episode's observations, actions and rewards (window `self.window`).
+    fn draw(&mut self) -> bool {
+        let n = self.len;
+        let eligible: Vec<usize> = Vec::new();
+        let _ = eligible;
+        let nt = self.db.trials.len();
+        if nt == 0 {
+            return false;
+        }
+        let t = &self.db.trials[(self.rng.next_u64() % nt as u64) as usize];
+        let ticks = t.ticks();
+        if ticks < n + 1 {
+            return false;
+        }
+        let k0 = (self.rng.next_u64() % (ticks - n) as u64) as usize;
+        let w = self.window;
+        for i in 0..n {
+            self.obs[i * OBS..(i + 1) * OBS].copy_from_slice(&t.obs(k0 + i, w));
+        }
+        self.next_obs.copy_from_slice(&t.obs(k0 + n, w));
+        // Shapes: the episode's first observed shape, then the shape after each step.
+        let first = t.obs(k0, w);
+        let mut shapes = vec![[first[1], first[2]]; n + 1];
+        for i in 0..n {
+            shapes[i + 1] = match self.shapes {
+                ShapeSource::Cumulative => {
+                    let d = t.change(k0 + i, w);
+                    [shapes[i][0] + d[0], shapes[i][1] + d[1]]
+                }
+                ShapeSource::Recorded => t.shape_after(k0 + i, w),
+            };
+        }
+        let mut labels = vec![4u8; n + 1];
+        let mut tracked = vec![[0f32; 2]; n + 1];
+        label_actions(&shapes, &mut labels, &mut tracked);
+        for (a, l) in self.actions.iter_mut().zip(&labels[1..]) {
+            *a = *l as usize;
+        }
+        // Positions: before the first step, then after each.
+        let before = if k0 == 0 {
+            [t.start[0], t.start[1]]
+        } else {
+            t.pos(k0 - 1)
+        };
+        if self.env.reward_wraparound {
+            // The authors: the episode's own n positions, r₀ from P₋₁ := P_{n−1}.
+            let pos: Vec<[f32; 2]> = (0..n).map(|i| t.pos(k0 + i)).collect();
+            rewards(&pos, &self.env, &mut self.rew);
+        } else {
+            let pos: Vec<[f32; 2]> = std::iter::once(before)
+                .chain((0..n).map(|i| t.pos(k0 + i)))
+                .collect();
+            let mut r = vec![0f32; n + 1];
+            rewards(&pos, &self.env, &mut r);
+            self.rew.copy_from_slice(&r[1..]);
+        }
+        if self.env.reset_returns_last {
+            let last: Vec<f32> = self.obs[(n - 1) * OBS..].to_vec();
+            self.obs[..OBS].copy_from_slice(&last);
+        }
+        true
+    }
+}
+
+impl Worker for SnakeWorker<'_> {
+    fn param_count(&self) -> usize {
+        self.nets.actor.params.len() + self.nets.critic.params.len()
+    }
+    fn set_params(&mut self, params: &[f32]) {
+        self.nets.set_flat(params);
+    }
+    fn compute(&mut self, grads: &mut [f32]) -> Option<UpdateStats> {
+        if !self.draw() {
+            return None;
+        }
+        let n = self.len;
+        // Values of the episode's states and of the state after it (bootstrap).
+        let mut xs = self.obs.clone();
+        xs.extend_from_slice(&self.next_obs);
+        let v_all = self.nets.critic.forward(&xs, n + 1, &mut self.cws).to_vec();
+        let boot = v_all[n];
+        loss::discounted_returns(&self.rew, self.gamma, boot, &mut self.ret);
+        for i in 0..n {
+            self.adv[i] = self.ret[i] - v_all[i];
+        }
+        let na = self.nets.actor.params.len();
+        let (ga, gc) = grads.split_at_mut(na);
+        let logits = self
+            .nets
+            .actor
+            .forward(&self.obs, n, &mut self.aws)
+            .to_vec();
+        let mut d = vec![0f32; n * 9];
+        let pl = loss::policy_loss(
+            &logits,
+            &[9],
+            &self.actions,
+            &self.adv,
+            self.entropy,
+            &mut d,
+        );
+        self.nets.actor.backward(&mut self.aws, &d, ga, None);
+        // Critic on the episode's states only.
+        let v = self
+            .nets
+            .critic
+            .forward(&self.obs, n, &mut self.cws)
+            .to_vec();
+        let mut dv = vec![0f32; n];
+        let vl = loss::value_loss(&v, &self.ret, None, self.value_coef, &mut dv);
+        self.nets.critic.backward(&mut self.cws, &dv, gc, None);
+        self.episodes += 1;
+        let reward: f64 = self.rew.iter().map(|r| *r as f64).sum();
+        self.stats.push(EpisodeStat {
+            reward,
+            policy: pl.policy,
+            entropy: pl.entropy,
+            value: vl,
+        });
+        Some(UpdateStats {
+            total: pl.policy - self.entropy * pl.entropy + self.value_coef * vl,
+            policy: pl.policy,
+            entropy: pl.entropy,
+            value: vl,
+            aux: 0.0,
+            samples: n,
+        })
+    }
+}
+
+/// The network kind written into snake checkpoints.
+pub const NET_KIND: &str = "snake-actor-critic";
+
+/// What a training run ended with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainSummary {
+    /// Episodes per worker done in total.
+    pub episodes: u64,
+    /// Mean episode reward of the last round, per worker.
+    pub last_reward: Vec<f64>,
+    /// Wall time of this invocation, s.
+    pub wall_s: f64,
+    /// The checkpoint directory.
+    pub run_dir: PathBuf,
+}
+
+fn worker_rng(seed: u64, w: usize) -> SplitMix64 {
+    let mut r = SplitMix64::new(seed ^ 0x5EED_0000 ^ ((w as u64 + 1) << 40));
+    r.next_u64();
+    r
+}
+
+/// Trains (or resumes, if `resume` and a checkpoint exist in `run_dir`) on `db`.
+/// `db_path` is recorded in the metadata (the export's calibration set comes from it).
+pub fn train(
+    db: &Db,
+    db_path: &Path,
+    spec: &TrainSpec,
+    run_dir: &Path,
+    resume: bool,
+    show: bool,
+) -> Result<TrainSummary> {
+    ensure!(!db.trials.is_empty(), "empty database");
+    let workers_n = spec.preset.snake.workers;
+    ensure!(
+        (1..=6).contains(&workers_n),
+        "1..6 workers (one per window)"
+    );
+    std::fs::create_dir_all(run_dir)?;
+    let nets = SnakeNets::new(spec.seed, &spec.preset.snake.critic)?;
+    let layout = nets.layout();
+    let global = Global::new(nets.flat(), layout.clone(), &spec.preset.optimizer);
+    let mut rngs: Vec<SplitMix64> = (0..workers_n).map(|w| worker_rng(spec.seed, w)).collect();
+    let mut done = 0u64;
+    if resume && checkpoint::locate(run_dir).is_ok() {
+        let ck = checkpoint::load(run_dir, &layout)?;
+        ensure!(ck.net == NET_KIND, "checkpoint holds a {} network", ck.net);
+        let m = &ck.meta;
+        done = m
+            .get("episodes")
+            .and_then(|v| v.as_u64())
+            .context("episodes in meta")?;
+        let counters = |k: &str| m.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
+        global.restore(
+            &ck.params,
+            &ck.optimizer,
+            (
+                counters("updates"),
+                counters("skipped"),
+                counters("restores"),
+            ),
+        )?;
+        let rs = m
+            .get("worker_rng")
+            .and_then(|v| v.as_array())
+            .context("worker_rng")?;
+        for (r, s) in rngs.iter_mut().zip(rs) {
+            *r = SplitMix64(s.as_str().context("rng")?.parse()?);
+        }
+    }
+    std::fs::write(run_dir.join("preset.toml"), spec.preset.to_toml()?)?;
+    let mut cols: Vec<String> = vec!["episode".into()];
+    for w in 0..workers_n {
+        cols.push(format!("reward_w{w}"));
+    }
+    for c in [
+        "reward_mean",
+        "policy_loss",
+        "entropy",
+        "value_loss",
+        "wall_s",
+    ] {
+        cols.push(c.into());
+    }
+    let colrefs: Vec<&str> = cols.iter().map(String::as_str).collect();
+    let mut metrics = MetricsWriter::open(
+        &run_dir.join("metrics.csv"),
+        &colrefs,
+        resume.then_some(done),
+    )?;
+    let mut workers: Vec<SnakeWorker> = rngs
+        .into_iter()
+        .enumerate()
+        .map(|(w, r)| SnakeWorker::new(db, w, nets.clone(), spec, r))
+        .collect();
+    let sched = if spec.deterministic {
+        Schedule::Deterministic
+    } else {
+        Schedule::Async
+    };
+    let bar =
+        crate::train::progress_bar(spec.episodes, done.min(spec.episodes), show, "train snake");
+    let t0 = std::time::Instant::now();
+    let mut last_reward = vec![0.0; workers_n];
+    let meta_lock = Mutex::new(());
+    while done < spec.episodes {
+        let n = spec.round.max(1).min(spec.episodes - done);
+        run_workers(&global, &mut workers, n as usize, sched);
+        let wall = t0.elapsed().as_secs_f64();
+        for i in 0..n as usize {
+            let mut row = vec![(done + i as u64 + 1) as f64];
+            let (mut pl, mut en, mut vl, mut rs) = (0.0, 0.0, 0.0, 0.0);
+            for wk in &workers {
+                let s = wk.stats.get(i).copied().unwrap_or(EpisodeStat {
+                    reward: f64::NAN,
+                    ..Default::default()
+                });
+                row.push(s.reward);
+                rs += s.reward;
+                pl += s.policy;
+                en += s.entropy;
+                vl += s.value;
+            }
+            let k = workers_n as f64;
+            row.extend_from_slice(&[rs / k, pl / k, en / k, vl / k, wall]);
+            metrics.row(&row)?;
+        }
+        for (lr, wk) in last_reward.iter_mut().zip(workers.iter_mut()) {
+            *lr = wk.stats.iter().map(|s| s.reward).sum::<f64>() / wk.stats.len().max(1) as f64;
+            wk.stats.clear();
+        }
+        done += n;
+        let _g = meta_lock.lock();
+        save(&global, &workers, done, spec, db_path, run_dir)?;
+        bar.set_position(done);
+        bar.set_message(format!(
+            "reward {:.3}",
+            last_reward.iter().sum::<f64>() / workers_n as f64
+        ));
+    }
+    bar.finish();
+    Ok(TrainSummary {
+        episodes: done,
+        last_reward,
+        wall_s: t0.elapsed().as_secs_f64(),
+        run_dir: run_dir.to_path_buf(),
+    })
+}
+
+fn save(
+    global: &Global,
+    workers: &[SnakeWorker],
+    done: u64,
+    spec: &TrainSpec,
+    db_path: &Path,
+    run_dir: &Path,
+) -> Result<()> {
+    let (updates, skipped, restores) = global.counters();
+    let meta = serde_json::json!({
+        "episodes": done,
+        "updates": updates,
+        "skipped": skipped,
+        "restores": restores,
+        "seed": spec.seed,
+        "deterministic": spec.deterministic,
+        "db": db_path.canonicalize().unwrap_or_else(|_| db_path.to_path_buf()),
+        "critic": spec.preset.snake.critic,
+        "reward_wraparound": spec.env.reward_wraparound,
+        "reset_returns_last": spec.env.reset_returns_last,
+        "shapes": spec.shapes,
+        "preset": spec.preset.name,
+        // u64 as strings: JSON numbers lose bits above 2^53.
+        "worker_rng": workers.iter().map(|w| w.rng.0.to_string()).collect::<Vec<_>>(),
+    });
+    checkpoint::save(
+        run_dir,
+        &Checkpoint {
+            net: NET_KIND.into(),
+            layout: global.layout().clone(),
+            params: global.params(),
+            optimizer: global.optimizer_state(),
+            state: Vec::new(),
+            meta,
+        },
+    )
+}
+
+/// The actor of a snake checkpoint (`dir`: run dir or checkpoint dir), with the critic
+/// named in its metadata, and the metadata.
+pub fn load_nets(dir: &Path) -> Result<(SnakeNets, serde_json::Value)> {
+    let c = checkpoint::locate(dir)?;
+    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)?;
+    let critic = meta
+        .get("critic")
+        .and_then(|v| v.as_str())
+        .unwrap_or("mlp")
+        .to_string();
+    let mut nets = SnakeNets::new(0, &critic)?;
+    let (kind, tensors) = checkpoint::load_weights(&c)?;
+    ensure!(
+        kind == NET_KIND,
+        "checkpoint holds a {kind} network, not {NET_KIND}"
+    );
+    let layout = nets.layout();
+    let mut flat = vec![0.0; layout.len()];
+    checkpoint::fill_flat(&layout, &tensors, "", &mut flat)?;
+    nets.set_flat(&flat);
+    Ok((nets, meta))
+}

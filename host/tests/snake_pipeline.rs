@@ -1,0 +1,203 @@
+//! The snake pipeline on a tiny database: collect (deterministic across thread counts),
+//! file round trip, NumPy export read back, offline training with deterministic resume,
+//! export to a blob with its quantization report, and evaluation in the simulator.
+
+use ganglion_firmware::nn::{PolicyBank, WeightType};
+use ganglion_firmware::snake::AdmittanceGains;
+use ganglion_host::snake::db::{collect, CollectSpec, Db, RECORD};
+use ganglion_host::snake::eval::{evaluate, Controller};
+use ganglion_host::snake::npz::parse_npz;
+use ganglion_host::snake::policy::{calibration_states, export_blob, mlp_to_floatnet, Engine};
+use ganglion_host::snake::sim::{ActionChoice, SimSetting};
+use ganglion_host::snake::train::{load_nets, train, TrainSpec};
+use std::path::PathBuf;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ganglion-snake-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+fn tiny(threads: usize) -> Db {
+    let spec = CollectSpec {
+        trials: 3,
+        seconds: 3.0,
+        seed: 7,
+        threads,
+        ..CollectSpec::default()
+    };
+    collect(&SimSetting::default(), &spec, &|| {})
+}
+
+#[test]
+fn collect_is_deterministic_and_round_trips_through_file_and_npz() {
+    let a = tiny(2);
+    let b = tiny(1);
+    assert_eq!(a, b, "thread count changed the database");
+    assert_eq!(a.trials.len(), 3);
+    assert_eq!(a.trials[1].index, 1);
+    let ticks = (3.0 / SimSetting::default().params.dt).round() as usize;
+    assert_eq!(a.trials[0].ticks(), ticks);
+    // Gains drawn in [0.5, 5], different per trial.
+    for t in &a.trials {
+        assert!(t
+            .gains
+            .m
+            .iter()
+            .chain(&t.gains.b)
+            .chain(&t.gains.k)
+            .all(|g| (0.5..5.0).contains(g)));
+    }
+    assert_ne!(a.trials[0].gains, a.trials[1].gains);
+    // The observation's nominal slots and modular time.
+    let o = a.trials[0].obs(0, 2);
+    assert!((o[0] - 0.005625).abs() < 1e-6 && (o[5] - std::f32::consts::FRAC_PI_4).abs() < 1e-6);
+    let path = tmp("tiny.gsnk");
+    a.save(&path).unwrap();
+    let back = Db::load(&path).unwrap();
+    assert_eq!(back, a);
+    // Corruptions are typed errors.
+    let mut bytes = a.to_bytes();
+    bytes[8] = 9;
+    assert!(format!("{:#}", Db::from_bytes(&bytes).unwrap_err()).contains("version 9"));
+    assert!(Db::from_bytes(&a.to_bytes()[..1000]).is_err());
+    // NumPy export: parse the zip and the .npy headers back.
+    let z = ganglion_host::snake::npz::npz_bytes(&a.to_npz()).unwrap();
+    let arrays = parse_npz(&z).unwrap();
+    let get = |n: &str| {
+        arrays
+            .iter()
+            .find(|x| x.name == n)
+            .unwrap_or_else(|| panic!("no {n}"))
+    };
+    let n = a.total_ticks();
+    assert_eq!(get("obs").shape, vec![n, 6, 7]);
+    assert_eq!(get("shape_change").shape, vec![n, 6, 2]);
+    assert_eq!(get("position").shape, vec![n, 3]);
+    assert_eq!(get("gains").shape, vec![3, 3, 12]);
+    let obs = get("obs").as_f32().unwrap();
+    let t1 = &a.trials[1];
+    let row = ticks + 5; // trial 1, tick 5
+    assert_eq!(&obs[row * 42 + 3 * 7..row * 42 + 4 * 7], &t1.obs(5, 3));
+    assert_eq!(get("trial").as_i32().unwrap()[row], 1);
+    assert_eq!(
+        get("shape_change").as_f32().unwrap()[row * 12 + 3 * 2],
+        t1.change(5, 3)[0]
+    );
+    assert_eq!(RECORD, 70);
+    // Optional: NumPy itself, where installed.
+    let npz = tmp("tiny.npz");
+    std::fs::write(&npz, &z).unwrap();
+    let py = std::process::Command::new("python3")
+        .args(["-c", &format!("import numpy as np; d=np.load('{}'); print(d['obs'].shape, d['obs'][{row},3].tolist())", npz.display())])
+        .output();
+    if let Ok(o) = py {
+        if o.status.success() {
+            let s = String::from_utf8_lossy(&o.stdout);
+            println!("numpy: {s}");
+            assert!(s.contains(&format!("({n}, 6, 7)")));
+        } else {
+            println!(
+                "numpy not available: {}",
+                String::from_utf8_lossy(&o.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
+            );
+        }
+    }
+}
+
+#[test]
+fn training_resumes_bit_for_bit_exports_and_evaluates() {
+    let db = tiny(2);
+    let dbp = tmp("train.gsnk");
+    db.save(&dbp).unwrap();
+    let mut spec = TrainSpec::paper(3).unwrap();
+    spec.deterministic = true;
+    spec.round = 4;
+    // 12 episodes in one go.
+    spec.episodes = 12;
+    let one = tmp("run-one");
+    let _ = std::fs::remove_dir_all(&one);
+    train(&db, &dbp, &spec, &one, false, false).unwrap();
+    // 8, then resume to 12.
+    let two = tmp("run-two");
+    let _ = std::fs::remove_dir_all(&two);
+    spec.episodes = 8;
+    train(&db, &dbp, &spec, &two, false, false).unwrap();
+    spec.episodes = 12;
+    let s = train(&db, &dbp, &spec, &two, true, false).unwrap();
+    assert_eq!(s.episodes, 12);
+    let (a, meta) = load_nets(&one).unwrap();
+    let (b, _) = load_nets(&two).unwrap();
+    assert_eq!(
+        a.flat().iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        b.flat().iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
+    assert_eq!(meta["episodes"], 12);
+    let m1 = std::fs::read_to_string(one.join("metrics.csv")).unwrap();
+    let m2 = std::fs::read_to_string(two.join("metrics.csv")).unwrap();
+    assert_eq!(m1.lines().count(), 13);
+    assert_eq!(
+        m1.lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+            .collect::<Vec<_>>(),
+        m2.lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+            .collect::<Vec<_>>()
+    );
+    // Training moved the weights.
+    let fresh = ganglion_host::snake::train::SnakeNets::new(3, "mlp").unwrap();
+    assert_ne!(fresh.flat(), a.flat());
+    // Export with the calibration set from the database.
+    let calib = calibration_states(&db, 2000);
+    let net = mlp_to_floatnet(&a.actor, WeightType::I8).unwrap();
+    let (blob, _, parity) = export_blob(&net, &calib, &tmp("p.gnw"), 1).unwrap();
+    println!("tiny export: {parity}");
+    assert!(
+        parity.argmax_agreement > 0.95 && parity.max_prob_error < 0.05,
+        "{parity}"
+    );
+    let mut e = Engine::new(&blob).unwrap();
+    assert_eq!(e.probs(&calib[0]).unwrap().0.len(), 9);
+    // Evaluation: learned (fixed point) and compliant on two arrays.
+    let mut bank = Box::new(PolicyBank::new());
+    bank.load_from(&blob).unwrap();
+    let set = SimSetting::default();
+    let logs = tmp("eval");
+    std::fs::create_dir_all(&logs).unwrap();
+    let c = evaluate(
+        &set,
+        "compliant",
+        &Controller::Compliant(AdmittanceGains::CODE),
+        1,
+        2,
+        4.0,
+        Some(&logs),
+        &|| {},
+    )
+    .unwrap();
+    let l = evaluate(
+        &set,
+        "learned",
+        &Controller::Learned(&bank, ActionChoice::Sample(5)),
+        1,
+        2,
+        4.0,
+        Some(&logs),
+        &|| {},
+    )
+    .unwrap();
+    assert_eq!((c.per_array.len(), l.per_array.len()), (2, 2));
+    assert!(
+        c.per_array
+            .iter()
+            .chain(&l.per_array)
+            .all(|v| v.is_finite() && *v > 0.0),
+        "{c:?} {l:?}"
+    );
+    // The per-run logs are readable by `ganglion log cycles`.
+    let v = ganglion_host::logs::file_cycles_per_metre(&logs.join("compliant_00.csv")).unwrap();
+    assert!((v - c.per_array[0]).abs() < 1e-9);
+}
