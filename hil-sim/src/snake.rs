@@ -97,11 +97,12 @@ impl Default for SnakeParams {
             substeps: 8,
             gravity: 9.81,
             // Calibrated (examples/calibrate_snake.rs, tests/snake_calibration.rs): the real
-            // robot's sleeve slides easily along the body (mu_t = 0.05) and resists sideways
+            // robot's sleeve slides easily along the body (mu_t = 0.03) and resists sideways
             // slip more (mu_n = 0.4). With the default peg array and the firmware's compliant
-            // controller this gives 3.68 gait cycles/m over 15 arrays (robot: 2.75-3.73).
-            // mu_t sets cycles/m most: 0.1 -> 5.9 cycles/m with pegs, 0.03 -> 3.8 at mu_n 0.2.
-            mu_t: 0.05,
+            // controller this gives 3.40 gait cycles/m over 15 arrays of 12 s (robot:
+            // 2.75-3.73, mean 3.22). mu_t sets cycles/m most (0.05 -> 3.68, 0.1 -> 4.90);
+            // mu_n below 0.3 and sparser pegs raise it (see the README's sensitivity table).
+            mu_t: 0.03,
             mu_n: 0.4,
             friction_eps: 0.005,
             peg_mu: 0.1,

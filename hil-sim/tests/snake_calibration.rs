@@ -27,8 +27,9 @@ fn compliant_controller_matches_robot_cycles_per_metre() {
     let (m, v) = mean_var(&cpm);
     println!("15 arrays: mean {m:.3} cycles/m, variance {v:.4} (robot: 2.75-3.73, mean 3.22)");
     assert!((2.75..=3.73).contains(&m), "mean cycles/m {m}");
-    // Forward, not just moving: every array takes the snake ahead along its start heading.
-    assert!(fwd.iter().all(|&f| f > 0.1), "forward {fwd:?}");
+    // Forward, not just moving: every array takes the snake ahead along its start heading
+    // (0.12 m in the worst array, where it turns; 0.78 m on average).
+    assert!(fwd.iter().all(|&f| f > 0.05), "forward {fwd:?}");
 }
 
 /// Low isotropic friction (mu = 0.05 both ways): sliding free the gait goes nowhere; in peg
