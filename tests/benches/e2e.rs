@@ -26,8 +26,34 @@ fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
         .unwrap_or(default)
 }
 
+/// Real-time scheduling for this thread (SCHED_FIFO at `prio`) and locked memory, as a
+/// deployment runs the soft controller (`chrt -f 50`). Returns what was obtained.
+fn realtime(prio: i32) -> String {
+    // SAFETY: plain syscalls on the calling thread / process with valid arguments.
+    unsafe {
+        let param = libc::sched_param {
+            sched_priority: prio,
+        };
+        let fifo = libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0;
+        let locked = libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0;
+        format!(
+            "SCHED_FIFO {}: {}, mlockall: {}",
+            prio,
+            if fifo { "yes" } else { "refused" },
+            if locked { "yes" } else { "refused" }
+        )
+    }
+}
+
 fn jitter(args: &[String]) {
     let seconds: f64 = arg(args, "--seconds", 60.0);
+    let prio: i32 = arg(args, "--fifo", 50);
+    let rt = if prio > 0 {
+        realtime(prio)
+    } else {
+        "normal scheduling".to_string()
+    };
+    println!("jitter: {rt}");
     let v1 = hexapod_blob(1, 7, 1);
     let mut banks = Banks::with_policy(&v1).expect("policy");
     let bus = MemBus::new(BusConfig::CLASSIC_1M);
@@ -106,7 +132,6 @@ fn upload(_args: &[String]) {
     println!("control traffic alone:\n{}", control.table());
     bus.reset_load();
     let before = rig.ctl.stats();
-    let t0 = clock.now();
     let mut err = None;
     let report = upload_blocking(
         &mut host,
@@ -148,7 +173,6 @@ fn upload(_args: &[String]) {
         after.swaps - before.swaps,
         report
     );
-    let _ = t0;
 }
 
 fn main() {
