@@ -141,7 +141,8 @@ fn gait_pushes_on_pegs_in_low_friction() {
     assert!(d_free.abs() < 0.05);
     assert!(f > 0.05, "pegs were pushed on");
     // The stiff open-loop gait only gains on the free-sliding drift here; positive progress
-    // in arrays needs the compliant controller (calibration is run by the coordinator).
+    // in arrays comes with the compliant controller (tests/snake_calibration.rs,
+    // `low_friction_peg_array_progress_comes_from_pegs`).
     assert!(
         d > d_free + 0.01,
         "pegs push the body forward relative to free sliding: {d} vs {d_free}"
