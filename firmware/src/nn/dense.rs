@@ -16,7 +16,46 @@ use super::fixed::{requant_clamp, rq_i64, sat16};
 /// `cols_p` = padded column count (multiple of 4); `x` must hold at least `cols_p` values;
 /// `acc` gets one value per padded row (`acc.len()` blocks of 4 are computed, at most as many
 /// as `w` holds). Sums wrap in i32 exactly as `SMLAD` does.
+///
+/// On ARM with word-aligned `w` and `x` this is one call of the hand-written kernel
+/// [`arm::ganglion_matvec_i8`]; otherwise (and on the host) [`matvec_i8_portable`], which
+/// gives the same sums bit for bit.
 pub fn matvec_i8(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
+    #[cfg(target_arch = "arm")]
+    {
+        let groups = cols_p / 4;
+        let blocks = if groups == 0 {
+            0
+        } else {
+            (w.len() / (16 * groups)).min(acc.len() / 4)
+        };
+        if blocks > 0
+            && x.len() >= cols_p
+            && (x.as_ptr() as usize) & 3 == 0
+            && (w.as_ptr() as usize) & 3 == 0
+        {
+            // SAFETY: the kernel reads 16 * groups * blocks bytes of `w` (<= w.len()), for each
+            // block the first 4 * groups values of `x` (<= cols_p <= x.len()), and writes
+            // 4 * blocks values of `acc` (<= acc.len()); `w` and `x` are word-aligned for its
+            // LDM / LDRD (checked above), `acc` is an i32 slice. It touches nothing else.
+            unsafe {
+                arm::ganglion_matvec_i8(
+                    w.as_ptr(),
+                    x.as_ptr(),
+                    groups as u32,
+                    blocks as u32,
+                    acc.as_mut_ptr(),
+                );
+            }
+            return;
+        }
+    }
+    matvec_i8_portable(w, x, cols_p, acc);
+}
+
+/// The portable reference of [`matvec_i8`]: the same sums in wrapping i32 arithmetic, on any
+/// target (the ARM kernel must equal it; on-target tests compare the two).
+pub fn matvec_i8_portable(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
     let groups = cols_p / 4;
     if groups == 0 {
         acc.fill(0);
@@ -27,15 +66,9 @@ pub fn matvec_i8(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
         return;
     };
     for (blk, a4) in w.chunks_exact(16 * groups).zip(acc.chunks_exact_mut(4)) {
-        let r = block_i8(blk, x, groups);
+        let r = block_i8_portable(blk, x);
         a4.copy_from_slice(&r);
     }
-}
-
-#[cfg(not(target_arch = "arm"))]
-#[inline(always)]
-fn block_i8(blk: &[u8], x: &[i16], _groups: usize) -> [i32; 4] {
-    block_i8_portable(blk, x)
 }
 
 /// The portable reference for one 4-row block.
@@ -65,101 +98,256 @@ pub(crate) fn block_i8_portable(blk: &[u8], x: &[i16]) -> [i32; 4] {
     a
 }
 
+/// The hand-written Cortex-M4/M7 kernels (ARMv7E-M DSP extension).
+///
+/// They are whole functions in `global_asm!` rather than `asm!` blocks because the int8
+/// mat-vec needs 14 registers live in its inner loop (4 accumulators, 4 weight words, 2
+/// activation words, a temporary, 2 pointers, a counter): every core register but SP and PC,
+/// including r6/r7 (reserved by LLVM inside `asm!`), saved and restored here.
 #[cfg(target_arch = "arm")]
-#[inline(always)]
-fn block_i8(blk: &[u8], x: &[i16], groups: usize) -> [i32; 4] {
-    // LDRD needs word-aligned activations; weights use LDR, which tolerates misalignment on
-    // ARMv7E-M. The slices' lengths were checked by the caller (blk = 16 * groups bytes,
-    // x >= 4 * groups values).
-    if (x.as_ptr() as usize) & 3 != 0 || blk.len() < 16 * groups || x.len() < 4 * groups {
-        return block_i8_portable(blk, x);
+pub mod arm {
+    /// One group of 4 columns for one block of 4 rows: 1 LDRD of activations (x[k..k+2] in
+    /// r2, x[k+2..k+4] in r3), 1 LDM of the 4 rows' weight words (r4-r7), per row 2 SXTB16
+    /// and 2 SMLAD into r8-r11. 18 instructions for 16 MACs.
+    macro_rules! group_i8 {
+        () => {
+            concat!(
+                "ldrd r2, r3, [r1], #8\n",
+                "ldmia r0!, {{r4, r5, r6, r7}}\n",
+                "sxtb16 r12, r4\n",
+                "sxtb16 r4, r4, ror #8\n",
+                "smlad r8, r12, r2, r8\n",
+                "smlad r8, r4, r3, r8\n",
+                "sxtb16 r12, r5\n",
+                "sxtb16 r5, r5, ror #8\n",
+                "smlad r9, r12, r2, r9\n",
+                "smlad r9, r5, r3, r9\n",
+                "sxtb16 r12, r6\n",
+                "sxtb16 r6, r6, ror #8\n",
+                "smlad r10, r12, r2, r10\n",
+                "smlad r10, r6, r3, r10\n",
+                "sxtb16 r12, r7\n",
+                "sxtb16 r7, r7, ror #8\n",
+                "smlad r11, r12, r2, r11\n",
+                "smlad r11, r7, r3, r11\n",
+            )
+        };
     }
-    // SAFETY: the asm reads exactly 16 * groups bytes from `blk` and 4 * groups i16 from `x`,
-    // both checked above; it writes only its register operands.
-    unsafe { block_i8_asm(blk.as_ptr(), x.as_ptr(), groups) }
-}
 
-/// One group of 4 columns for 4 rows: 2 activation words, 4 weight words, 8 SMLAD.
-#[cfg(target_arch = "arm")]
-macro_rules! group_i8 {
-    () => {
-        concat!(
-            "ldrd {x01}, {x23}, [{xp}], #8\n",
-            "ldr {w}, [{wp}], #4\n",
-            "sxtb16 {t}, {w}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {a0}, {t}, {x01}, {a0}\n",
-            "smlad {a0}, {w}, {x23}, {a0}\n",
-            "ldr {w}, [{wp}], #4\n",
-            "sxtb16 {t}, {w}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {a1}, {t}, {x01}, {a1}\n",
-            "smlad {a1}, {w}, {x23}, {a1}\n",
-            "ldr {w}, [{wp}], #4\n",
-            "sxtb16 {t}, {w}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {a2}, {t}, {x01}, {a2}\n",
-            "smlad {a2}, {w}, {x23}, {a2}\n",
-            "ldr {w}, [{wp}], #4\n",
-            "sxtb16 {t}, {w}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {a3}, {t}, {x01}, {a3}\n",
-            "smlad {a3}, {w}, {x23}, {a3}\n",
-        )
-    };
-}
+    /// The fast row of the requantization: r8 = shift byte - 33 (checked in 0..=29, i.e.
+    /// S in 33..=62), r9 = acc + bias, r12 = M. Leaves rq(acc + bias, M, S) in r9.
+    ///
+    /// With h = (acc M) >> 32 (SMMUL) and t = S - 32, BLOB.md's (acc M + 2^(S-1)) >> S equals
+    /// (h + 2^(t-1)) >> t (see `fixed::rq_i32`), and that equals ceil((h >> (t-1)) / 2) =
+    /// h' - (h' >> 1) with h' = h >> (t-1): two instructions, no rounding constant.
+    macro_rules! rq_fast {
+        () => {
+            concat!(
+                "smmul r9, r9, r12\n",
+                "asr r9, r9, r8\n",
+                "sub r9, r9, r9, asr #1\n",
+            )
+        };
+    }
 
-#[cfg(target_arch = "arm")]
-#[inline(always)]
-unsafe fn block_i8_asm(mut wp: *const u8, mut xp: *const i16, groups: usize) -> [i32; 4] {
-    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
-    let quads = groups / 4;
-    let rest = groups % 4;
-    if quads > 0 {
-        // Four groups (16 columns) per iteration: the loop branch costs 2 per 64 MACs.
-        core::arch::asm!(
-            "2:",
-            group_i8!(),
-            group_i8!(),
-            group_i8!(),
-            group_i8!(),
-            "subs {n}, {n}, #1",
-            "bne 2b",
-            wp = inout(reg) wp,
-            xp = inout(reg) xp,
-            n = inout(reg) quads => _,
-            x01 = out(reg) _,
-            x23 = out(reg) _,
-            w = out(reg) _,
-            t = out(reg) _,
-            a0 = inout(reg) a0,
-            a1 = inout(reg) a1,
-            a2 = inout(reg) a2,
-            a3 = inout(reg) a3,
-            options(nostack, readonly),
-        );
+    /// The requantization loop with a given clamp of r9 (then stored as int16).
+    macro_rules! requant_loop {
+        ($clamp:expr) => {
+            concat!(
+                "2:\n",
+                "ldrb r8, [r3], #1\n",
+                "sub r8, r8, #33\n",
+                "cmp r8, #29\n",
+                "bhi 9f\n",
+                "ldr r9, [r0], #4\n",
+                "ldr r12, [r1], #4\n",
+                "add r9, r9, r12\n",
+                "ldr r12, [r2], #4\n",
+                rq_fast!(),
+                $clamp,
+                "strh r9, [r4], #2\n",
+                "subs r5, r5, #1\n",
+                "bne 2b\n",
+                "b 9f\n",
+            )
+        };
     }
-    if rest > 0 {
-        core::arch::asm!(
-            "2:",
-            group_i8!(),
-            "subs {n}, {n}, #1",
-            "bne 2b",
-            wp = inout(reg) wp => _,
-            xp = inout(reg) xp => _,
-            n = inout(reg) rest => _,
-            x01 = out(reg) _,
-            x23 = out(reg) _,
-            w = out(reg) _,
-            t = out(reg) _,
-            a0 = inout(reg) a0,
-            a1 = inout(reg) a1,
-            a2 = inout(reg) a2,
-            a3 = inout(reg) a3,
-            options(nostack, readonly),
+
+    core::arch::global_asm!(
+        ".syntax unified",
+        ".thumb",
+        // ganglion_matvec_i8(w r0, x r1, groups r2, blocks r3, acc [sp]): see matvec_i8.
+        ".section .text.ganglion_matvec_i8,\"ax\",%progbits",
+        ".global ganglion_matvec_i8",
+        ".type ganglion_matvec_i8,%function",
+        ".thumb_func",
+        ".p2align 2",
+        "ganglion_matvec_i8:",
+        "push {{r4, r5, r6, r7, r8, r9, r10, r11, lr}}",
+        "ldr r12, [sp, #36]",
+        "lsrs r4, r2, #2",
+        "and r5, r2, #3",
+        // Frame: [sp] x, [sp+4] blocks left, [sp+8] quads (4 groups), [sp+12] single groups
+        // left over, [sp+16] acc pointer.
+        "push {{r1, r3, r4, r5, r12}}",
+        "1:",
+        "ldr r1, [sp]",
+        "mov r8, #0",
+        "mov r9, #0",
+        "mov r10, #0",
+        "mov r11, #0",
+        "ldr lr, [sp, #8]",
+        "cmp lr, #0",
+        "beq 3f",
+        // Four groups (16 columns, 64 MACs) per iteration: the loop costs 2 per 64 MACs.
+        "2:",
+        group_i8!(),
+        group_i8!(),
+        group_i8!(),
+        group_i8!(),
+        "subs lr, lr, #1",
+        "bne 2b",
+        "3:",
+        "ldr lr, [sp, #12]",
+        "cmp lr, #0",
+        "beq 5f",
+        "4:",
+        group_i8!(),
+        "subs lr, lr, #1",
+        "bne 4b",
+        "5:",
+        "ldr r12, [sp, #16]",
+        "stmia r12!, {{r8, r9, r10, r11}}",
+        "str r12, [sp, #16]",
+        "ldr r3, [sp, #4]",
+        "subs r3, r3, #1",
+        "str r3, [sp, #4]",
+        "bne 1b",
+        "add sp, sp, #20",
+        "pop {{r4, r5, r6, r7, r8, r9, r10, r11, pc}}",
+        ".size ganglion_matvec_i8, . - ganglion_matvec_i8",
+        //
+        // ganglion_requant_i32(acc r0, bias r1, mult r2, shift r3, y [sp], n [sp+4],
+        // mode [sp+8], lo [sp+12], hi [sp+16]) -> rows done: see requant_rows.
+        ".section .text.ganglion_requant_i32,\"ax\",%progbits",
+        ".global ganglion_requant_i32",
+        ".type ganglion_requant_i32,%function",
+        ".thumb_func",
+        ".p2align 2",
+        "ganglion_requant_i32:",
+        "push {{r4, r5, r6, r7, r8, r9, lr}}",
+        "ldr r4, [sp, #28]",
+        "ldr r5, [sp, #32]",
+        "ldr r7, [sp, #36]",
+        "ldr r6, [sp, #40]",
+        "mov lr, r5",
+        "cmp r7, #1",
+        "beq 11f",
+        "bhi 12f",
+        // Mode 0: no activation, saturate to int16.
+        requant_loop!("ssat r9, #16, r9\n"),
+        // Mode 1: ReLU, [0, 32767].
+        "11:",
+        requant_loop!("usat r9, #15, r9\n"),
+        // Mode 2: [lo r6, hi r7] (hi >= lo).
+        "12:",
+        "ldr r7, [sp, #44]",
+        requant_loop!(concat!(
+            "cmp r9, r6\n",
+            "it lt\n",
+            "movlt r9, r6\n",
+            "cmp r9, r7\n",
+            "it gt\n",
+            "movgt r9, r7\n",
+        )),
+        "9:",
+        "sub r0, lr, r5",
+        "pop {{r4, r5, r6, r7, r8, r9, pc}}",
+        ".size ganglion_requant_i32, . - ganglion_requant_i32",
+        //
+        // ganglion_lstm_gates(ax r0, ah r1, bias r2, mult_x r3, shift_x [sp], mult_h [sp+4],
+        // shift_h [sp+8], n [sp+12]) -> rows done: see lstm::gates_q12.
+        ".section .text.ganglion_lstm_gates,\"ax\",%progbits",
+        ".global ganglion_lstm_gates",
+        ".type ganglion_lstm_gates,%function",
+        ".thumb_func",
+        ".p2align 2",
+        "ganglion_lstm_gates:",
+        "push {{r4, r5, r6, r7, r8, r9, r10, r11, lr}}",
+        "ldr r4, [sp, #36]",
+        "ldr r5, [sp, #40]",
+        "ldr r6, [sp, #44]",
+        "ldr r7, [sp, #48]",
+        "mov lr, r7",
+        "2:",
+        "ldrb r8, [r4], #1",
+        "sub r8, r8, #33",
+        "cmp r8, #29",
+        "bhi 9f",
+        "ldrb r10, [r6], #1",
+        "sub r10, r10, #33",
+        "cmp r10, #29",
+        "bhi 9f",
+        "ldr r9, [r0]",
+        "ldr r12, [r2], #4",
+        "add r9, r9, r12",
+        "ldr r12, [r3], #4",
+        rq_fast!(),
+        "mov r11, r9",
+        "mov r8, r10",
+        "ldr r9, [r1], #4",
+        "ldr r12, [r5], #4",
+        rq_fast!(),
+        // Both parts are within +-2^29 here, so their i32 sum is exact.
+        "add r9, r9, r11",
+        "ssat r9, #16, r9",
+        "str r9, [r0], #4",
+        "subs r7, r7, #1",
+        "bne 2b",
+        "9:",
+        "sub r0, lr, r7",
+        "pop {{r4, r5, r6, r7, r8, r9, r10, r11, pc}}",
+        ".size ganglion_lstm_gates, . - ganglion_lstm_gates",
+    );
+
+    unsafe extern "C" {
+        /// `blocks` blocks of 4 rows x `4 groups` columns: for block b, acc[4b..4b+4] =
+        /// the 4 rows' sums over x[..4 groups]. `w` and `x` word-aligned; `groups`,
+        /// `blocks` >= 1.
+        pub fn ganglion_matvec_i8(
+            w: *const u8,
+            x: *const i16,
+            groups: u32,
+            blocks: u32,
+            acc: *mut i32,
         );
+        /// Requantize rows while their shift is in 33..=62; returns how many were done (the
+        /// caller does the next one on the general path and calls again). `mode` 0: no
+        /// clamp (int16 saturation), 1: [0, 32767], 2: [lo, hi] with hi >= lo. `n` >= 1.
+        pub fn ganglion_requant_i32(
+            acc: *const i32,
+            bias: *const u8,
+            mult: *const u8,
+            shift: *const u8,
+            y: *mut i16,
+            n: u32,
+            mode: u32,
+            lo: i32,
+            hi: i32,
+        ) -> u32;
+        /// LSTM gate pre-activations in place of `ax` while both shifts are in 33..=62;
+        /// returns how many rows were done. `n` >= 1.
+        pub fn ganglion_lstm_gates(
+            ax: *mut i32,
+            ah: *const i32,
+            bias: *const u8,
+            mult_x: *const u8,
+            shift_x: *const u8,
+            mult_h: *const u8,
+            shift_h: *const u8,
+            n: u32,
+        ) -> u32;
     }
-    [a0, a1, a2, a3]
 }
 
 /// Accumulate `acc[r] = sum_k W[r][k] x[k]` for an int16 matrix in row-blocked layout (each
@@ -288,8 +476,74 @@ pub(crate) fn le_i32s(b: &[u8]) -> impl Iterator<Item = i32> + '_ {
 }
 
 /// Requantize accumulators: `y[r] = clamp(sat16(rq(acc[r] + bias[r], M[r], S[r])))`.
+///
+/// As many rows as the shortest of the six slices give. On ARM, rows with a shift in
+/// 33..=62 (all of them in practice) go through [`arm::ganglion_requant_i32`] (15
+/// instructions a row); the others, and every row on the host, through
+/// [`requant_rows_portable`]'s arithmetic: the results are the same bit for bit.
 #[inline]
 pub fn requant_rows(
+    acc: &[i32],
+    bias: &[u8],
+    mult: &[u8],
+    shift: &[u8],
+    clamp: Clamp,
+    y: &mut [i16],
+) {
+    #[cfg(target_arch = "arm")]
+    {
+        let n = y
+            .len()
+            .min(acc.len())
+            .min(bias.len() / 4)
+            .min(mult.len() / 4)
+            .min(shift.len());
+        let hi = clamp.hi.max(clamp.lo);
+        let mode = match (clamp.lo, hi) {
+            (i16::MIN, i16::MAX) => 0,
+            (0, i16::MAX) => 1,
+            _ => 2,
+        };
+        let mut i = 0usize;
+        while i < n {
+            // SAFETY: the kernel reads at most n - i entries of acc, bias (4 bytes each), mult
+            // (4 bytes each), shift, from index i, and writes as many of y: all within the
+            // slices since n is the shortest length. LDR/LDRH tolerate any alignment.
+            let done = unsafe {
+                arm::ganglion_requant_i32(
+                    acc.as_ptr().add(i),
+                    bias.as_ptr().add(4 * i),
+                    mult.as_ptr().add(4 * i),
+                    shift.as_ptr().add(i),
+                    y.as_mut_ptr().add(i),
+                    (n - i) as u32,
+                    mode,
+                    i32::from(clamp.lo),
+                    i32::from(hi),
+                )
+            } as usize;
+            i += done;
+            if i < n {
+                // A row with a shift outside 33..=62: the general path.
+                requant_rows_portable(
+                    acc.get(i..i + 1).unwrap_or(&[]),
+                    bias.get(4 * i..4 * i + 4).unwrap_or(&[]),
+                    mult.get(4 * i..4 * i + 4).unwrap_or(&[]),
+                    shift.get(i..i + 1).unwrap_or(&[]),
+                    clamp,
+                    y.get_mut(i..i + 1).unwrap_or(&mut []),
+                );
+                i += 1;
+            }
+        }
+    }
+    #[cfg(not(target_arch = "arm"))]
+    requant_rows_portable(acc, bias, mult, shift, clamp, y);
+}
+
+/// The portable reference of [`requant_rows`].
+#[inline]
+pub fn requant_rows_portable(
     acc: &[i32],
     bias: &[u8],
     mult: &[u8],

@@ -2,7 +2,7 @@
 //! tables, int16 cell state with a power-of-two scale, Q15 hidden state).
 
 use super::dense::{le_i32s, matvec_i8, MAX_ROWS};
-use super::fixed::{rq_i32, rshift_round, sat16};
+use super::fixed::{rq_i32, sat16};
 use super::tables::{sigmoid_q15, tanh_q15};
 use ganglion_protocol::blob::pad4;
 
@@ -71,22 +71,15 @@ pub fn lstm_step(
     matvec_i8(p.wx, x, pad4(in_dim), acc_x);
     matvec_i8(p.wh, h, pad4(hidden), acc_h);
     // Gate pre-activations in Q3.12, in place of the input-part accumulators.
-    let mut q = le_i32s(p.bias)
-        .zip(le_i32s(p.mult_x))
-        .zip(p.shift_x.iter())
-        .zip(le_i32s(p.mult_h))
-        .zip(p.shift_h.iter());
-    for (ax, ah) in acc_x.iter_mut().zip(acc_h.iter()) {
-        let Some(((((b, mx), sx), mh), sh)) = q.next() else {
-            break;
-        };
-        let v = rq_i32(ax.wrapping_add(b), mx, *sx) + rq_i32(*ah, mh, *sh);
-        *ax = sat16(v) as i32;
-    }
+    gates_q12(acc_x, acc_h, p);
     let f = cell_frac.min(15) as u32;
     let (gi, rest) = acc_x.split_at(hidden);
     let (gf, rest) = rest.split_at(hidden);
     let (gg, go) = rest.split_at(hidden);
+    // All of the cell arithmetic fits in i32 (gates and states are int16, products of two
+    // Q15 values are below 2^30), so it is done there: the same values as in i64, cheaper on
+    // a 32-bit core.
+    let (rc, sc) = (1i32 << (29 - f), 30 - f);
     for (((((hj, cj), i), fg), gv), o) in h
         .iter_mut()
         .zip(c.iter_mut())
@@ -95,21 +88,104 @@ pub fn lstm_step(
         .zip(gg)
         .zip(go)
     {
-        let i = sigmoid_q15(*i) as i64;
-        let fv = sigmoid_q15(*fg) as i64;
-        let gt = tanh_q15(*gv) as i64;
-        let o = sigmoid_q15(*o) as i64;
+        let i = sigmoid_q15(*i) as i32;
+        let fv = sigmoid_q15(*fg) as i32;
+        let gt = tanh_q15(*gv) as i32;
+        let o = sigmoid_q15(*o) as i32;
         // c' = f c + i g: f c keeps the cell scale after >> 15; i g is Q30, >> (30 - F).
-        let cn = rshift_round(fv * *cj as i64, 15) + rshift_round(i * gt, 30 - f);
-        let cn = sat16(cn);
-        *cj = cn;
+        let cn = ((fv * *cj as i32 + (1 << 14)) >> 15) + ((i * gt + rc) >> sc);
+        let cn = cn.clamp(i16::MIN as i32, i16::MAX as i32);
+        *cj = cn as i16;
         // tanh wants Q3.12.
         let c12 = if f >= 12 {
-            rshift_round(cn as i64, f - 12)
+            let k = f - 12;
+            if k == 0 {
+                cn
+            } else {
+                (cn + (1 << (k - 1))) >> k
+            }
         } else {
-            (cn as i64) << (12 - f)
+            cn << (12 - f)
         };
-        let t = tanh_q15(c12 as i32) as i64;
-        *hj = sat16(rshift_round(o * t, 15));
+        let t = tanh_q15(c12);
+        *hj = ((o * t as i32 + (1 << 14)) >> 15).clamp(i16::MIN as i32, i16::MAX as i32) as i16;
+    }
+}
+
+/// Gate pre-activations `sat16(rq(ax + bias, Mx, Sx) + rq(ah, Mh, Sh))` in Q3.12, written in
+/// place of the input-part accumulators `ax` (as many rows as the shortest input gives).
+///
+/// On ARM, rows whose two shifts are both in 33..=62 (all of them in practice) go through
+/// the hand-written [`super::dense::arm::ganglion_lstm_gates`]; the others, and every row on
+/// the host, through [`gates_q12_portable`]'s arithmetic, with the same results bit for bit.
+pub fn gates_q12(ax: &mut [i32], ah: &[i32], p: &LstmParams<'_>) {
+    #[cfg(target_arch = "arm")]
+    {
+        let n = ax
+            .len()
+            .min(ah.len())
+            .min(p.bias.len() / 4)
+            .min(p.mult_x.len() / 4)
+            .min(p.shift_x.len())
+            .min(p.mult_h.len() / 4)
+            .min(p.shift_h.len());
+        let mut i = 0usize;
+        while i < n {
+            // SAFETY: the kernel reads at most n - i entries of every input from index i (4
+            // bytes each for bias and multipliers) and rewrites as many of ax: all within the
+            // slices since n is the shortest length. LDR/LDRB tolerate any alignment.
+            let done = unsafe {
+                super::dense::arm::ganglion_lstm_gates(
+                    ax.as_mut_ptr().add(i),
+                    ah.as_ptr().add(i),
+                    p.bias.as_ptr().add(4 * i),
+                    p.mult_x.as_ptr().add(4 * i),
+                    p.shift_x.as_ptr().add(i),
+                    p.mult_h.as_ptr().add(4 * i),
+                    p.shift_h.as_ptr().add(i),
+                    (n - i) as u32,
+                )
+            } as usize;
+            i += done;
+            if i < n {
+                // A row with a shift outside 33..=62: the general path.
+                fn q(b: &[u8], k: usize, i: usize) -> &[u8] {
+                    b.get(k * i..k * i + k).unwrap_or(&[])
+                }
+                let one = LstmParams {
+                    bias: q(p.bias, 4, i),
+                    mult_x: q(p.mult_x, 4, i),
+                    shift_x: q(p.shift_x, 1, i),
+                    mult_h: q(p.mult_h, 4, i),
+                    shift_h: q(p.shift_h, 1, i),
+                    wx: &[],
+                    wh: &[],
+                };
+                gates_q12_portable(
+                    ax.get_mut(i..i + 1).unwrap_or(&mut []),
+                    ah.get(i..i + 1).unwrap_or(&[]),
+                    &one,
+                );
+                i += 1;
+            }
+        }
+    }
+    #[cfg(not(target_arch = "arm"))]
+    gates_q12_portable(ax, ah, p);
+}
+
+/// The portable reference of [`gates_q12`].
+pub fn gates_q12_portable(ax: &mut [i32], ah: &[i32], p: &LstmParams<'_>) {
+    let mut q = le_i32s(p.bias)
+        .zip(le_i32s(p.mult_x))
+        .zip(p.shift_x.iter())
+        .zip(le_i32s(p.mult_h))
+        .zip(p.shift_h.iter());
+    for (ax, ah) in ax.iter_mut().zip(ah.iter()) {
+        let Some(((((b, mx), sx), mh), sh)) = q.next() else {
+            break;
+        };
+        let v = rq_i32(ax.wrapping_add(b), mx, *sx) + rq_i32(*ah, mh, *sh);
+        *ax = sat16(v) as i32;
     }
 }
