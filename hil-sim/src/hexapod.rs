@@ -11,7 +11,7 @@
 //!   length `l2`, which at q = 0 makes `alpha = pi/2 - THETA_E` with the downward vertical.
 //!
 //! Module torque: the MIT impedance law `kp (p_des - p) + kd (v_des - v) + t_ff`, saturated
-//! at the peak torque, is evaluated every physics sub-step (8 per control tick, 2.45 ms) and applied
+//! at the peak torque, is evaluated every physics sub-step (6 per control tick, 3.3 ms) and applied
 //! as equal and opposite torques on the joint's two bodies; the sensed torque is its mean
 //! over the tick plus noise. (Rapier's own position motors were tried first: their stored
 //! impulses did not give the commanded stiffness in 0.36 with the TGS sub-stepping, so the
@@ -49,8 +49,18 @@ pub struct HexapodParams {
     pub desc: HexapodDescription,
     /// Control tick, s.
     pub dt: f32,
-    /// Physics steps per control tick.
+    /// Physics steps per control tick. The module torques are explicit (held over a
+    /// physics step), so this sets their stability: 6 (3.3 ms at dt = pi/160 s) is the
+    /// fewest at which the robot stands still at kp = 30, kd = 0.5; 4 already jitters.
     pub substeps: u32,
+    /// Rapier solver sub-steps per physics step (`IntegrationParameters::num_solver_iterations`).
+    pub solver_iterations: u32,
+    /// Rapier stabilization passes per solver sub-step (0 lets the standing robot wobble).
+    pub stabilization_iterations: u32,
+    /// Warm-start joint impulses (rapier's `warmstart_joints`; no gain measured).
+    pub warmstart_joints: bool,
+    /// Gauss-Seidel passes per solver sub-step (more did not allow fewer `substeps`).
+    pub pgs_iterations: u32,
     /// Ground.
     pub terrain: Terrain,
     /// Foot-ground friction coefficient.
@@ -76,7 +86,11 @@ impl Default for HexapodParams {
         HexapodParams {
             desc: HexapodDescription::PAPER,
             dt: core::f32::consts::PI / 160.0,
-            substeps: 8,
+            substeps: 6,
+            solver_iterations: 4,
+            stabilization_iterations: 1,
+            warmstart_joints: false,
+            pgs_iterations: 1,
             terrain: Terrain::Flat,
             foot_friction: 0.8,
             foot_radius: 0.02,
@@ -299,6 +313,10 @@ impl HexapodWorld {
         }
         let mut ip = IntegrationParameters::default();
         ip.dt = params.dt / params.substeps.max(1) as f32;
+        ip.num_solver_iterations = params.solver_iterations.max(1) as usize;
+        ip.num_internal_stabilization_iterations = params.stabilization_iterations as usize;
+        ip.warmstart_joints = params.warmstart_joints;
+        ip.num_internal_pgs_iterations = params.pgs_iterations.max(1) as usize;
         let mut w = HexapodWorld {
             params,
             gravity: Vector::new(0.0, 0.0, -9.81),
