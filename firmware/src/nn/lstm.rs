@@ -3,7 +3,7 @@
 
 use super::dense::{le_i32s, matvec_i8, MAX_ROWS};
 use super::fixed::{rq_i32, sat16};
-use super::tables::{sigmoid_q15, tanh_q15};
+use super::tables::{SIGMOID_Q15, TANH_Q15};
 use ganglion_protocol::blob::pad4;
 
 /// Parameter sections of an LSTM op, as BLOB.md lists them.
@@ -88,10 +88,10 @@ pub fn lstm_step(
         .zip(gg)
         .zip(go)
     {
-        let i = sigmoid_q15(*i) as i32;
-        let fv = sigmoid_q15(*fg) as i32;
-        let gt = tanh_q15(*gv) as i32;
-        let o = sigmoid_q15(*o) as i32;
+        let i = sigmoid(*i);
+        let fv = sigmoid(*fg);
+        let gt = tanh(*gv);
+        let o = sigmoid(*o);
         // c' = f c + i g: f c keeps the cell scale after >> 15; i g is Q30, >> (30 - F).
         let cn = ((fv * *cj as i32 + (1 << 14)) >> 15) + ((i * gt + rc) >> sc);
         let cn = cn.clamp(i16::MIN as i32, i16::MAX as i32);
@@ -107,8 +107,44 @@ pub fn lstm_step(
         } else {
             cn << (12 - f)
         };
-        let t = tanh_q15(c12);
-        *hj = ((o * t as i32 + (1 << 14)) >> 15).clamp(i16::MIN as i32, i16::MAX as i32) as i16;
+        let t = tanh(c12);
+        *hj = ((o * t + (1 << 14)) >> 15).clamp(i16::MIN as i32, i16::MAX as i32) as i16;
+    }
+}
+
+/// `tables::sigmoid_q15`, computed the same way (one bounds check for both table entries;
+/// no final clamp: the table holds 16384..=32767, so v and 32768 - v are already in
+/// 0..=32767). Equal to it for every i32 (tested exhaustively over the int16 range).
+#[inline(always)]
+fn sigmoid(x: i32) -> i32 {
+    let a = x.unsigned_abs();
+    let idx = (a >> 7) as usize;
+    let frac = (a & 127) as i32;
+    let v = match SIGMOID_Q15.get(idx..idx + 2) {
+        Some(&[lo, hi]) => lo as i32 + (((hi as i32 - lo as i32) * frac + 64) >> 7),
+        _ => SIGMOID_Q15[512] as i32,
+    };
+    if x < 0 {
+        32768 - v
+    } else {
+        v
+    }
+}
+
+/// `tables::tanh_q15`, computed the same way (the table holds 0..=32767, so no clamp).
+#[inline(always)]
+fn tanh(x: i32) -> i32 {
+    let a = x.unsigned_abs();
+    let idx = (a >> 7) as usize;
+    let frac = (a & 127) as i32;
+    let v = match TANH_Q15.get(idx..idx + 2) {
+        Some(&[lo, hi]) => lo as i32 + (((hi as i32 - lo as i32) * frac + 64) >> 7),
+        _ => TANH_Q15[256] as i32,
+    };
+    if x < 0 {
+        -v
+    } else {
+        v
     }
 }
 
@@ -187,5 +223,28 @@ pub fn gates_q12_portable(ax: &mut [i32], ah: &[i32], p: &LstmParams<'_>) {
         };
         let v = rq_i32(ax.wrapping_add(b), mx, *sx) + rq_i32(*ah, mh, *sh);
         *ax = sat16(v) as i32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::tables::{sigmoid_q15, tanh_q15};
+    use super::*;
+
+    #[test]
+    fn fast_nonlinearities_equal_the_tables() {
+        let check = |x: i32| {
+            assert_eq!(sigmoid(x), sigmoid_q15(x) as i32, "sigmoid({x})");
+            assert_eq!(tanh(x), tanh_q15(x) as i32, "tanh({x})");
+        };
+        for v in -70000..=70000 {
+            check(v);
+        }
+        for x in (i32::MIN as i64..=i32::MAX as i64).step_by(78_976_187) {
+            check(x as i32);
+        }
+        for v in [i32::MIN, i32::MIN + 1, i32::MAX, 1 << 27, -(1 << 27)] {
+            check(v);
+        }
     }
 }
