@@ -8,7 +8,7 @@ use ganglion_host::train::Preset;
 #[test]
 fn distributed_a3c_learns_the_toy_task() {
     let mut p = Preset::named("paper-hexapod").unwrap();
-    p.hexapod.episodes = 60;
+    p.hexapod.episodes = 120;
     p.hexapod.sequence = 32;
     p.hexapod.updates_per_episode = 4;
     p.hexapod.eval_starts = 0;

@@ -309,16 +309,24 @@ pub struct WorkerReport {
     pub max_norm: f64,
 }
 
-fn run_one<W: Worker>(
-    global: &Global,
-    w: &mut W,
-    start: &[f32],
+/// Where one worker's pushes go in the round.
+#[derive(Clone, Copy)]
+struct Slot {
     k: usize,
     nw: usize,
     updates: usize,
     sched: Schedule,
     base: u64,
-) -> WorkerReport {
+}
+
+fn run_one<W: Worker>(global: &Global, w: &mut W, start: &[f32], slot: Slot) -> WorkerReport {
+    let Slot {
+        k,
+        nw,
+        updates,
+        sched,
+        base,
+    } = slot;
     crate::nn::enable_flush_to_zero();
     let mut rep = WorkerReport::default();
     // The weights at the start of the round (taken before any thread ran: a thread that
@@ -378,7 +386,22 @@ pub fn run_workers<W: Worker>(
         let handles: Vec<_> = workers
             .iter_mut()
             .enumerate()
-            .map(|(k, w)| s.spawn(move || run_one(global, w, start, k, nw, updates, sched, base)))
+            .map(|(k, w)| {
+                s.spawn(move || {
+                    run_one(
+                        global,
+                        w,
+                        start,
+                        Slot {
+                            k,
+                            nw,
+                            updates,
+                            sched,
+                            base,
+                        },
+                    )
+                })
+            })
             .collect();
         handles
             .into_iter()
