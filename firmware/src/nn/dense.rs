@@ -185,9 +185,9 @@ pub mod arm {
         "ganglion_matvec_i8:",
         "push {{r4, r5, r6, r7, r8, r9, r10, r11, lr}}",
         "ldr r12, [sp, #36]",
-        "lsrs r4, r2, #2",
-        "and r5, r2, #3",
-        // Frame: [sp] x, [sp+4] blocks left, [sp+8] quads (4 groups), [sp+12] single groups
+        "lsrs r4, r2, #3",
+        "and r5, r2, #7",
+        // Frame: [sp] x, [sp+4] blocks left, [sp+8] octets (8 groups), [sp+12] single groups
         // left over, [sp+16] acc pointer.
         "push {{r1, r3, r4, r5, r12}}",
         "1:",
@@ -199,8 +199,12 @@ pub mod arm {
         "ldr lr, [sp, #8]",
         "cmp lr, #0",
         "beq 3f",
-        // Four groups (16 columns, 64 MACs) per iteration: the loop costs 2 per 64 MACs.
+        // Eight groups (32 columns, 128 MACs) per iteration: the loop costs 2 per 128 MACs.
         "2:",
+        group_i8!(),
+        group_i8!(),
+        group_i8!(),
+        group_i8!(),
         group_i8!(),
         group_i8!(),
         group_i8!(),
