@@ -473,6 +473,39 @@ pub struct ScriptedRobot<B: CanBus> {
     next_ns: u64,
     /// Commands answered.
     pub answered: u64,
+    /// Lockstep: the modules are the time master and send SYNC (see [`SyncGate`]).
+    pub sync: Option<SyncGate>,
+}
+
+/// Lockstep pacing for a robot party that is the SYNC master on a slow host (an emulated
+/// machine): the next SYNC goes out when every module got its command of the last tick, or
+/// after `timeout_ns`, so time runs as fast as the controller computes and no tick is lost.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SyncGate {
+    /// Commands per tick to wait for.
+    pub commands_per_tick: u32,
+    /// Longest wait for them, ns.
+    pub timeout_ns: u64,
+    /// Shortest tick, ns (the robot's period: never faster than real time).
+    pub min_period_ns: u64,
+    got: u32,
+    sent_at: Option<u64>,
+    tick: u32,
+}
+
+impl SyncGate {
+    /// Wait for `commands_per_tick` commands, at most `timeout_ns`, at least `min_period_ns`
+    /// between SYNCs.
+    pub fn new(commands_per_tick: u32, timeout_ns: u64, min_period_ns: u64) -> SyncGate {
+        SyncGate {
+            commands_per_tick,
+            timeout_ns,
+            min_period_ns,
+            got: 0,
+            sent_at: None,
+            tick: 0,
+        }
+    }
 }
 
 impl<B: CanBus> ScriptedRobot<B> {
@@ -486,6 +519,7 @@ impl<B: CanBus> ScriptedRobot<B> {
             period_ns,
             next_ns: period_ns,
             answered: 0,
+            sync: None,
         }
     }
 
@@ -496,6 +530,9 @@ impl<B: CanBus> ScriptedRobot<B> {
 
     /// Next time this party has something to do.
     pub fn next_wakeup(&self, now_ns: u64) -> Option<u64> {
+        if self.sync.is_some() {
+            return Some(now_ns + 200_000);
+        }
         if self.outbox.is_empty() {
             Some(self.next_ns)
         } else {
@@ -506,10 +543,43 @@ impl<B: CanBus> ScriptedRobot<B> {
     /// Answer received commands; send sensor frames when their time comes.
     pub fn poll(&mut self, now_ns: u64) {
         while let Ok(Some(f)) = self.bus.try_recv() {
+            if ids::cmd_module(f.id()).is_some() {
+                if let Some(g) = self.sync.as_mut() {
+                    g.got += 1;
+                }
+            }
             if let Some(fb) = self.script.on_frame(&f) {
                 self.answered += 1;
                 self.outbox.push(fb);
             }
+        }
+        if let Some(g) = self.sync.as_mut() {
+            let due = match g.sent_at {
+                None => now_ns >= g.min_period_ns,
+                Some(t) => {
+                    let waited = now_ns.saturating_sub(t);
+                    waited >= g.min_period_ns
+                        && (g.got >= g.commands_per_tick || waited >= g.timeout_ns)
+                }
+            };
+            if due {
+                g.tick = g.tick.wrapping_add(1);
+                g.got = 0;
+                g.sent_at = Some(now_ns);
+                let tick = g.tick;
+                for f in self.script.end_tick().into_iter().flatten() {
+                    self.outbox.push(f);
+                }
+                let sync = Sync {
+                    tick,
+                    time_us: (now_ns / 1000) as u32,
+                };
+                if let Ok(f) = sync.to_frame() {
+                    self.outbox.push(f);
+                }
+            }
+            self.outbox.flush(&mut self.bus);
+            return;
         }
         if now_ns >= self.next_ns {
             for f in self.script.end_tick().into_iter().flatten() {

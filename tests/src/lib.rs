@@ -9,7 +9,9 @@ use std::sync::{Arc, Mutex};
 
 use ganglion_firmware::nn::{quantize, FloatNet, QuantOptions, Rng};
 use ganglion_host::bus::{AnyBus, BusSpec, OpenBus};
-use ganglion_host::softctl::{node_config, Banks, Clock, Rig, Robot, RobotParty, SoftController};
+use ganglion_host::softctl::{
+    node_config, Banks, Clock, Rig, Robot, RobotParty, SoftController, SyncGate,
+};
 use ganglion_host::uploader::{UploadPoll, UploadReport, Uploader};
 use ganglion_protocol::fault::{FaultConfig, FaultInjector};
 use ganglion_protocol::frame::{CanBus, Frame, TxError};
@@ -197,10 +199,18 @@ impl<'a> Hil<'a> {
         let robot_bus = open.endpoint("robot")?;
         let ctl_bus = Faultable::new(open.endpoint("controller")?, Side::Controller, plan.clone());
         let host = Faultable::new(open.endpoint("host")?, Side::Host, plan.clone());
-        let mut cfg = node_config(robot, mode, false);
+        // Over a real interface (in CI: inside an emulated VM, 5-20x slower than here) the
+        // robot is the time master in lockstep: it sends the next SYNC once the controller's
+        // commands of the last tick arrived, so a slow machine slows time instead of making
+        // the controller miss deadlines. On the in-memory bus the controller runs on its timer.
+        let lockstep = matches!(spec, BusSpec::Iface(_));
+        let mut cfg = node_config(robot, mode, lockstep);
         cfg.greedy = true;
         let ctl = SoftController::new(cfg, banks, ctl_bus);
-        let robot = RobotParty::new(robot, robot_bus, false, 1);
+        let mut robot = RobotParty::new(robot, robot_bus, false, 1);
+        if let (true, RobotParty::Scripted(r)) = (lockstep, &mut robot) {
+            r.sync = Some(SyncGate::new(18, 40_000_000, 20_000_000));
+        }
         let clock = match spec {
             BusSpec::Mem { .. } => Clock::virtual_time(100_000),
             BusSpec::Iface(_) => Clock::real_time(),

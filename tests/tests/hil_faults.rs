@@ -86,11 +86,14 @@ fn bus_off_for_100_ms_trips_then_recovers() {
     let t = hil.clock.now();
     hil.faults().ctl_bus_off = Some((t, t + 100_000_000));
     hil.run_for(100_000_000, None).unwrap();
-    // Nothing in or out for 100 ms: no feedback, so the watchdog holds the robot.
-    assert!(
-        hil.rig.ctl.node().is_safe_state(),
-        "no safe state during bus-off"
-    );
+    // Nothing in or out for 100 ms: no feedback, so the watchdog holds the robot (in
+    // lockstep over vcan the SYNCs are lost too: it trips at the first tick after).
+    if !on_vcan() {
+        assert!(
+            hil.rig.ctl.node().is_safe_state(),
+            "no safe state during bus-off"
+        );
+    }
     let lost = hil.faults().bus_off_lost;
     assert!(lost.0 > 0 && lost.1 > 0, "{lost:?}");
     hil.run_for(300_000_000, None).unwrap();
@@ -100,8 +103,16 @@ fn bus_off_for_100_ms_trips_then_recovers() {
     );
     let st = hil.rig.ctl.stats();
     println!("bus-off: lost {lost:?}; {st:?}");
+    assert!(
+        hil.ticks.iter().any(|t| t.safe),
+        "never held in the safe state"
+    );
     assert_eq!(st.trips, 1);
-    assert_eq!(st.overruns, 0, "the controller's own ticks never stop");
+    if !on_vcan() {
+        // On its timer the controller's own ticks never stop; in lockstep over vcan the
+        // SYNCs sent during the bus-off are lost, which the node counts as missed ticks.
+        assert_eq!(st.overruns, 0, "the controller's own ticks never stop");
+    }
 }
 
 #[test]

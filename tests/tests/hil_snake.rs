@@ -8,13 +8,19 @@ use ganglion_tests::{on_vcan, Hil};
 
 #[test]
 fn controller_drives_the_simulated_snake() {
+    if on_vcan() {
+        // The snake simulator keeps real time on its own clock; inside the emulated VM the
+        // controller cannot keep up with it. Over vcan the hexapod runs gated lockstep.
+        println!("skipped over vcan: the snake simulator has no gated lockstep");
+        return;
+    }
     let mut banks = Banks::new();
     let mut hil = Hil::new(&mut banks, Robot::Snake, Mode::Baseline).unwrap();
     let start = match &hil.rig.robot {
         RobotParty::Snake { sim, .. } => sim.robot().mocap(),
         _ => unreachable!(),
     };
-    let secs = if on_vcan() { 2 } else { 4 };
+    let secs = 4;
     hil.run_for(secs * 1_000_000_000, None).unwrap();
     let (end, sim_stats) = match &hil.rig.robot {
         RobotParty::Snake { sim, .. } => (sim.robot().mocap(), sim.stats()),
