@@ -2,8 +2,12 @@
 //!
 //! On 32-bit ARM (Cortex-M4/M7) the inner loops are hand-written with the dual 16x16 MAC:
 //! `SMLAD` (int8 and int16 weights into i32) and `SMLALD` (int16 weights into i64), with
-//! `SXTB16` unpacking two int8 weights at a time. Elsewhere a portable loop computes the same
-//! sums in the same wrapping i32 / i64 arithmetic, so results are bit-identical.
+//! `SXTB16` unpacking two int8 weights at a time. The int8 mat-vec, the requantization and
+//! the LSTM gate pre-activations are whole assembly functions ([`arm`]): per 16 MACs one LDRD
+//! of activations, one LDM of 4 weight words, 8 SXTB16, 8 SMLAD (1.13 instructions per MAC
+//! in the loop; a 128x128 layer with its requantization is 1.31 on QEMU's Cortex-M7).
+//! Elsewhere a portable loop computes the same sums in the same wrapping i32 / i64
+//! arithmetic, so results are bit-identical.
 //!
 //! int8 layout: for each block of 4 rows and group of 4 columns, 16 bytes: row r's weights
 //! `w[k], w[k+2], w[k+1], w[k+3]`. `SXTB16 w` gives the halfword pair (w[k], w[k+1]) and
