@@ -3,7 +3,7 @@
 //! On 32-bit ARM (Cortex-M4/M7) the inner loops are hand-written with the dual 16x16 MAC:
 //! `SMLAD` (int8 and int16 weights into i32) and `SMLALD` (int16 weights into i64), with
 //! `SXTB16` unpacking two int8 weights at a time. The int8 mat-vec, the requantization and
-//! the LSTM gate pre-activations are whole assembly functions ([`arm`]): per 16 MACs one LDRD
+//! the LSTM gate pre-activations are whole assembly functions (`arm`): per 16 MACs one LDRD
 //! of activations, one LDM of 4 weight words, 8 SXTB16, 8 SMLAD (1.13 instructions per MAC
 //! in the loop; a 128x128 layer with its requantization is 1.31 on QEMU's Cortex-M7).
 //! Elsewhere a portable loop computes the same sums in the same wrapping i32 / i64
@@ -22,7 +22,7 @@ use super::fixed::{requant_clamp, rq_i64, sat16};
 /// as `w` holds). Sums wrap in i32 exactly as `SMLAD` does.
 ///
 /// On ARM with word-aligned `w` and `x` this is one call of the hand-written kernel
-/// [`arm::ganglion_matvec_i8`]; otherwise (and on the host) [`matvec_i8_portable`], which
+/// `arm::ganglion_matvec_i8`; otherwise (and on the host) [`matvec_i8_portable`], which
 /// gives the same sums bit for bit.
 pub fn matvec_i8(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
     #[cfg(target_arch = "arm")]
@@ -486,7 +486,7 @@ pub(crate) fn le_i32s(b: &[u8]) -> impl Iterator<Item = i32> + '_ {
 /// Requantize accumulators: `y[r] = clamp(sat16(rq(acc[r] + bias[r], M[r], S[r])))`.
 ///
 /// As many rows as the shortest of the six slices give. On ARM, rows with a shift in
-/// 33..=62 (all of them in practice) go through [`arm::ganglion_requant_i32`] (15
+/// 33..=62 (all of them in practice) go through `arm::ganglion_requant_i32` (15
 /// instructions a row); the others, and every row on the host, through
 /// [`requant_rows_portable`]'s arithmetic: the results are the same bit for bit.
 #[inline]

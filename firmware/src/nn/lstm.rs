@@ -152,7 +152,7 @@ fn tanh(x: i32) -> i32 {
 /// place of the input-part accumulators `ax` (as many rows as the shortest input gives).
 ///
 /// On ARM, rows whose two shifts are both in 33..=62 (all of them in practice) go through
-/// the hand-written [`super::dense::arm::ganglion_lstm_gates`]; the others, and every row on
+/// the hand-written `dense::arm::ganglion_lstm_gates`; the others, and every row on
 /// the host, through [`gates_q12_portable`]'s arithmetic, with the same results bit for bit.
 pub fn gates_q12(ax: &mut [i32], ah: &[i32], p: &LstmParams<'_>) {
     #[cfg(target_arch = "arm")]
