@@ -517,7 +517,8 @@ fn save(
             layout: global.layout().clone(),
             params: global.params(),
             optimizer: global.optimizer_state(),
-            state: Vec::new(),
+            // One small tensor: the checkpoint reader does not accept an empty state file.
+            state: vec![checkpoint::NamedTensor { name: "snake.episodes".into(), shape: vec![1], data: vec![done as f32] }],
             meta,
         },
     )
