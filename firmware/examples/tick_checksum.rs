@@ -12,11 +12,17 @@ use ganglion_protocol::robot::RobotKind;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let ticks: u32 = std::env::args().nth(1).map_or(Ok(500), |s| s.parse())?;
-    let json_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/deep-sea-snake/converted/model-50000.weights.json");
+    let json_path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/data/deep-sea-snake/converted/model-50000.weights.json"
+    );
     let json = std::fs::read_to_string(json_path)?;
     let (hex, snake) = reference_blobs(&json).map_err(|e| e.0)?;
     let mut line = String::new();
-    for (kind, name, blob) in [(RobotKind::Hexapod, "hexapod", &hex), (RobotKind::Snake, "snake", &snake)] {
+    for (kind, name, blob) in [
+        (RobotKind::Hexapod, "hexapod", &hex),
+        (RobotKind::Snake, "snake", &snake),
+    ] {
         let mut a = Box::new(PolicyBank::new());
         let mut b = Box::new(PolicyBank::new());
         a.load_from(blob).map_err(|e| format!("{e:?}"))?;

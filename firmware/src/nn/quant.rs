@@ -328,15 +328,33 @@ pub fn reference_blobs(snake_json: &str) -> Result<(Vec<u8>, Vec<u8>), FloatNetE
     let (hex, _) = quantize(
         &FloatNet::hexapod(2019),
         &calib,
-        &QuantOptions { policy_id: 2, ..Default::default() },
+        &QuantOptions {
+            policy_id: 2,
+            ..Default::default()
+        },
     )?;
     let snake = FloatNet::from_paper_snake_json(snake_json)?;
     let states: Vec<Vec<f32>> = (0..60)
         .map(|t| {
             let tau = (t % 20) as f32 / 20.0;
-            vec![tau, 1.5708, 9.4248, 3.5 - 0.05 * t as f32, 0.02 * t as f32 - 0.6, 0.7854, 9.4248]
+            vec![
+                tau,
+                core::f32::consts::FRAC_PI_2,
+                3.0 * core::f32::consts::PI,
+                3.5 - 0.05 * t as f32,
+                0.02 * t as f32 - 0.6,
+                core::f32::consts::FRAC_PI_4,
+                3.0 * core::f32::consts::PI,
+            ]
         })
         .collect();
-    let (sb, _) = quantize(&snake, &[states], &QuantOptions { policy_id: 1, ..Default::default() })?;
+    let (sb, _) = quantize(
+        &snake,
+        &[states],
+        &QuantOptions {
+            policy_id: 1,
+            ..Default::default()
+        },
+    )?;
     Ok((hex, sb))
 }

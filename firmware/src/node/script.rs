@@ -152,7 +152,9 @@ pub fn reference_config(kind: ganglion_protocol::robot::RobotKind) -> super::Nod
     use super::body::{BodyConfig, HexapodConfig, SnakeConfig};
     let body = match kind {
         ganglion_protocol::robot::RobotKind::Snake => BodyConfig::Snake(SnakeConfig::default()),
-        ganglion_protocol::robot::RobotKind::Hexapod => BodyConfig::Hexapod(HexapodConfig::default()),
+        ganglion_protocol::robot::RobotKind::Hexapod => {
+            BodyConfig::Hexapod(HexapodConfig::default())
+        }
     };
     let mut cfg = super::NodeConfig::new(body);
     cfg.mode = ganglion_protocol::msg::Mode::Learned;
