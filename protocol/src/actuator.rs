@@ -274,10 +274,16 @@ mod tests {
     fn rounding_beats_truncation() {
         let l = Limits::default();
         // Zero maps exactly to the middle code and back to within half an LSB.
-        let c = Command { p_des: 0.0, ..Default::default() };
+        let c = Command {
+            p_des: 0.0,
+            ..Default::default()
+        };
         let d = Command::decode(&c.encode(&l), &l).unwrap();
         assert!(d.p_des.abs() <= lsb(-12.5, 12.5, 16) * 0.5 + 1e-6);
-        assert_eq!(Special::parse(&Special::EnterMotorMode.bytes()), Some(Special::EnterMotorMode));
+        assert_eq!(
+            Special::parse(&Special::EnterMotorMode.bytes()),
+            Some(Special::EnterMotorMode)
+        );
         assert_eq!(
             Command::decode(&Special::SetZero.bytes(), &l),
             Err(CodecError::Special(Special::SetZero))

@@ -74,7 +74,9 @@ pub enum FrameError {
 impl core::fmt::Display for FrameError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            FrameError::TooLongForClassic(n) => write!(f, "{n} data bytes on a classic CAN frame (max 8)"),
+            FrameError::TooLongForClassic(n) => {
+                write!(f, "{n} data bytes on a classic CAN frame (max 8)")
+            }
             FrameError::TooLongForFd(n) => write!(f, "{n} data bytes on a CAN FD frame (max 64)"),
             FrameError::InvalidFdLength(n) => write!(f, "{n} is not a valid CAN FD data length"),
             FrameError::InvalidId(r) => write!(f, "identifier {r:#x} does not fit its format"),
@@ -182,7 +184,11 @@ impl Frame {
 
 impl core::fmt::Debug for Frame {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "Frame({:?}, fd={}, brs={}, [", self.id, self.fd, self.brs)?;
+        write!(
+            f,
+            "Frame({:?}, fd={}, brs={}, [",
+            self.id, self.fd, self.brs
+        )?;
         for b in self.data() {
             write!(f, "{b:02X}")?;
         }
@@ -230,19 +236,33 @@ mod tests {
     fn classic_and_fd_lengths() {
         let id = Id::Standard(0x123);
         assert!(Frame::new(id, &[0; 8]).is_ok());
-        assert_eq!(Frame::new(id, &[0; 9]), Err(FrameError::TooLongForClassic(9)));
+        assert_eq!(
+            Frame::new(id, &[0; 9]),
+            Err(FrameError::TooLongForClassic(9))
+        );
         assert!(Frame::new_fd(id, &[0; 12], true).is_ok());
-        assert_eq!(Frame::new_fd(id, &[0; 13], true), Err(FrameError::InvalidFdLength(13)));
+        assert_eq!(
+            Frame::new_fd(id, &[0; 13], true),
+            Err(FrameError::InvalidFdLength(13))
+        );
         assert_eq!(fd_round_up(13), Some(16));
         assert_eq!(fd_round_up(65), None);
-        assert_eq!(Frame::new(Id::Standard(0x800), &[]), Err(FrameError::InvalidId(0x800)));
+        assert_eq!(
+            Frame::new(Id::Standard(0x800), &[]),
+            Err(FrameError::InvalidId(0x800))
+        );
     }
 
     #[test]
     fn arbitration_order() {
         assert!(Id::Standard(1).arbitration_key() < Id::Standard(2).arbitration_key());
         // Standard 0x100 beats an extended id whose base is 0x100.
-        assert!(Id::Standard(0x100).arbitration_key() < Id::Extended(0x100 << 18).arbitration_key());
-        assert!(Id::Extended(0x0FF << 18 | 0x3FFFF).arbitration_key() < Id::Standard(0x100).arbitration_key());
+        assert!(
+            Id::Standard(0x100).arbitration_key() < Id::Extended(0x100 << 18).arbitration_key()
+        );
+        assert!(
+            Id::Extended(0x0FF << 18 | 0x3FFFF).arbitration_key()
+                < Id::Standard(0x100).arbitration_key()
+        );
     }
 }

@@ -215,7 +215,10 @@ mod tests {
     fn paper_defaults() {
         let s = SnakeDescription::PAPER;
         assert_eq!(s.planar_joints(), 8);
-        assert_eq!((1..=16).filter(|&m| SnakeDescription::is_planar(m)).count(), 8);
+        assert_eq!(
+            (1..=16).filter(|&m| SnakeDescription::is_planar(m)).count(),
+            8
+        );
         assert_eq!(s.module_id(16), 16);
         let h = HexapodDescription::PAPER;
         assert_eq!(h.module_id(5, 2), 18);
@@ -224,8 +227,9 @@ mod tests {
         // A standing pose of the CPG (q2 = s2Off, IK for the middle leg's reach 0.1 m) puts
         // the foot 0.1 m out and about 0.17 m below the shoulder.
         let q2 = core::f32::consts::PI / 16.0;
-        let q3 = libm::asinf((0.1 - h.l1 * libm::cosf(q2)) / h.l2) - q2 - core::f32::consts::FRAC_PI_2
-            + HexapodDescription::THETA_E;
+        let q3 =
+            libm::asinf((0.1 - h.l1 * libm::cosf(q2)) / h.l2) - q2 - core::f32::consts::FRAC_PI_2
+                + HexapodDescription::THETA_E;
         let f = h.foot_position(2, [0.0, q2, q3]);
         assert!((f[0] - (0.135 + 0.1)).abs() < 1e-5, "{f:?}");
         assert!(f[1].abs() < 1e-6 && (f[2] + 0.174).abs() < 0.002, "{f:?}");

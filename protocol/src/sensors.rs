@@ -142,7 +142,10 @@ impl ImuRates {
     pub fn to_frame(&self) -> Result<Frame, FrameError> {
         let mut b = [0u8; 8];
         let words = [self.gyro[0], self.gyro[1], self.gyro[2]].map(|v| q(v, 1000.0).to_le_bytes());
-        for (c, v) in b.chunks_exact_mut(2).zip(words.iter().chain([self.seq.to_le_bytes()].iter())) {
+        for (c, v) in b
+            .chunks_exact_mut(2)
+            .zip(words.iter().chain([self.seq.to_le_bytes()].iter()))
+        {
             c.copy_from_slice(v);
         }
         Frame::new(Id::Standard(ids::IMU_RATES), &b)
@@ -190,22 +193,38 @@ mod tests {
 
     #[test]
     fn round_trips() {
-        let s = Sync { tick: 123_456, time_us: 7 };
+        let s = Sync {
+            tick: 123_456,
+            time_us: 7,
+        };
         assert_eq!(Sync::decode(s.to_frame().unwrap().data()), Ok(s));
         let h = 0.5f32.sqrt();
-        let a = ImuAttitude { quat: [h, 0.0, h, 0.0] };
+        let a = ImuAttitude {
+            quat: [h, 0.0, h, 0.0],
+        };
         let d = ImuAttitude::decode(a.to_frame().unwrap().data()).unwrap();
         for (x, y) in a.quat.iter().zip(d.quat) {
             assert!((x - y).abs() < 1e-4);
         }
-        let r = ImuRates { gyro: [0.1, -2.0, 30.0], seq: 9 };
+        let r = ImuRates {
+            gyro: [0.1, -2.0, 30.0],
+            seq: 9,
+        };
         let d = ImuRates::decode(r.to_frame().unwrap().data()).unwrap();
         assert_eq!(d.seq, 9);
         assert!((d.gyro[2] - 30.0).abs() < 1e-3);
-        let m = Mocap { xy: [-0.474_756, 0.179_350] };
+        let m = Mocap {
+            xy: [-0.474_756, 0.179_350],
+        };
         let d = Mocap::decode(m.to_frame().unwrap().data()).unwrap();
         assert!((d.xy[0] - m.xy[0]).abs() < 1e-6);
         assert_eq!(ImuAttitude::decode(&[0; 8]), Err(SensorError::NotUnit));
-        assert_eq!(Mocap::decode(&[0; 3]), Err(SensorError::BadLength { expected: 8, got: 3 }));
+        assert_eq!(
+            Mocap::decode(&[0; 3]),
+            Err(SensorError::BadLength {
+                expected: 8,
+                got: 3
+            })
+        );
     }
 }

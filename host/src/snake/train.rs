@@ -518,7 +518,11 @@ fn save(
             params: global.params(),
             optimizer: global.optimizer_state(),
             // One small tensor: the checkpoint reader does not accept an empty state file.
-            state: vec![checkpoint::NamedTensor { name: "snake.episodes".into(), shape: vec![1], data: vec![done as f32] }],
+            state: vec![checkpoint::NamedTensor {
+                name: "snake.episodes".into(),
+                shape: vec![1],
+                data: vec![done as f32],
+            }],
             meta,
         },
     )
