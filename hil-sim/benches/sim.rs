@@ -1,4 +1,4 @@
-//! Steps per second and real-time factor of the snake, in process and over the in-memory bus.
+//! Steps per second and real-time factor of the snake and the hexapod, in process and over the in-memory bus.
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use ganglion_hil_sim::hexapod::*;
 use ganglion_hil_sim::run::{run_hexapod_mem, run_snake_mem, HexapodRun, SnakeRun};
@@ -36,6 +36,13 @@ fn snake(c: &mut Criterion) {
     );
 }
 
+/// CPU time this thread has run, ns (Linux `/proc/thread-self/schedstat`, first field), so
+/// that the figure printed below is one core's cost even on a loaded machine.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
 fn hexapod(c: &mut Criterion) {
     let params = HexapodParams::default();
     let q = default_stance(&params.desc);
@@ -55,6 +62,42 @@ fn hexapod(c: &mut Criterion) {
         b.iter(|| run_hexapod_mem(&spec, &mut std::io::sink()).unwrap())
     });
     g.finish();
+    // Wall time above counts the other processes sharing the cores; CPU time does not.
+    let ticks = 2000;
+    let spec = HexapodRun {
+        seconds: ticks as f64 * params.dt as f64,
+        ..HexapodRun::default()
+    };
+    for (name, run) in [
+        (
+            "in process",
+            Box::new(|| {
+                for _ in 0..ticks {
+                    w.step();
+                }
+            }) as Box<dyn FnMut()>,
+        ),
+        (
+            "over MemBus",
+            Box::new(|| {
+                run_hexapod_mem(&spec, &mut std::io::sink()).unwrap();
+            }),
+        ),
+    ] {
+        let mut run = run;
+        let (c0, t0) = (thread_cpu_ns(), std::time::Instant::now());
+        run();
+        let wall = t0.elapsed().as_secs_f64() / ticks as f64;
+        if let (Some(c0), Some(c1)) = (c0, thread_cpu_ns()) {
+            let cpu = (c1 - c0) as f64 * 1e-9 / ticks as f64;
+            println!(
+                "hexapod {name}: {:.1} us CPU per tick ({:.1}x real time on one core), {:.1} us wall",
+                cpu * 1e6,
+                params.dt as f64 / cpu,
+                wall * 1e6
+            );
+        }
+    }
 }
 
 criterion_group!(benches, snake, hexapod);

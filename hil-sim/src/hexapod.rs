@@ -11,7 +11,7 @@
 //!   length `l2`, which at q = 0 makes `alpha = pi/2 - THETA_E` with the downward vertical.
 //!
 //! Module torque: the MIT impedance law `kp (p_des - p) + kd (v_des - v) + t_ff`, saturated
-//! at the peak torque, is evaluated every physics sub-step (6 per control tick, 3.3 ms) and applied
+//! at the peak torque, is evaluated every physics sub-step (8 per control tick, 2.45 ms) and applied
 //! as equal and opposite torques on the joint's two bodies; the sensed torque is its mean
 //! over the tick plus noise. (Rapier's own position motors were tried first: their stored
 //! impulses did not give the commanded stiffness in 0.36 with the TGS sub-stepping, so the
@@ -50,8 +50,9 @@ pub struct HexapodParams {
     /// Control tick, s.
     pub dt: f32,
     /// Physics steps per control tick. The module torques are explicit (held over a
-    /// physics step), so this sets their stability: 6 (3.3 ms at dt = pi/160 s) is the
-    /// fewest at which the robot stands still at kp = 30, kd = 0.5; 4 already jitters.
+    /// physics step), so this sets their stability: at kp = 30, kd = 0.5, 8 (2.45 ms at
+    /// dt = pi/160 s) stands still and moves legs with rates bounded; 6 stands but jitters
+    /// (0.3 deg) and reaches 60 rad/s moving legs; 4 and fewer jitter standing.
     pub substeps: u32,
     /// Rapier solver sub-steps per physics step (`IntegrationParameters::num_solver_iterations`).
     pub solver_iterations: u32,
@@ -86,7 +87,7 @@ impl Default for HexapodParams {
         HexapodParams {
             desc: HexapodDescription::PAPER,
             dt: core::f32::consts::PI / 160.0,
-            substeps: 6,
+            substeps: 8,
             solver_iterations: 4,
             stabilization_iterations: 1,
             warmstart_joints: false,

@@ -196,3 +196,76 @@ fn random_starts_have_three_feet_down() {
         assert!(w.feet_down() >= 3);
     }
 }
+
+/// Walk-like leg motion (tripods lifting and swinging at 1 Hz) for 5 s at the default
+/// `substeps`: the explicit module torques must stay stable with feet leaving and hitting the
+/// ground, and the body's path must agree with twice as many physics steps.
+#[test]
+fn moving_legs_stay_stable_and_converged_in_step_size() {
+    use ganglion_protocol::actuator::Command;
+    let run = |substeps: u32| {
+        let desc = HexapodDescription::PAPER;
+        let params = HexapodParams {
+            substeps,
+            ..HexapodParams::default()
+        };
+        let q0 = default_stance(&desc);
+        let mut w = HexapodWorld::new(params, q0, 0.3, 0.0, 1);
+        w.drop_to(0.0);
+        w.hold(&q0, KP, KD);
+        for _ in 0..25 {
+            w.step();
+        }
+        let (mut vmax, mut att, mut zmin) = (0.0f32, 0.0f32, f32::MAX);
+        let mut path = Vec::new();
+        let ticks = (5.0 / params.dt) as usize;
+        for k in 0..ticks {
+            let t = k as f32 * params.dt;
+            for l in 0..HEX_LEGS {
+                // Tripods {0, 3, 4} and {1, 2, 5} in anti-phase; a leg lifts while swinging.
+                let ph = if matches!(l, 0 | 3 | 4) { 0.0 } else { core::f32::consts::PI };
+                let s = (core::f32::consts::TAU * t + ph).sin();
+                let c = (core::f32::consts::TAU * t + ph).cos();
+                let target = [q0[l][0] + 0.25 * c, q0[l][1] + 0.3 * s.max(0.0), q0[l][2]];
+                for j in 0..3 {
+                    w.set_command(
+                        l * 3 + j,
+                        Command {
+                            p_des: target[j],
+                            v_des: 0.0,
+                            kp: KP,
+                            kd: KD,
+                            t_ff: 0.0,
+                        },
+                    );
+                }
+            }
+            w.step();
+            for j in w.joints() {
+                vmax = vmax.max(j.v.abs());
+            }
+            let (r, p) = w.roll_pitch();
+            att = att.max(r.abs()).max(p.abs());
+            zmin = zmin.min(w.body_position()[2]);
+            path.push(w.body_position());
+        }
+        (vmax, att, zmin, path)
+    };
+    let (vmax, att, zmin, a) = run(HexapodParams::default().substeps);
+    let (vmax2, _, _, b) = run(2 * HexapodParams::default().substeps);
+    let gap = a
+        .iter()
+        .zip(&b)
+        .map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0f32, f32::max))
+        .fold(0.0f32, f32::max);
+    println!(
+        "moving legs 5 s: max |joint rate| {vmax:.2} rad/s (doubled steps {vmax2:.2}), max |roll|,|pitch| {:.2} deg, lowest body {zmin:.4} m, body path vs doubled steps: worst {gap:.4} m",
+        att.to_degrees()
+    );
+    // Commanded rates peak at 0.3 * 2 pi = 1.9 rad/s; touchdowns kick a joint to ~15 rad/s
+    // for a tick at 8 steps (~8 at 16); at 6 steps the explicit torques ring up to ~60.
+    assert!(vmax < 30.0, "joint rates stay bounded: {vmax}");
+    assert!(zmin > 0.1, "the body stays up");
+    assert!(att.to_degrees() < 15.0);
+    assert!(gap < 0.02, "body path within 2 cm of the doubled-step run: {gap}");
+}
