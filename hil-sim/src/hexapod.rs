@@ -312,12 +312,14 @@ impl HexapodWorld {
                 foot: foot_col,
             });
         }
-        let mut ip = IntegrationParameters::default();
-        ip.dt = params.dt / params.substeps.max(1) as f32;
-        ip.num_solver_iterations = params.solver_iterations.max(1) as usize;
-        ip.num_internal_stabilization_iterations = params.stabilization_iterations as usize;
-        ip.warmstart_joints = params.warmstart_joints;
-        ip.num_internal_pgs_iterations = params.pgs_iterations.max(1) as usize;
+        let ip = IntegrationParameters {
+            dt: params.dt / params.substeps.max(1) as f32,
+            num_solver_iterations: params.solver_iterations.max(1) as usize,
+            num_internal_stabilization_iterations: params.stabilization_iterations as usize,
+            warmstart_joints: params.warmstart_joints,
+            num_internal_pgs_iterations: params.pgs_iterations.max(1) as usize,
+            ..IntegrationParameters::default()
+        };
         let mut w = HexapodWorld {
             params,
             gravity: Vector::new(0.0, 0.0, -9.81),
@@ -627,7 +629,7 @@ impl HexapodWorld {
                 self.rng.noise(p.imu_angle_noise as f64) as f32,
                 self.rng.noise(p.imu_angle_noise as f64) as f32,
             );
-            q = q * Rotation::from_scaled_axis(e);
+            q *= Rotation::from_scaled_axis(e);
         }
         let w = self.body_rates();
         let mut r = [0.0; 3];

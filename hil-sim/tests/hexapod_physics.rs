@@ -1,4 +1,6 @@
 //! Hexapod checks (run with `--nocapture` for the figures).
+// Legs x joints are addressed by index throughout (joint = 3 leg + k), as in the protocol.
+#![allow(clippy::needless_range_loop)]
 
 use ganglion_hil_sim::hexapod::*;
 use ganglion_protocol::robot::{HexapodDescription, HEX_LEGS};
@@ -223,7 +225,11 @@ fn moving_legs_stay_stable_and_converged_in_step_size() {
             let t = k as f32 * params.dt;
             for l in 0..HEX_LEGS {
                 // Tripods {0, 3, 4} and {1, 2, 5} in anti-phase; a leg lifts while swinging.
-                let ph = if matches!(l, 0 | 3 | 4) { 0.0 } else { core::f32::consts::PI };
+                let ph = if matches!(l, 0 | 3 | 4) {
+                    0.0
+                } else {
+                    core::f32::consts::PI
+                };
                 let s = (core::f32::consts::TAU * t + ph).sin();
                 let c = (core::f32::consts::TAU * t + ph).cos();
                 let target = [q0[l][0] + 0.25 * c, q0[l][1] + 0.3 * s.max(0.0), q0[l][2]];
@@ -267,5 +273,8 @@ fn moving_legs_stay_stable_and_converged_in_step_size() {
     assert!(vmax < 30.0, "joint rates stay bounded: {vmax}");
     assert!(zmin > 0.1, "the body stays up");
     assert!(att.to_degrees() < 15.0);
-    assert!(gap < 0.02, "body path within 2 cm of the doubled-step run: {gap}");
+    assert!(
+        gap < 0.02,
+        "body path within 2 cm of the doubled-step run: {gap}"
+    );
 }
