@@ -19,7 +19,7 @@ use ganglion_protocol::crc::crc32;
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids;
 use ganglion_protocol::mem::{frame_time_ns, BusConfig, MemBus};
-use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, PolicyInfo, UploadState};
+use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, PolicyInfo};
 use ganglion_protocol::transfer::{FrameKind, Reassembler};
 use ganglion_protocol::upload::{
     Pacing, Progress, SendFailure, SenderConfig, SenderState, UploadSender,
@@ -297,20 +297,10 @@ impl<'b> Uploader<'b> {
         // CRC / version check is made on.
         if let Ok(Some(t)) = self.reasm.push(f) {
             match CtrlMsg::decode(t.payload) {
+                // Committed or not, the status names the live policy.
                 Ok(CtrlMsg::Status {
-                    state: UploadState::Committed,
-                    active,
-                    ..
-                }) => {
-                    if let Some(a) = active {
-                        self.live = Some(a);
-                    }
-                }
-                Ok(CtrlMsg::Status { active, .. }) => {
-                    if let Some(a) = active {
-                        self.live = Some(a);
-                    }
-                }
+                    active: Some(a), ..
+                }) => self.live = Some(a),
                 Ok(CtrlMsg::Error { code }) => self.last_error = Some(code),
                 _ => {}
             }

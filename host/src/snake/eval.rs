@@ -60,6 +60,8 @@ pub enum Controller<'a> {
 }
 
 /// Runs `ctrl` on arrays 0..n, writing `<log_dir>/<name>_<i>.csv` if given.
+// The arguments are the evaluation's independent knobs; a struct would only rename them.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     setting: &SimSetting,
     name: &str,

@@ -378,7 +378,7 @@ pub fn calibration_states(db: &Db, n: usize) -> Vec<Vec<f32>> {
     for t in &db.trials {
         for k in 0..t.ticks() {
             for w in 0..WINDOWS {
-                if i % stride == 0 {
+                if i.is_multiple_of(stride) {
                     out.push(t.obs(k, w).to_vec());
                 }
                 i += 1;

@@ -288,8 +288,8 @@ impl Worker for SnakeWorker<'_> {
         let v_all = self.nets.critic.forward(&xs, n + 1, &mut self.cws).to_vec();
         let boot = v_all[n];
         loss::discounted_returns(&self.rew, self.gamma, boot, &mut self.ret);
-        for i in 0..n {
-            self.adv[i] = self.ret[i] - v_all[i];
+        for ((a, r), v) in self.adv.iter_mut().zip(&self.ret).zip(&v_all).take(n) {
+            *a = r - v;
         }
         let na = self.nets.actor.params.len();
         let (ga, gc) = grads.split_at_mut(na);
