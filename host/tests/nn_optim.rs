@@ -61,8 +61,8 @@ fn adam_minimises_a_quadratic() {
 
 #[test]
 fn global_norm_clipping() {
-    let mut a = vec![3.0f32, 0.0];
-    let mut b = vec![0.0f32, 4.0];
+    let mut a = [3.0f32, 0.0];
+    let mut b = [0.0f32, 4.0];
     let n = clip_global_norm(&mut [&mut a[..], &mut b[..]], 1.0);
     assert!((n - 5.0).abs() < 1e-6);
     assert!((a[0] - 0.6).abs() < 1e-6 && (b[1] - 0.8).abs() < 1e-6);

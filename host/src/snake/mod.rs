@@ -17,21 +17,3 @@ pub mod npz;
 pub mod policy;
 pub mod sim;
 pub mod train;
-
-// The command modules (host/src/cmd/{collect,train_snake,eval_snake,export,policy}.rs) are
-// wired into `crate::cmd` by main's owner; compiling them here under `cfg(test)` as well
-// keeps them checked by this module's own tests whatever the wiring.
-#[cfg(test)]
-#[path = "../cmd"]
-mod cmd_check {
-    #[allow(dead_code)]
-    pub mod collect;
-    #[allow(dead_code)]
-    pub mod eval_snake;
-    #[allow(dead_code)]
-    pub mod export;
-    #[allow(dead_code)]
-    pub mod policy;
-    #[allow(dead_code)]
-    pub mod train_snake;
-}
