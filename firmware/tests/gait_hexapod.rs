@@ -68,11 +68,11 @@ fn superellipse_n2_agrees_with_authors_form() {
     let mut worst = 0.0f32;
     for _ in 0..500 {
         let s = CpgState {
-            x: core::array::from_fn(|_| rng.uniform(-1.0, 1.0)),
-            y: core::array::from_fn(|_| rng.uniform(-1.5, 1.5)),
-            theta2: core::array::from_fn(|_| rng.uniform(-0.5, 0.5)),
+            x: core::array::from_fn(|_| rng.uniform_f32(-1.0, 1.0)),
+            y: core::array::from_fn(|_| rng.uniform_f32(-1.5, 1.5)),
+            theta2: core::array::from_fn(|_| rng.uniform_f32(-0.5, 0.5)),
         };
-        let u: [f32; 6] = core::array::from_fn(|_| rng.uniform(-1.0, 1.0));
+        let u: [f32; 6] = core::array::from_fn(|_| rng.uniform_f32(-1.0, 1.0));
         let (da, dp) = (
             authors.derivatives(&s, &u, true, &ALL),
             paper.derivatives(&s, &u, true, &ALL),
@@ -124,8 +124,8 @@ fn cpg_reaches_tripod_limit_cycle_from_random_starts() {
     let mut periods = Vec::new();
     for trial in 0..6 {
         let s0 = CpgState {
-            x: core::array::from_fn(|_| rng.uniform(-1.0, 1.0)),
-            y: core::array::from_fn(|_| rng.uniform(-1.0, 1.0)),
+            x: core::array::from_fn(|_| rng.uniform_f32(-1.0, 1.0)),
+            y: core::array::from_fn(|_| rng.uniform_f32(-1.0, 1.0)),
             theta2: [0.0; 6],
         };
         for (dt, integ) in [

@@ -20,6 +20,7 @@ pub mod crc;
 pub mod frame;
 pub mod ids;
 pub mod msg;
+pub mod rng;
 pub mod robot;
 pub mod sensors;
 pub mod transfer;

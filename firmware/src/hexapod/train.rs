@@ -89,35 +89,7 @@ pub fn episode_done(done: &[bool; LEGS], present: &[bool; LEGS], steps: usize) -
     steps >= MAX_EPISODE_STEPS || done.iter().zip(present).all(|(&d, &p)| d || !p)
 }
 
-/// SplitMix64: a tiny seeded PRNG (no_std, deterministic on every target).
-#[derive(Clone, Debug)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Self {
-        SplitMix64(seed)
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1) with 24 random bits.
-    pub fn next_f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.next_f32()
-    }
-}
+pub use ganglion_protocol::rng::SplitMix64;
 
 /// A random initial stance and the CPG state it maps to (SPEC B7).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -168,9 +140,9 @@ pub fn random_initial_pose(rng: &mut SplitMix64) -> InitialPose {
         let tb_down = rng.next_f32() < 0.5;
         for (l, leg) in q.chunks_exact_mut(3).enumerate() {
             let q1 = match l {
-                2 | 3 => rng.uniform(-FRAC_PI_4, FRAC_PI_4),
-                0 | 5 => rng.uniform(-5.0 * PI / 12.0, -FRAC_PI_4),
-                _ => rng.uniform(FRAC_PI_4, 5.0 * PI / 12.0),
+                2 | 3 => rng.uniform_f32(-FRAC_PI_4, FRAC_PI_4),
+                0 | 5 => rng.uniform_f32(-5.0 * PI / 12.0, -FRAC_PI_4),
+                _ => rng.uniform_f32(FRAC_PI_4, 5.0 * PI / 12.0),
             };
             let positive = if HexapodDescription::TRIPODS[0].contains(&l) {
                 ta_up
@@ -178,9 +150,9 @@ pub fn random_initial_pose(rng: &mut SplitMix64) -> InitialPose {
                 !tb_down
             };
             let q2 = if positive {
-                rng.uniform(0.0, FRAC_PI_3)
+                rng.uniform_f32(0.0, FRAC_PI_3)
             } else {
-                rng.uniform(-FRAC_PI_3, 0.0)
+                rng.uniform_f32(-FRAC_PI_3, 0.0)
             };
             let q3 = ik_q3(q1, q2, reach.get(l).copied().unwrap_or(R_NOMINAL));
             leg.copy_from_slice(&[q1, q2, q3]);

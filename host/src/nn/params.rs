@@ -99,33 +99,8 @@ pub trait Parameterized<T: Float> {
     }
 }
 
-/// SplitMix64: a tiny, seedable, platform-independent PRNG for weight initialisation, so a
-/// seed gives bit-identical initial weights everywhere.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct SplitMix64(pub u64);
-
-impl SplitMix64 {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1) with 53 random bits.
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-    /// Uniform in [lo, hi).
-    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
-    }
-}
+/// The shared seeded generator (a seed gives bit-identical initial weights everywhere).
+pub use ganglion_protocol::rng::SplitMix64;
 
 /// Glorot/Xavier-uniform fill (TensorFlow's default dense initialiser, which the authors used):
 /// U(-a, a) with a = sqrt(6 / (fan_in + fan_out)).
