@@ -95,7 +95,13 @@ fn bus_off_for_100_ms_trips_then_recovers() {
         );
     }
     let lost = hil.faults().bus_off_lost;
-    assert!(lost.0 > 0 && lost.1 > 0, "{lost:?}");
+    // Frames sent to the controller during the bus-off are lost. On its timer it keeps
+    // ticking and its own frames are lost too; in lockstep it ticks on SYNC only, so while
+    // no SYNC reaches it, it has nothing to send.
+    assert!(lost.0 > 0, "{lost:?}");
+    if !on_vcan() {
+        assert!(lost.1 > 0, "{lost:?}");
+    }
     hil.run_for(300_000_000, None).unwrap();
     assert!(
         !hil.rig.ctl.node().is_safe_state(),
