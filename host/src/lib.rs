@@ -9,6 +9,7 @@ pub mod hil;
 pub mod logs;
 pub mod nn;
 pub mod online;
+pub mod simbridge;
 pub mod snake;
 pub mod socketcan;
 pub mod softctl;
