@@ -5,6 +5,7 @@ pub mod bus;
 pub mod cmd;
 pub mod env;
 pub mod hexport;
+pub mod hexsim;
 pub mod hil;
 pub mod logs;
 pub mod nn;

@@ -599,6 +599,8 @@ impl<B: CanBus> ScriptedRobot<B> {
 pub enum RobotParty<B: CanBus> {
     /// Scripted modules.
     Scripted(ScriptedRobot<B>),
+    /// The simulated hexapod (rapier physics) in gated lockstep.
+    Hexapod(Box<crate::hexsim::HexapodSim<B>>),
     /// The snake simulator; in lockstep it steps when `next_tick_ns` passes and sends SYNC.
     Snake {
         /// The simulator behind its bridge.
@@ -635,6 +637,7 @@ impl<B: CanBus> RobotParty<B> {
                 r.poll(now);
                 Ok(r.next_wakeup(now))
             }
+            RobotParty::Hexapod(h) => h.poll(now),
             RobotParty::Snake {
                 sim,
                 lockstep,

@@ -45,6 +45,16 @@ pub enum Param {
     WatchdogMs,
     /// Anything else, by number.
     Other(u16),
+    /// Episodes for online training (hexapod): every n-th tick starts an episode from a
+    /// random stance drawn by the controller (0 = off). Committed policies then go live at
+    /// episode starts only. (Appended after `Other`: postcard numbers variants in order.)
+    EpisodeTicks,
+    /// Ticks at the start of each episode that hold the start stance (the robot settles; no
+    /// telemetry).
+    EpisodeSettle,
+    /// Training action set (1: the paper's training actions and desired height) or the
+    /// deployed one (0).
+    TrainingActions,
 }
 
 /// Host -> controller.
@@ -225,6 +235,17 @@ pub enum CtrlMsg<'a> {
     Pong {
         /// The ping's nonce.
         nonce: u32,
+    },
+    /// An online-training episode starts at this tick: the controller commands a new start
+    /// stance (a simulated robot is placed in it; a real one is moved there by the
+    /// operator or its own legs). Sent on the heartbeat stream, before the tick's commands.
+    Episode {
+        /// Episode number since the episode mode was switched on.
+        index: u32,
+        /// Its first tick.
+        tick: u32,
+        /// Version of the policy that runs it (0 = none).
+        version: u32,
     },
 }
 
@@ -427,6 +448,11 @@ mod tests {
                 code: ErrorCode::CrcMismatch,
             },
             CtrlMsg::Pong { nonce: 4 },
+            CtrlMsg::Episode {
+                index: 3,
+                tick: 750,
+                version: 2,
+            },
         ];
         for m in ctrl {
             let n = m.encode(&mut buf).unwrap();

@@ -229,7 +229,7 @@ impl<'a> Hil<'a> {
     pub fn script(&mut self) -> Option<&mut ganglion_firmware::node::script::ScriptedModules> {
         match &mut self.rig.robot {
             RobotParty::Scripted(r) => Some(&mut r.script),
-            RobotParty::Snake { .. } => None,
+            RobotParty::Snake { .. } | RobotParty::Hexapod(_) => None,
         }
     }
 

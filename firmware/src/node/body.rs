@@ -163,6 +163,8 @@ pub struct HexapodBody {
     cfg: HexapodConfig,
     gait: HexapodGait,
     infer: Infer,
+    /// CPG state of the current episode's start stance (online training).
+    start: Option<hexapod::cpg::CpgState>,
 }
 
 /// The robot-specific state of the node.
@@ -202,6 +204,7 @@ impl Body {
                 cfg: c,
                 gait: HexapodGait::new(c.gait),
                 infer: Infer::new(),
+                start: None,
             }),
         }
     }
@@ -265,6 +268,62 @@ impl Body {
         };
         for a in infer.agents.iter_mut() {
             a.reset();
+        }
+    }
+
+    /// Switch between the paper's training action set and desired height (u ∈ {−1, 0, 1}
+    /// rad/s, h* for training) and the deployed ones (hexapod; the snake has one set).
+    /// The CPG keeps its state.
+    pub fn set_training(&mut self, on: bool) {
+        if let Body::Hexapod(h) = self {
+            let base = if on {
+                HexapodOptions::training(h.cfg.gait.robot)
+            } else {
+                HexapodOptions::deployment(h.cfg.gait.robot)
+            };
+            let mut o = h.cfg.gait;
+            o.action_step = base.action_step;
+            o.h_star = base.h_star;
+            h.cfg.gait = o;
+            h.gait = HexapodGait::with_state(o, h.gait.cpg_state());
+        }
+    }
+
+    /// Start an online-training episode from a random stance (SPEC B7, drawn from `seed`):
+    /// the CPG jumps to the stance, the agents forget their state. Returns false for a body
+    /// without episodes (the snake learns offline).
+    pub fn start_episode(&mut self, seed: u64) -> bool {
+        match self {
+            Body::Hexapod(h) => {
+                let mut r = hexapod::train::SplitMix64::new(seed);
+                let pose = hexapod::train::random_initial_pose(&mut r);
+                h.start = Some(pose.cpg);
+                h.gait = HexapodGait::with_state(h.cfg.gait, pose.cpg);
+                for a in h.infer.agents.iter_mut() {
+                    a.reset();
+                }
+                true
+            }
+            Body::Snake(_) => false,
+        }
+    }
+
+    /// The joint targets of the current stance (what an episode's settle ticks hold).
+    pub fn stance_targets(&self, targets: &mut [f32]) {
+        if let Body::Hexapod(h) = self {
+            for (t, c) in targets.iter_mut().zip(h.gait.commands()) {
+                *t = c;
+            }
+        }
+    }
+
+    /// After the settle ticks: restart the gait and its estimator from the episode's start
+    /// stance (the estimator's filters start fresh on the settled robot, as in training).
+    pub fn end_settle(&mut self) {
+        if let Body::Hexapod(h) = self {
+            if let Some(cpg) = h.start {
+                h.gait = HexapodGait::with_state(h.cfg.gait, cpg);
+            }
         }
     }
 

@@ -69,6 +69,13 @@ pub struct NodeConfig {
     pub greedy: bool,
     /// Sampling seed.
     pub seed: u64,
+    /// Online-training episodes (hexapod, learned mode): every n-th tick starts an episode
+    /// from a random stance; committed policies go live at episode starts only (0 = off).
+    pub episode_ticks: u32,
+    /// Ticks at each episode start that hold the start stance (no telemetry).
+    pub episode_settle: u32,
+    /// The paper's training action set and desired height instead of the deployed ones.
+    pub training: bool,
     /// The robot.
     pub body: BodyConfig,
 }
@@ -87,6 +94,9 @@ impl NodeConfig {
             watchdog_ticks: 3,
             greedy: false,
             seed: 1,
+            episode_ticks: 0,
+            episode_settle: 0,
+            training: false,
             body,
         }
     }
@@ -113,6 +123,8 @@ pub struct NodeStats {
     pub link_errors: u32,
     /// Policy evaluations that failed (the agent then took the no-op action).
     pub policy_errors: u32,
+    /// Online-training episodes started.
+    pub episodes: u32,
 }
 
 /// The controller node.
@@ -174,7 +186,10 @@ impl<'a> Node<'a> {
         bank_a: &'a mut PolicyBank,
         bank_b: &'a mut PolicyBank,
     ) -> Node<'a> {
-        let body = Body::new(&cfg.body);
+        let mut body = Body::new(&cfg.body);
+        if cfg.training {
+            body.set_training(true);
+        }
         let (first, count, limits) = body.joint_layout();
         let mut rx = UploadReceiver::new(receiver_config(&cfg));
         let mut watchdog = Watchdog::new(cfg.watchdog_ticks);
@@ -367,6 +382,12 @@ impl<'a> Node<'a> {
             Some(Param::Greedy) => self.cfg.greedy = value != 0.0,
             Some(Param::Seed) => self.rng = Rng::new(value as u64),
             Some(Param::TelemetryEvery) => self.cfg.telemetry_every = value.max(0.0) as u32,
+            Some(Param::EpisodeTicks) => self.cfg.episode_ticks = value.max(0.0) as u32,
+            Some(Param::EpisodeSettle) => self.cfg.episode_settle = value.max(0.0) as u32,
+            Some(Param::TrainingActions) => {
+                self.cfg.training = value != 0.0;
+                self.body.set_training(self.cfg.training);
+            }
             Some(Param::WatchdogMs) => {
                 let period_ms = (self.ticker.period_ns() / 1_000_000).max(1) as f32;
                 let ticks = libm::ceilf(value.max(0.0) / period_ms) as u32;
@@ -510,12 +531,21 @@ impl<'a> Node<'a> {
         self.send_msg(&msg);
     }
 
+    /// Phase of `tick` in the online-training episode, if episodes are on.
+    fn episode_phase(&self, tick: u32) -> Option<u32> {
+        let n = self.cfg.episode_ticks;
+        (n > 0 && self.mode == Mode::Learned && self.body.kind() == RobotKind::Hexapod)
+            .then(|| tick % n)
+    }
+
     fn run_tick(&mut self, tick: u32, overrun: bool) {
         self.tick = tick;
+        let phase = self.episode_phase(tick);
         // 1. Tick boundary: make a committed policy live before any agent runs. The bank is
         //    validated again here (the receiver's writes unload it), so what goes live is
-        //    exactly a blob that parses, matches its CRC and fits this robot.
-        if self.rx.swap_pending() {
+        //    exactly a blob that parses, matches its CRC and fits this robot. With online
+        //    training episodes, only at an episode start: one episode, one policy.
+        if self.rx.swap_pending() && phase.is_none_or(|p| p == 0) {
             let inactive = 1 - self.live.min(1);
             let kind = self.body.kind();
             let ok = match self.banks.get_mut(inactive) {
@@ -566,9 +596,34 @@ impl<'a> Node<'a> {
         let (kp, kd);
         let safe = self.watchdog.is_tripped().is_some() || self.mode == Mode::Idle;
         let mut telemetry = [None::<TelemetryRecord>; body::MAX_AGENTS];
+        if phase == Some(0) && !safe {
+            // A new episode: a random stance from the node's seeded stream, announced
+            // before this tick's commands so a simulated robot can be placed in it.
+            let seed = (u64::from(self.rng.next_u32()) << 32) | u64::from(self.rng.next_u32());
+            if self.body.start_episode(seed) {
+                let index = tick / self.cfg.episode_ticks.max(1);
+                let version = self.live_policy().map_or(0, |p| p.version);
+                self.send_msg(&CtrlMsg::Episode {
+                    index,
+                    tick,
+                    version,
+                });
+                self.stats.episodes = self.stats.episodes.saturating_add(1);
+            }
+        }
+        let settling = phase.is_some_and(|p| p < self.cfg.episode_settle);
+        if phase == Some(self.cfg.episode_settle) && self.cfg.episode_settle > 0 {
+            self.body.end_settle();
+        }
         if safe {
             targets = self.hold;
             (kp, kd) = self.body.hold_gains();
+        } else if settling {
+            self.body.stance_targets(&mut targets);
+            (kp, kd) = self.body.gains();
+            if let Some(h) = self.hold.get_mut(..n) {
+                h.copy_from_slice(targets.get(..n).unwrap_or(&[]));
+            }
         } else {
             let policy = match self.mode {
                 Mode::Learned => self.banks.get(self.live).and_then(|b| b.policy()),
