@@ -47,12 +47,13 @@ pub enum Terrain {
 pub struct HexapodParams {
     /// Geometry, masses, legs present, ids, actuator ranges.
     pub desc: HexapodDescription,
-    /// Control tick, s.
+    /// Control tick, s (default 0.02: the hexapod controller's tick, 50 Hz).
     pub dt: f32,
     /// Physics steps per control tick. The module torques are explicit (held over a
-    /// physics step), so this sets their stability: at kp = 30, kd = 0.5, 8 (2.45 ms at
-    /// dt = pi/160 s) stands still and moves legs with rates bounded; 6 stands but jitters
-    /// (0.3 deg) and reaches 60 rad/s moving legs; 4 and fewer jitter standing.
+    /// physics step), so this sets their stability, which depends on the step length: at
+    /// kp = 30, kd = 0.5, 9 (2.22 ms at dt = 0.02 s) stands still and moves legs with joint
+    /// rates bounded (18 rad/s at touchdown); 8 (2.5 ms) kicks joints to 31 rad/s at
+    /// touchdown; 6 steps of 3.3 ms ring up to 60 rad/s; 4 and fewer jitter standing.
     pub substeps: u32,
     /// Rapier solver sub-steps per physics step (`IntegrationParameters::num_solver_iterations`).
     pub solver_iterations: u32,
@@ -86,8 +87,8 @@ impl Default for HexapodParams {
     fn default() -> Self {
         HexapodParams {
             desc: HexapodDescription::PAPER,
-            dt: core::f32::consts::PI / 160.0,
-            substeps: 8,
+            dt: 0.02,
+            substeps: 9,
             solver_iterations: 4,
             stabilization_iterations: 1,
             warmstart_joints: false,

@@ -3,8 +3,9 @@
 //! - [`snake`]: the SEA snake on the ground among pegs (hand-written planar multibody model).
 //! - [`hexapod`]: the hexapod on flat ground, a slope or rocks (rapier3d).
 //! - [`node`]: virtual actuator, IMU and motion-capture modules on any [`CanBus`], with the
-//!   simulator as SYNC master (lockstep) or on a wall clock (real time).
-//! - [`wire`]: the payloads of the sensor and SYNC frames.
+//!   simulator as SYNC master (lockstep, or gated by the controller's commands over a real
+//!   bus) or on a wall clock (real time). Sensor and SYNC payloads are the protocol's
+//!   (`ganglion_protocol::sensors`).
 //!
 //! [`CanBus`]: ganglion_protocol::CanBus
 #![deny(missing_docs)]
@@ -17,6 +18,5 @@ pub mod node;
 pub mod rng;
 pub mod run;
 pub mod snake;
-pub mod wire;
 
 pub use ganglion_protocol as protocol;

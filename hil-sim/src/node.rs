@@ -5,10 +5,10 @@
 //! virtual time in lockstep, the wall clock in real time); it never reads a clock itself.
 
 use crate::rng::SimRng;
-use crate::wire;
 use ganglion_protocol::actuator::{CodecError, Command, Feedback, Limits, Special};
 use ganglion_protocol::frame::{CanBus, Frame, TxError};
 use ganglion_protocol::ids;
+use ganglion_protocol::sensors::{ImuAttitude, ImuRates, Mocap, Sync};
 
 /// What the bus side needs from a simulated robot.
 pub trait SimRobot {
@@ -33,6 +33,12 @@ pub trait SimRobot {
     /// IMU: orientation quaternion (w, x, y, z) and body rates (rad/s), if fitted (noise
     /// draws advance the robot's noise stream, hence `&mut`).
     fn imu(&mut self) -> Option<([f64; 4], [f64; 3])>;
+    /// Module ids (bit m) that are on the robot's bus but not in the model: they answer every
+    /// command with feedback at the commanded angle (v 0, torque 0), so a controller that
+    /// drives every module of the real robot sees all of them answer.
+    fn virtual_modules(&self) -> u64 {
+        0
+    }
 }
 
 impl SimRobot for crate::snake::SnakeWorld {
@@ -67,6 +73,14 @@ impl SimRobot for crate::snake::SnakeWorld {
     fn imu(&mut self) -> Option<([f64; 4], [f64; 3])> {
         None
     }
+    /// The even modules (2, 4, ..., 16): the vertical joints the planar model holds straight.
+    fn virtual_modules(&self) -> u64 {
+        let desc = self.params().desc;
+        (1..=desc.modules)
+            .filter(|&m| !ganglion_protocol::robot::SnakeDescription::is_planar(m))
+            .map(|m| 1u64.checked_shl(u32::from(desc.module_id(m))).unwrap_or(0))
+            .fold(0, |a, b| a | b)
+    }
 }
 
 /// Who keeps time.
@@ -77,6 +91,22 @@ pub enum Clock {
     Lockstep,
     /// [`SimNode::poll`] steps the physics whenever `now` passes the next tick time.
     RealTime,
+    /// Lockstep against an external controller over a real bus: [`SimNode::poll`] steps the
+    /// physics and sends the next SYNC as soon as every live (non-dead) module, simulated or
+    /// virtual, has received a command since the last SYNC and the replies to them are out,
+    /// or after `timeout_ns`, but never sooner than `min_period_ns` after the last SYNC. A
+    /// slow controller (or an emulated machine) then slows simulated time instead of missing
+    /// ticks, and as long as the gate never times out the run is the same as in
+    /// [`Clock::Lockstep`] whatever the wall clock does. The first SYNC goes out at
+    /// `now >= min_period_ns`.
+    Gated {
+        /// Longest wait for the commands of a tick, ns (a missing controller still lets the
+        /// physics run, slowly).
+        timeout_ns: u64,
+        /// Shortest time between two SYNCs, ns (the robot's period: never faster than real
+        /// time; 0: as fast as the controller answers).
+        min_period_ns: u64,
+    },
 }
 
 /// Virtual module behaviour and faults.
@@ -127,7 +157,7 @@ impl Default for NodeConfig {
 /// Counters of what the node saw and did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct NodeStats {
-    /// Commands applied.
+    /// Commands applied (simulated and virtual modules).
     pub commands: u64,
     /// Replies sent.
     pub replies: u64,
@@ -139,6 +169,8 @@ pub struct NodeStats {
     pub tx_full: u64,
     /// Physics ticks.
     pub ticks: u64,
+    /// Gated clock: ticks whose SYNC went out on the timeout, not on a full set of commands.
+    pub gate_timeouts: u64,
 }
 
 /// Why polling failed.
@@ -167,6 +199,18 @@ pub struct SimNode<B: CanBus, R: SimRobot> {
     cfg: NodeConfig,
     /// module id -> joint index
     joint_of: [Option<u8>; 64],
+    /// Modules answered without a model (bit m), see [`SimRobot::virtual_modules`].
+    virtual_mask: u64,
+    /// Last commanded angle of each virtual module, by id.
+    virtual_p: [f32; 64],
+    /// Live modules (bit m) the gated clock waits for.
+    gate_expect: u64,
+    /// Modules (bit m) commanded since the last SYNC.
+    commanded: u64,
+    /// Time of the last SYNC, ns (gated clock).
+    last_sync_ns: Option<u64>,
+    /// IMU rate sample counter.
+    imu_seq: u16,
     zero: Vec<f64>,
     limits: Limits,
     /// Frames waiting for their send time (reply latency) or for room in the tx queue.
@@ -181,15 +225,19 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
     /// Put `robot` on `bus`.
     pub fn new(bus: B, mut robot: R, cfg: NodeConfig) -> SimNode<B, R> {
         let mut joint_of = [None; 64];
+        let mut simulated = 0u64;
         let n = robot.joint_count();
         for j in 0..n {
             let id = robot.module_id(j) as usize;
             if let Some(slot) = joint_of.get_mut(id) {
                 *slot = Some(j as u8);
+                simulated |= 1u64 << id;
             }
             let dead = id < 64 && cfg.dead_modules & (1u64 << id) != 0;
             robot.set_enabled(j, cfg.start_enabled && !dead);
         }
+        // A module id the model simulates is never also virtual.
+        let virtual_mask = robot.virtual_modules() & !simulated;
         let dt_ns = (robot.dt() * 1e9).round() as u64;
         SimNode {
             limits: robot.limits(),
@@ -197,6 +245,12 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             robot,
             cfg,
             joint_of,
+            virtual_mask,
+            virtual_p: [0.0; 64],
+            gate_expect: (simulated | virtual_mask) & !cfg.dead_modules,
+            commanded: 0,
+            last_sync_ns: None,
+            imu_seq: 0,
             zero: vec![0.0; n],
             pending: Vec::with_capacity(MAX_PENDING),
             next_tick_ns: dt_ns,
@@ -235,29 +289,92 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
         module < 64 && self.cfg.dead_modules & (1u64 << module) != 0
     }
 
-    /// Take every received frame (applying commands and scheduling replies), send what is
-    /// due, and in real-time mode step the physics when `now_ns` reaches the next tick.
+    /// Take every received frame (applying commands and scheduling replies), step the
+    /// physics if the clock says so (real time: `now_ns` reached the next tick; gated: the
+    /// tick's commands are in, see [`Clock::Gated`]), and send what is due.
     pub fn poll(&mut self, now_ns: u64) -> Result<(), NodeError<B::Error>> {
         while let Some(f) = self.bus.try_recv().map_err(NodeError::Bus)? {
             self.handle(&f, now_ns);
         }
-        if self.cfg.clock == Clock::RealTime {
-            let dt_ns = (self.robot.dt() * 1e9).round() as u64;
-            // Catch up at most a few ticks: a stalled host should not spin the physics.
-            let mut n = 0;
-            while now_ns >= self.next_tick_ns && n < 4 {
-                self.step_and_report(now_ns);
-                self.next_tick_ns += dt_ns;
-                n += 1;
+        match self.cfg.clock {
+            Clock::Lockstep => {}
+            Clock::RealTime => {
+                let dt_ns = (self.robot.dt() * 1e9).round() as u64;
+                // Catch up at most a few ticks: a stalled host should not spin the physics.
+                let mut n = 0;
+                while now_ns >= self.next_tick_ns && n < 4 {
+                    self.step_and_report(now_ns);
+                    self.next_tick_ns += dt_ns;
+                    n += 1;
+                }
+                if now_ns >= self.next_tick_ns {
+                    self.next_tick_ns = now_ns + dt_ns;
+                }
             }
-            if now_ns >= self.next_tick_ns {
-                self.next_tick_ns = now_ns + dt_ns;
+            Clock::Gated {
+                timeout_ns,
+                min_period_ns,
+            } => {
+                // Replies already due go out before the gate is judged, so that they precede
+                // the next SYNC on the bus.
+                self.flush(now_ns)?;
+                if let Some(timed_out) = self.gate_open(now_ns, timeout_ns, min_period_ns) {
+                    if timed_out {
+                        self.stats.gate_timeouts += 1;
+                    }
+                    self.step_and_report(now_ns);
+                }
             }
         }
         self.flush(now_ns)
     }
 
-    /// Lockstep: step the physics one tick and send the sensor frames and SYNC.
+    /// Gated clock: `Some(timed_out)` when the next tick is due at `now_ns`.
+    fn gate_open(&self, now_ns: u64, timeout_ns: u64, min_period_ns: u64) -> Option<bool> {
+        let Some(t) = self.last_sync_ns else {
+            return (now_ns >= min_period_ns).then_some(false);
+        };
+        let waited = now_ns.saturating_sub(t);
+        if waited < min_period_ns {
+            return None;
+        }
+        // Replies still waiting for their latency (or for room on the bus) hold the gate.
+        let replies_out = self.pending.is_empty();
+        if self.commanded & self.gate_expect == self.gate_expect && replies_out {
+            Some(false)
+        } else if waited >= timeout_ns {
+            Some(true)
+        } else {
+            None
+        }
+    }
+
+    /// When the node next wants to be polled, ns (absolute; may be `<= now_ns` if something
+    /// is overdue, e.g. a frame the full transmit queue refused): the earliest queued frame,
+    /// and the next tick of the real-time clock or the gated clock's earliest possible SYNC
+    /// (its timeout while commands are missing). `None` in [`Clock::Lockstep`] with nothing
+    /// queued: the caller owns the ticks. An event-driven caller sleeps until this or until a
+    /// frame arrives.
+    pub fn next_wakeup(&self, _now_ns: u64) -> Option<u64> {
+        let clock = match self.cfg.clock {
+            Clock::Lockstep => None,
+            Clock::RealTime => Some(self.next_tick_ns),
+            Clock::Gated {
+                timeout_ns,
+                min_period_ns,
+            } => Some(match self.last_sync_ns {
+                None => min_period_ns,
+                Some(t) if self.commanded & self.gate_expect == self.gate_expect => {
+                    t.saturating_add(min_period_ns)
+                }
+                Some(t) => t.saturating_add(min_period_ns.max(timeout_ns)),
+            }),
+        };
+        [clock, self.next_due_ns()].into_iter().flatten().min()
+    }
+
+    /// Step the physics one tick and send the sensor frames and SYNC (lockstep: the caller's
+    /// tick; also usable to force a tick under the other clocks).
     pub fn tick(&mut self, now_ns: u64) -> Result<(), NodeError<B::Error>> {
         self.step_and_report(now_ns);
         self.flush(now_ns)
@@ -267,17 +384,47 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
         self.robot.step();
         self.tick = self.tick.wrapping_add(1);
         self.stats.ticks += 1;
+        self.commanded = 0;
+        self.last_sync_ns = Some(now_ns);
+        // The protocol's payloads (`ganglion_protocol::sensors`); the constant standard ids
+        // cannot make `to_frame` fail, and a frame that did would be dropped, not sent wrong.
         if self.cfg.imu {
             if let Some((q, w)) = self.robot.imu() {
-                self.queue(now_ns, wire::imu_frame(q));
-                self.queue(now_ns, wire::imu_rates_frame(w));
+                let att = ImuAttitude {
+                    quat: q.map(|x| x as f32),
+                };
+                let rates = ImuRates {
+                    gyro: w.map(|x| x as f32),
+                    seq: self.imu_seq,
+                };
+                self.imu_seq = self.imu_seq.wrapping_add(1);
+                if let Ok(f) = att.to_frame() {
+                    self.queue(now_ns, f);
+                }
+                if let Ok(f) = rates.to_frame() {
+                    self.queue(now_ns, f);
+                }
             }
         }
         if self.cfg.mocap {
-            self.queue(now_ns, wire::mocap_frame(self.robot.mocap()));
+            let p = self.robot.mocap();
+            if let Ok(f) = (Mocap {
+                xy: [p[0] as f32, p[1] as f32],
+            })
+            .to_frame()
+            {
+                self.queue(now_ns, f);
+            }
         }
         if self.cfg.sync {
-            self.queue(now_ns, wire::sync_frame(self.tick));
+            let sync = Sync {
+                tick: self.tick,
+                // The protocol's SYNC time wraps after 71 minutes, as the master's does.
+                time_us: (now_ns / 1000) as u32,
+            };
+            if let Ok(f) = sync.to_frame() {
+                self.queue(now_ns, f);
+            }
         }
     }
 
@@ -291,18 +438,21 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
         let Some(m) = ids::cmd_module(f.id()) else {
             return;
         };
-        let Some(j) = self.joint_of.get(m as usize).copied().flatten() else {
-            return;
-        };
-        if self.dead(m) {
+        let bit = 1u64.checked_shl(u32::from(m)).unwrap_or(0);
+        let joint = self.joint_of.get(m as usize).copied().flatten();
+        if (joint.is_none() && self.virtual_mask & bit == 0) || self.dead(m) {
             return;
         }
-        let j = j as usize;
+        let Some(j) = joint.map(usize::from) else {
+            self.handle_virtual(f, m, bit, now_ns);
+            return;
+        };
         match Command::decode(f.data(), &self.limits) {
             Ok(mut c) => {
                 c.p_des += self.zero[j] as f32;
                 self.robot.set_command(j, c);
                 self.stats.commands += 1;
+                self.commanded |= bit;
             }
             Err(CodecError::Special(s)) => match s {
                 Special::EnterMotorMode => self.robot.set_enabled(j, true),
@@ -326,7 +476,43 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             v: v as f32,
             t: (t + self.rng.noise(self.cfg.torque_noise)) as f32,
         };
-        if let Some(id) = ids::actuator_fb(m) {
+        self.reply(fb, now_ns);
+    }
+
+    /// A module the model does not simulate: it is where it was told to be.
+    fn handle_virtual(&mut self, f: &Frame, m: u8, bit: u64, now_ns: u64) {
+        let Some(p) = self.virtual_p.get_mut(m as usize) else {
+            return;
+        };
+        match Command::decode(f.data(), &self.limits) {
+            Ok(c) => {
+                *p = c.p_des;
+                self.stats.commands += 1;
+                self.commanded |= bit;
+            }
+            Err(CodecError::Special(Special::SetZero)) => *p = 0.0,
+            Err(CodecError::Special(_)) => {}
+            Err(CodecError::BadLength { .. }) => {
+                self.stats.bad_frames += 1;
+                return;
+            }
+        }
+        let p = *p;
+        if self.rng.chance(self.cfg.drop_reply) {
+            self.stats.dropped += 1;
+            return;
+        }
+        let fb = Feedback {
+            module: m,
+            p,
+            v: 0.0,
+            t: 0.0,
+        };
+        self.reply(fb, now_ns);
+    }
+
+    fn reply(&mut self, fb: Feedback, now_ns: u64) {
+        if let Some(id) = ids::actuator_fb(fb.module) {
             if let Ok(frame) = Frame::new(id, &fb.encode(&self.limits)) {
                 self.queue(now_ns + self.cfg.latency_ns, frame);
             }
@@ -362,5 +548,222 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
     /// Earliest time a queued frame becomes due, ns (for an event-driven caller).
     pub fn next_due_ns(&self) -> Option<u64> {
         self.pending.iter().map(|p| p.0).min()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::snake::{PegArray, Serpenoid, SnakeParams, SnakeWorld, JOINTS};
+    use ganglion_protocol::mem::{BusConfig, MemBus, MemEndpoint};
+
+    /// A controller on the bus that ticks on SYNC: `compute_ns` after each SYNC it sends the
+    /// serpenoid to the 8 planar modules and 0 to the 8 vertical ones (all 16, as the real
+    /// controller does). `None`: it never answers.
+    struct FakeController {
+        bus: MemEndpoint,
+        compute_ns: Option<u64>,
+        due: Option<(u64, u32)>,
+        gait: Serpenoid,
+        dt: f64,
+        limits: Limits,
+        /// (node time of the SYNC, tick) as decoded.
+        syncs: Vec<(u64, u32)>,
+        /// The planar commands sent after each SYNC, quantised as the node decodes them.
+        sent: Vec<[Command; JOINTS]>,
+    }
+
+    impl FakeController {
+        fn poll(&mut self, now: u64) {
+            while let Some(f) = self.bus.try_recv().unwrap() {
+                if f.id() == ganglion_protocol::Id::Standard(ids::SYNC) {
+                    let s = Sync::decode(f.data()).unwrap();
+                    self.syncs.push((u64::from(s.time_us) * 1000, s.tick));
+                    if let Some(c) = self.compute_ns {
+                        self.due = Some((now + c, s.tick));
+                    }
+                }
+            }
+            let Some((t, tick)) = self.due else { return };
+            if now < t {
+                return;
+            }
+            self.due = None;
+            let cmds = self.gait.commands(f64::from(tick + 1) * self.dt);
+            let mut q = cmds;
+            for (j, c) in cmds.iter().enumerate() {
+                let d = c.encode(&self.limits);
+                q[j] = Command::decode(&d, &self.limits).unwrap();
+                let f = Frame::new(ids::actuator_cmd((2 * j + 1) as u8).unwrap(), &d).unwrap();
+                self.bus.try_send(&f).unwrap();
+            }
+            for m in (2..=16u8).step_by(2) {
+                let c = Command {
+                    p_des: 0.0,
+                    v_des: 0.0,
+                    kp: 20.0,
+                    kd: 0.5,
+                    t_ff: 0.0,
+                };
+                let f = Frame::new(ids::actuator_cmd(m).unwrap(), &c.encode(&self.limits)).unwrap();
+                self.bus.try_send(&f).unwrap();
+            }
+            self.sent.push(q);
+        }
+    }
+
+    /// Run the snake under `clock` against a controller that needs `compute_ns` per tick,
+    /// event-driven: time jumps to the earliest of the node's `next_wakeup`, the
+    /// controller's due time and the bus's next event, so a wrong `next_wakeup` shows up as
+    /// late SYNCs.
+    fn run_gated(
+        clock: Clock,
+        compute_ns: Option<u64>,
+        dead: u64,
+        ticks: u32,
+    ) -> (SimNode<MemEndpoint, SnakeWorld>, FakeController) {
+        let params = SnakeParams::default();
+        let gait = Serpenoid::default();
+        let world = SnakeWorld::new(params, PegArray::empty(), gait.pose(0.0, [0.0; 2], 0.0), 5);
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let mut node = SimNode::new(
+            bus.endpoint("sim"),
+            world,
+            NodeConfig {
+                clock,
+                dead_modules: dead,
+                ..NodeConfig::default()
+            },
+        );
+        let mut ctl = FakeController {
+            bus: bus.endpoint("ctl"),
+            compute_ns,
+            due: None,
+            gait,
+            dt: params.dt,
+            limits: params.desc.limits,
+            syncs: Vec::new(),
+            sent: Vec::new(),
+        };
+        let mut now = 0u64;
+        while node.ticks() < ticks {
+            bus.run_until(now);
+            node.poll(now).unwrap();
+            ctl.poll(now);
+            let next = [
+                node.next_wakeup(now),
+                ctl.due.map(|d| d.0),
+                bus.next_event_ns(),
+            ]
+            .into_iter()
+            .flatten()
+            .min()
+            .unwrap();
+            now = next.max(now + 1);
+        }
+        // Let the last SYNC reach the controller.
+        bus.run_until_idle();
+        ctl.poll(bus.now_ns());
+        (node, ctl)
+    }
+
+    fn intervals(ctl: &FakeController) -> Vec<u64> {
+        ctl.syncs.windows(2).map(|w| w[1].0 - w[0].0).collect()
+    }
+
+    #[test]
+    fn gated_clock_steps_on_the_commands_and_matches_lockstep_bit_for_bit() {
+        let params = SnakeParams::default();
+        let period = (params.dt * 1e9).round() as u64;
+        let clock = Clock::Gated {
+            timeout_ns: 100_000_000,
+            min_period_ns: period,
+        };
+        // Module 5 (planar) and 8 (virtual) are dead: the gate must not wait for them.
+        let dead = (1 << 5) | (1 << 8);
+        let (node, ctl) = run_gated(clock, Some(1_000_000), dead, 80);
+        let st = node.stats();
+        assert_eq!(st.gate_timeouts, 0, "{st:?}");
+        assert_eq!(ctl.syncs.len(), 80);
+        assert!(ctl
+            .syncs
+            .iter()
+            .enumerate()
+            .all(|(k, s)| s.1 == k as u32 + 1));
+        // Never faster than min_period, and no later either: the commands are in after
+        // ~1.2 ms, so every SYNC goes out exactly at the period.
+        // (SYNC times are whole microseconds.)
+        assert_eq!(ctl.syncs[0].0, period / 1000 * 1000);
+        assert!(
+            intervals(&ctl).iter().all(|&d| d.abs_diff(period) < 1000),
+            "{:?}",
+            intervals(&ctl)
+        );
+        assert_eq!(st.commands, 79 * 14);
+        // Same physics as the world stepped in process with the same commands: tick 1 with
+        // none, tick k + 1 with those sent on SYNC k.
+        let gait = Serpenoid::default();
+        let mut reference =
+            SnakeWorld::new(params, PegArray::empty(), gait.pose(0.0, [0.0; 2], 0.0), 5);
+        reference.set_enabled(2, false);
+        reference.step();
+        for c in &ctl.sent[..79] {
+            reference.step_with(c);
+        }
+        assert_eq!(node.robot().joint_angles(), reference.joint_angles());
+        assert_eq!(node.robot().mocap(), reference.mocap());
+    }
+
+    #[test]
+    fn gated_clock_follows_a_slow_controller_and_times_out_without_one() {
+        let period = 19_634_954;
+        let clock = Clock::Gated {
+            timeout_ns: 100_000_000,
+            min_period_ns: period,
+        };
+        // 50 ms of compute per tick: time runs at the controller's pace, no tick lost.
+        let (node, ctl) = run_gated(clock, Some(50_000_000), 0, 20);
+        assert_eq!(node.stats().gate_timeouts, 0);
+        for d in intervals(&ctl) {
+            // 50 ms + the SYNC, 16 commands and their replies on the bus (~110 us each).
+            assert!((50_000_000..56_000_000).contains(&d), "{d}");
+        }
+        // No controller: one tick per timeout.
+        let (node, ctl) = run_gated(clock, None, 0, 6);
+        assert_eq!(node.stats().gate_timeouts, 5);
+        assert!(intervals(&ctl).iter().all(|&d| d == 100_000_000));
+        // min_period 0: as fast as the controller answers (here 1 ms + the bus).
+        let fast = Clock::Gated {
+            timeout_ns: 100_000_000,
+            min_period_ns: 0,
+        };
+        let (node, ctl) = run_gated(fast, Some(1_000_000), 0, 20);
+        assert_eq!(node.stats().gate_timeouts, 0);
+        for d in intervals(&ctl) {
+            assert!((1_000_000..6_000_000).contains(&d), "{d}");
+        }
+    }
+
+    #[test]
+    fn next_wakeup_follows_the_clock() {
+        let world = SnakeWorld::new(
+            SnakeParams::default(),
+            PegArray::empty(),
+            Serpenoid::default().pose(0.0, [0.0; 2], 0.0),
+            1,
+        );
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let node = SimNode::new(bus.endpoint("sim"), world, NodeConfig::default());
+        assert_eq!(
+            node.next_wakeup(0),
+            None,
+            "lockstep: the caller owns the ticks"
+        );
+        assert_eq!(node.robot().virtual_modules().count_ones(), 8);
+        assert_eq!(
+            node.robot().virtual_modules() & 0xAAAA,
+            0,
+            "odd ids are simulated"
+        );
     }
 }

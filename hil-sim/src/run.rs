@@ -1,13 +1,307 @@
-//! Whole runs for the `ganglion sim` command: the simulated robot on the in-memory bus in
-//! lockstep, driven by a built-in open-loop driver (the nominal serpenoid as MIT frames)
-//! when no controller is attached, logging one CSV row per control tick.
+//! Whole runs for the `ganglion sim` command: the simulated robot on a bus, driven by a
+//! built-in open-loop driver (the nominal serpenoid, or the hexapod's standing pose, as MIT
+//! frames) when no controller is attached, logging one CSV row per control tick.
+//!
+//! [`run_snake_mem`] and [`run_hexapod_mem`] run lockstep on the in-memory bus's virtual
+//! time (bit-for-bit repeatable). The pieces ([`SnakeRun::world`], [`Driver`],
+//! [`DriverNode`], [`Logged`]) are public so that a caller with a wall clock and a real bus
+//! (the host's `ganglion sim --bus IFACE`) runs the same worlds and logs.
 
-use crate::node::{NodeConfig, SimNode};
+use crate::hexapod::{HexapodParams, HexapodWorld, HEX_JOINTS};
+use crate::node::{NodeConfig, SimNode, SimRobot};
 use crate::snake::{PegArray, PegArrayParams, Serpenoid, SnakeParams, SnakeWorld, JOINTS};
-use ganglion_protocol::frame::{CanBus, Frame};
+use ganglion_protocol::actuator::Command;
+use ganglion_protocol::frame::{CanBus, Frame, Id};
 use ganglion_protocol::ids;
-use ganglion_protocol::mem::{BusConfig, MemBus};
+use ganglion_protocol::mem::{BusConfig, MemBus, MemEndpoint};
+use ganglion_protocol::robot::{HexapodDescription, SnakeDescription, HEX_LEGS};
+use ganglion_protocol::sensors::Sync;
 use std::io::Write;
+
+/// Errors of a run.
+#[derive(Debug)]
+pub enum RunError {
+    /// Writing the log failed.
+    Io(std::io::Error),
+    /// The bus failed.
+    Bus(String),
+}
+
+impl core::fmt::Display for RunError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            RunError::Io(e) => write!(f, "log: {e}"),
+            RunError::Bus(e) => write!(f, "bus: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for RunError {}
+
+impl From<std::io::Error> for RunError {
+    fn from(e: std::io::Error) -> Self {
+        RunError::Io(e)
+    }
+}
+
+fn bus_err(e: &dyn core::fmt::Debug) -> RunError {
+    RunError::Bus(format!("{e:?}"))
+}
+
+/// A simulated robot that writes one CSV log row per control tick.
+pub trait Logged: SimRobot {
+    /// The CSV header line (no newline).
+    fn log_header(&self) -> String;
+    /// One row (with newline) for control tick `step` (1-based), after it was simulated.
+    fn log_row(&self, step: u64, out: &mut dyn Write) -> std::io::Result<()>;
+}
+
+/// CSV header of a snake log: time, the mocap position (`currentpos_*` as in the real
+/// robot's converted logs) and the 8 planar joints, named by 0-based module index.
+pub fn snake_header() -> String {
+    let mut h = String::from("step,current_time_s,currentpos_x,currentpos_y,currentpos_z");
+    for j in 0..JOINTS {
+        h.push_str(&format!(",angle_{}", 2 * j));
+    }
+    for j in 0..JOINTS {
+        h.push_str(&format!(",tau_{}", 2 * j));
+    }
+    h
+}
+
+impl Logged for SnakeWorld {
+    fn log_header(&self) -> String {
+        snake_header()
+    }
+    fn log_row(&self, step: u64, out: &mut dyn Write) -> std::io::Result<()> {
+        let m = self.mocap();
+        write!(out, "{},{},{},{},{}", step, self.time(), m[0], m[1], m[2])?;
+        for a in self.joint_angles() {
+            write!(out, ",{a}")?;
+        }
+        for j in self.joints() {
+            write!(out, ",{}", j.t)?;
+        }
+        writeln!(out)
+    }
+}
+
+/// CSV header of a hexapod log: time, body position, roll/pitch, 18 joint angles, 18 torques.
+pub fn hexapod_header() -> String {
+    let mut h =
+        String::from("step,current_time_s,currentpos_x,currentpos_y,currentpos_z,roll,pitch");
+    for j in 0..HEX_JOINTS {
+        h.push_str(&format!(",angle_{j}"));
+    }
+    for j in 0..HEX_JOINTS {
+        h.push_str(&format!(",tau_{j}"));
+    }
+    h
+}
+
+impl Logged for HexapodWorld {
+    fn log_header(&self) -> String {
+        hexapod_header()
+    }
+    fn log_row(&self, step: u64, out: &mut dyn Write) -> std::io::Result<()> {
+        let p = self.body_position();
+        let (r, pi) = self.roll_pitch();
+        write!(
+            out,
+            "{},{},{},{},{},{},{}",
+            step,
+            self.time(),
+            p[0],
+            p[1],
+            p[2],
+            r,
+            pi
+        )?;
+        for j in self.joints() {
+            write!(out, ",{}", j.p)?;
+        }
+        for j in self.joints() {
+            write!(out, ",{}", j.t)?;
+        }
+        writeln!(out)
+    }
+}
+
+/// The built-in open-loop driver: the command frames a controller would send for the tick
+/// that simulates time `t`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Driver {
+    /// The serpenoid to the 8 planar modules, 0 rad at the gait's gains to the 8 vertical
+    /// ones (all 16, as the robot's controller does).
+    Snake {
+        /// The gait.
+        gait: Serpenoid,
+        /// Ids and ranges.
+        desc: SnakeDescription,
+    },
+    /// Hold a pose.
+    Hexapod {
+        /// Joint angles per leg, rad.
+        stance: [[f32; 3]; HEX_LEGS],
+        /// Stiffness sent.
+        kp: f32,
+        /// Damping sent.
+        kd: f32,
+        /// Ids, legs present and ranges.
+        desc: HexapodDescription,
+    },
+}
+
+impl Driver {
+    /// The command frames for the tick that simulates time `t`, s.
+    pub fn frames(&self, t: f64) -> Result<Vec<Frame>, RunError> {
+        let mut out = Vec::with_capacity(18);
+        let mut push = |module: u8, c: Command, l| -> Result<(), RunError> {
+            let id = ids::actuator_cmd(module)
+                .ok_or_else(|| RunError::Bus(format!("module id {module} out of range")))?;
+            out.push(Frame::new(id, &c.encode(l)).map_err(|e| bus_err(&e))?);
+            Ok(())
+        };
+        match self {
+            Driver::Snake { gait, desc } => {
+                let planar = gait.commands(t);
+                for m in 1..=desc.modules {
+                    let c = if SnakeDescription::is_planar(m) {
+                        planar.get(m / 2).copied().unwrap_or_default()
+                    } else {
+                        Command {
+                            p_des: 0.0,
+                            v_des: 0.0,
+                            kp: gait.kp as f32,
+                            kd: gait.kd as f32,
+                            t_ff: 0.0,
+                        }
+                    };
+                    push(desc.module_id(m), c, &desc.limits)?;
+                }
+            }
+            Driver::Hexapod {
+                stance,
+                kp,
+                kd,
+                desc,
+            } => {
+                for (l, q) in stance.iter().enumerate() {
+                    if !desc.legs_present.get(l).copied().unwrap_or(false) {
+                        continue;
+                    }
+                    for (jj, &p) in q.iter().enumerate() {
+                        let c = Command {
+                            p_des: p,
+                            v_des: 0.0,
+                            kp: *kp,
+                            kd: *kd,
+                            t_ff: 0.0,
+                        };
+                        push(desc.module_id(l, jj), c, &desc.limits)?;
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// The driver on its own bus endpoint, ticking on the simulator's SYNC like a controller:
+/// the first tick's commands at once, then on SYNC `k` the commands for tick `k + 1`.
+pub struct DriverNode<B: CanBus> {
+    bus: B,
+    driver: Driver,
+    dt: f64,
+    started: bool,
+    /// Command frames sent.
+    pub sent: u64,
+}
+
+impl<B: CanBus> DriverNode<B> {
+    /// `driver` on `bus`, for a robot ticking every `dt` s.
+    pub fn new(bus: B, driver: Driver, dt: f64) -> DriverNode<B> {
+        DriverNode {
+            bus,
+            driver,
+            dt,
+            started: false,
+            sent: 0,
+        }
+    }
+
+    fn send_for(&mut self, tick: u32) -> Result<(), RunError> {
+        for f in self.driver.frames(f64::from(tick + 1) * self.dt)? {
+            self.bus.try_send(&f).map_err(|e| bus_err(&e))?;
+            self.sent += 1;
+        }
+        Ok(())
+    }
+
+    /// Take what arrived (answering SYNC with the next tick's commands; feedback and sensor
+    /// frames are dropped: the driver is open loop).
+    pub fn poll(&mut self) -> Result<(), RunError> {
+        if !self.started {
+            self.started = true;
+            self.send_for(0)?;
+        }
+        while let Some(f) = self.bus.try_recv().map_err(|e| bus_err(&e))? {
+            if f.id() == Id::Standard(ids::SYNC) {
+                if let Ok(s) = Sync::decode(f.data()) {
+                    self.send_for(s.tick)?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Run `world` in lockstep on a fresh in-memory bus with `driver`, `ticks` control ticks,
+/// writing the CSV log to `out`; returns the node (for the final state and counters).
+pub fn run_lockstep_mem<R: Logged>(
+    world: R,
+    driver: Driver,
+    cfg: NodeConfig,
+    ticks: u64,
+    out: &mut dyn Write,
+) -> Result<SimNode<MemEndpoint, R>, RunError> {
+    let bus = MemBus::new(BusConfig::CLASSIC_1M);
+    let (sim, drv) = (bus.endpoint("sim"), bus.endpoint("driver"));
+    run_lockstep_on(&bus, sim, drv, world, driver, cfg, ticks, out)
+}
+
+/// [`run_lockstep_mem`] on a given in-memory bus (e.g. one with a capture tap), through
+/// endpoints of it the caller made (`node_bus` for the simulator, `driver_bus` for the
+/// driver, possibly wrapped). The bus's virtual time is the clock.
+#[allow(clippy::too_many_arguments)]
+pub fn run_lockstep_on<R: Logged, B: CanBus, D: CanBus>(
+    bus: &MemBus,
+    node_bus: B,
+    driver_bus: D,
+    world: R,
+    driver: Driver,
+    cfg: NodeConfig,
+    ticks: u64,
+    out: &mut dyn Write,
+) -> Result<SimNode<B, R>, RunError> {
+    let dt = world.dt();
+    writeln!(out, "{}", world.log_header())?;
+    let mut node = SimNode::new(node_bus, world, cfg);
+    let mut drv = DriverNode::new(driver_bus, driver, dt);
+    for k in 0..ticks {
+        drv.poll()?;
+        bus.run_until_idle();
+        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
+        // Let the replies' latency pass, then tick.
+        bus.run_until(bus.now_ns() + cfg.latency_ns);
+        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
+        bus.run_until_idle();
+        node.tick(bus.now_ns()).map_err(|e| bus_err(&e))?;
+        bus.run_until_idle();
+        node.robot().log_row(k + 1, out)?;
+    }
+    Ok(node)
+}
 
 /// What to run.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -36,98 +330,106 @@ impl Default for SnakeRun {
     }
 }
 
-/// CSV header of a snake log: time, the mocap position (`currentpos_*` as in the real
-/// robot's converted logs) and the 8 planar joints, named by 0-based module index.
-pub fn snake_header() -> String {
-    let mut h = String::from("step,current_time_s,currentpos_x,currentpos_y,currentpos_z");
-    for j in 0..JOINTS {
-        h.push_str(&format!(",angle_{}", 2 * j));
+impl SnakeRun {
+    /// The world: pegs from the seed, the body in the gait's start pose.
+    pub fn world(&self) -> SnakeWorld {
+        let pegs = match &self.pegs {
+            Some(p) => PegArray::generate(p, self.seed),
+            None => PegArray::empty(),
+        };
+        let pose = self.gait.pose(0.0, [0.0, 0.0], 0.0);
+        SnakeWorld::new(self.params, pegs, pose, self.seed)
     }
-    for j in 0..JOINTS {
-        h.push_str(&format!(",tau_{}", 2 * j));
-    }
-    h
-}
-
-/// Errors of a run.
-#[derive(Debug)]
-pub enum RunError {
-    /// Writing the log failed.
-    Io(std::io::Error),
-    /// The bus failed.
-    Bus(String),
-}
-
-impl core::fmt::Display for RunError {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        match self {
-            RunError::Io(e) => write!(f, "log: {e}"),
-            RunError::Bus(e) => write!(f, "bus: {e}"),
+    /// The built-in driver.
+    pub fn driver(&self) -> Driver {
+        Driver::Snake {
+            gait: self.gait,
+            desc: self.params.desc,
         }
     }
-}
-
-impl std::error::Error for RunError {}
-
-impl From<std::io::Error> for RunError {
-    fn from(e: std::io::Error) -> Self {
-        RunError::Io(e)
+    /// Control ticks in `seconds`.
+    pub fn ticks(&self) -> u64 {
+        (self.seconds / self.params.dt).round() as u64
     }
 }
 
 /// Run the snake on an in-memory bus in lockstep with the built-in serpenoid driver,
 /// writing the CSV log to `out`. Returns the final mocap position.
 pub fn run_snake_mem(spec: &SnakeRun, out: &mut dyn Write) -> Result<[f64; 3], RunError> {
-    let pegs = match &spec.pegs {
-        Some(p) => PegArray::generate(p, spec.seed),
-        None => PegArray::empty(),
+    let cfg = NodeConfig {
+        seed: spec.seed,
+        ..NodeConfig::default()
     };
-    let pose = spec.gait.pose(0.0, [0.0, 0.0], 0.0);
-    let world = SnakeWorld::new(spec.params, pegs, pose, spec.seed);
-    let bus = MemBus::new(BusConfig::CLASSIC_1M);
-    let mut node = SimNode::new(
-        bus.endpoint("sim"),
-        world,
-        NodeConfig {
-            seed: spec.seed,
-            ..NodeConfig::default()
-        },
-    );
-    let mut driver = bus.endpoint("driver");
-    let limits = spec.params.desc.limits;
-    let ticks = (spec.seconds / spec.params.dt).round() as u64;
-    writeln!(out, "{}", snake_header())?;
-    let bus_err = |e: &dyn core::fmt::Debug| RunError::Bus(format!("{e:?}"));
-    for k in 0..ticks {
-        let t = (k + 1) as f64 * spec.params.dt;
-        for (j, c) in spec.gait.commands(t).iter().enumerate() {
-            let id = ids::actuator_cmd(node.robot().params().desc.module_id(2 * j + 1))
-                .ok_or_else(|| RunError::Bus("module id out of range".into()))?;
-            let f = Frame::new(id, &c.encode(&limits)).map_err(|e| bus_err(&e))?;
-            driver.try_send(&f).map_err(|e| bus_err(&e))?;
-        }
-        bus.run_until_idle();
-        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        // Let the replies' latency pass, then tick.
-        bus.run_until(bus.now_ns() + NodeConfig::default().latency_ns);
-        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        bus.run_until_idle();
-        node.tick(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        bus.run_until_idle();
-        // The driver is open loop: drain what it received.
-        while driver.try_recv().map_err(|e| bus_err(&e))?.is_some() {}
-        let w = node.robot();
-        let m = w.mocap();
-        write!(out, "{},{},{},{},{}", k + 1, w.time(), m[0], m[1], m[2])?;
-        for a in w.joint_angles() {
-            write!(out, ",{a}")?;
-        }
-        for j in w.joints() {
-            write!(out, ",{}", j.t)?;
-        }
-        writeln!(out)?;
-    }
+    let node = run_lockstep_mem(spec.world(), spec.driver(), cfg, spec.ticks(), out)?;
     Ok(node.robot().mocap())
+}
+
+/// A hexapod run: the robot on the in-memory bus in lockstep, the built-in driver holding the
+/// CPG's standing pose through MIT frames.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HexapodRun {
+    /// Physics.
+    pub params: HexapodParams,
+    /// Seed (noise).
+    pub seed: u64,
+    /// Simulated time, s.
+    pub seconds: f64,
+    /// Stiffness the driver sends.
+    pub kp: f32,
+    /// Damping the driver sends.
+    pub kd: f32,
+}
+
+impl Default for HexapodRun {
+    fn default() -> Self {
+        HexapodRun {
+            params: HexapodParams::default(),
+            seed: 0,
+            seconds: 10.0,
+            kp: 30.0,
+            kd: 0.5,
+        }
+    }
+}
+
+impl HexapodRun {
+    /// The world: the standing pose dropped onto the terrain (from 12 cm above the origin
+    /// unless flat).
+    pub fn world(&self) -> HexapodWorld {
+        use crate::hexapod::{default_stance, Terrain};
+        let q = default_stance(&self.params.desc);
+        let mut world = HexapodWorld::new(self.params, q, 0.5, 0.0, self.seed);
+        world.drop_to(if matches!(self.params.terrain, Terrain::Flat) {
+            0.0
+        } else {
+            0.12
+        });
+        world
+    }
+    /// The built-in driver: the standing pose at `kp`, `kd`.
+    pub fn driver(&self) -> Driver {
+        Driver::Hexapod {
+            stance: crate::hexapod::default_stance(&self.params.desc),
+            kp: self.kp,
+            kd: self.kd,
+            desc: self.params.desc,
+        }
+    }
+    /// Control ticks in `seconds`.
+    pub fn ticks(&self) -> u64 {
+        (self.seconds / f64::from(self.params.dt)).round() as u64
+    }
+}
+
+/// Run the hexapod standing (see [`HexapodRun`]), logging to `out`; returns the final body
+/// position.
+pub fn run_hexapod_mem(spec: &HexapodRun, out: &mut dyn Write) -> Result<[f64; 3], RunError> {
+    let cfg = NodeConfig {
+        seed: spec.seed,
+        ..NodeConfig::default()
+    };
+    let node = run_lockstep_mem(spec.world(), spec.driver(), cfg, spec.ticks(), out)?;
+    Ok(node.robot().body_position().map(f64::from))
 }
 
 #[cfg(test)]
@@ -159,130 +461,37 @@ mod tests {
         run_snake_mem(&SnakeRun { seed: 12, ..spec }, &mut c).unwrap();
         assert_ne!(text.as_bytes(), &c[..]);
     }
-}
 
-/// A hexapod run: the robot on the in-memory bus in lockstep, the built-in driver holding the
-/// CPG's standing pose through MIT frames.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct HexapodRun {
-    /// Physics.
-    pub params: crate::hexapod::HexapodParams,
-    /// Seed (noise).
-    pub seed: u64,
-    /// Simulated time, s.
-    pub seconds: f64,
-    /// Stiffness and damping the driver sends.
-    pub kp: f32,
-    /// Damping the driver sends.
-    pub kd: f32,
-}
-
-impl Default for HexapodRun {
-    fn default() -> Self {
-        HexapodRun {
-            params: crate::hexapod::HexapodParams::default(),
-            seed: 0,
-            seconds: 10.0,
-            kp: 30.0,
-            kd: 0.5,
+    /// The driver over the bus gives the world the same commands, one tick ahead, as the
+    /// serpenoid fed in process.
+    #[test]
+    fn driver_run_matches_the_gait_in_process() {
+        let spec = SnakeRun {
+            seconds: 1.0,
+            seed: 2,
+            ..SnakeRun::default()
+        };
+        let node = run_lockstep_mem(
+            spec.world(),
+            spec.driver(),
+            NodeConfig::default(),
+            spec.ticks(),
+            &mut std::io::sink(),
+        )
+        .unwrap();
+        let mut w = spec.world();
+        let l = spec.params.desc.limits;
+        for k in 0..spec.ticks() {
+            let c = spec
+                .gait
+                .commands((k + 1) as f64 * spec.params.dt)
+                .map(|c| Command::decode(&c.encode(&l), &l).unwrap());
+            w.step_with(&c);
         }
+        assert_eq!(node.robot().joint_angles(), w.joint_angles());
+        assert_eq!(node.stats().commands, 16 * spec.ticks());
+        assert_eq!(node.stats().replies, 16 * spec.ticks());
     }
-}
-
-/// CSV header of a hexapod log: time, body position, roll/pitch, 18 joint angles, 18 torques.
-pub fn hexapod_header() -> String {
-    let mut h =
-        String::from("step,current_time_s,currentpos_x,currentpos_y,currentpos_z,roll,pitch");
-    for j in 0..crate::hexapod::HEX_JOINTS {
-        h.push_str(&format!(",angle_{j}"));
-    }
-    for j in 0..crate::hexapod::HEX_JOINTS {
-        h.push_str(&format!(",tau_{j}"));
-    }
-    h
-}
-
-/// Run the hexapod standing (see [`HexapodRun`]), logging to `out`; returns the final body
-/// position.
-pub fn run_hexapod_mem(spec: &HexapodRun, out: &mut dyn Write) -> Result<[f64; 3], RunError> {
-    use crate::hexapod::{default_stance, HexapodWorld, Terrain};
-    let desc = spec.params.desc;
-    let q = default_stance(&desc);
-    let mut world = HexapodWorld::new(spec.params, q, 0.5, 0.0, spec.seed);
-    world.drop_to(if matches!(spec.params.terrain, Terrain::Flat) {
-        0.0
-    } else {
-        0.12
-    });
-    let bus = MemBus::new(BusConfig::CLASSIC_1M);
-    let mut node = SimNode::new(
-        bus.endpoint("sim"),
-        world,
-        NodeConfig {
-            seed: spec.seed,
-            ..NodeConfig::default()
-        },
-    );
-    let mut driver = bus.endpoint("driver");
-    let limits = desc.limits;
-    let ticks = (spec.seconds / spec.params.dt as f64).round() as u64;
-    writeln!(out, "{}", hexapod_header())?;
-    let bus_err = |e: &dyn core::fmt::Debug| RunError::Bus(format!("{e:?}"));
-    for k in 0..ticks {
-        for l in 0..ganglion_protocol::robot::HEX_LEGS {
-            if !desc.legs_present[l] {
-                continue;
-            }
-            for jj in 0..3 {
-                let c = ganglion_protocol::actuator::Command {
-                    p_des: q[l][jj],
-                    v_des: 0.0,
-                    kp: spec.kp,
-                    kd: spec.kd,
-                    t_ff: 0.0,
-                };
-                let id = ids::actuator_cmd(desc.module_id(l, jj))
-                    .ok_or_else(|| RunError::Bus("module id out of range".into()))?;
-                let f = Frame::new(id, &c.encode(&limits)).map_err(|e| bus_err(&e))?;
-                driver.try_send(&f).map_err(|e| bus_err(&e))?;
-            }
-        }
-        bus.run_until_idle();
-        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        bus.run_until(bus.now_ns() + NodeConfig::default().latency_ns);
-        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        bus.run_until_idle();
-        node.tick(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        bus.run_until_idle();
-        while driver.try_recv().map_err(|e| bus_err(&e))?.is_some() {}
-        let w = node.robot();
-        let p = w.body_position();
-        let (r, pi) = w.roll_pitch();
-        write!(
-            out,
-            "{},{},{},{},{},{},{}",
-            k + 1,
-            w.time(),
-            p[0],
-            p[1],
-            p[2],
-            r,
-            pi
-        )?;
-        for j in w.joints() {
-            write!(out, ",{}", j.p)?;
-        }
-        for j in w.joints() {
-            write!(out, ",{}", j.t)?;
-        }
-        writeln!(out)?;
-    }
-    Ok(node.robot().body_position().map(f64::from))
-}
-
-#[cfg(test)]
-mod hex_tests {
-    use super::*;
 
     #[test]
     fn hexapod_logs_are_identical_and_it_stands() {
@@ -295,6 +504,6 @@ mod hex_tests {
         run_hexapod_mem(&spec, &mut b).unwrap();
         assert_eq!(a, b);
         assert!(end[2] > 0.15, "standing at {end:?}");
-        assert_eq!(String::from_utf8(a).unwrap().lines().count(), 1 + 51);
+        assert_eq!(String::from_utf8(a).unwrap().lines().count(), 1 + 50);
     }
 }

@@ -11,7 +11,7 @@ use ganglion_protocol::mem::{BusConfig, LoadReport, MemBus};
 use ganglion_protocol::msg::Mode;
 use ganglion_protocol::robot::HexapodDescription;
 
-use crate::softctl::{node_config, Banks, Clock, Robot, SimBridge, SoftController};
+use crate::softctl::{node_config, Banks, Clock, Robot, SoftController};
 use crate::uploader::{UploadOptions, UploadPoll, UploadReport, Uploader};
 
 /// What the bus step measured.
@@ -77,10 +77,9 @@ pub fn upload_while_standing(blob: &[u8], seed: u64) -> Result<UploadSummary> {
         ..HexapodParams::default()
     };
     let world = HexapodWorld::new(params, default_stance(&desc), 0.25, 0.0, seed);
-    let mut bridge = SimBridge::snake(bus.endpoint("robot"));
-    bridge.virtual_modules = 0; // every hexapod joint is simulated
+    // hil-sim sends the protocol's sensor payloads itself: the node sits on the bus directly.
     let mut sim = SimNode::new(
-        bridge,
+        bus.endpoint("robot"),
         world,
         SimConfig {
             clock: SimClock::Lockstep,
@@ -111,7 +110,6 @@ pub fn upload_while_standing(blob: &[u8], seed: u64) -> Result<UploadSummary> {
                 up.progress()
             );
         }
-        sim.bus_mut().now_ns = now;
         if now >= next_tick {
             sim.tick(now)
                 .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;

@@ -1,89 +1,49 @@
-//! hil-sim's snake on the controller's bus: the bridge that answers for the modules the
-//! planar model does not simulate and re-encodes hil-sim's sensor payloads as the
-//! protocol's, and the constructor of the simulated snake party.
-
-use std::collections::VecDeque;
+//! hil-sim's snake on the controller's bus, and the constructor of the simulated snake party.
+//!
+//! hil-sim now does on its own what this bridge used to do for the host: its `SimNode`
+//! answers for the 8 vertical modules the planar model does not simulate (feedback at the
+//! commanded angle) and sends the protocol's SYNC, IMU and mocap payloads
+//! (`ganglion_protocol::sensors`). [`SimBridge`] is therefore a pass-through, kept with its
+//! old public surface so that its users compile unchanged; only [`SimBridge::silent`] still
+//! acts (a fault injector that drops the chosen modules' feedback).
 
 use ganglion_hil_sim::node::SimRobot;
-use ganglion_protocol::actuator::{Command, Feedback, Limits};
 use ganglion_protocol::frame::{CanBus, Frame, TxError};
 use ganglion_protocol::ids;
-use ganglion_protocol::robot::SnakeDescription;
-use ganglion_protocol::sensors::{ImuAttitude, Mocap, Sync};
 
-/// Puts hil-sim's snake (8 planar modules, odd ids) in front of a controller that drives all
-/// 16 modules and decodes `ganglion_protocol::sensors` payloads:
-///
-/// - the modules the simulation does not model (even ids 2..=16, the vertical joints of the
-///   planar model) answer every command with feedback at the commanded angle;
-/// - hil-sim's own SYNC (4-byte tick), IMU (i16/32767) and mocap (i24 10 µm) payloads are
-///   re-encoded as the protocol's Sync (tick + time µs), ImuAttitude (Q14) and Mocap (i32 µm).
-///
-/// When hil-sim sends the protocol's payloads itself, turn `translate_wire` off.
+/// The simulator's bus adapter: passes every frame through, except the feedback of the
+/// modules in [`SimBridge::silent`].
 pub struct SimBridge<B: CanBus> {
     inner: B,
-    pending: VecDeque<Frame>,
-    limits: Limits,
-    /// Module ids (bit m) answered here instead of by the simulation.
+    /// Deprecated, no effect: hil-sim's `SimNode` answers for the unsimulated modules itself
+    /// (`SimRobot::virtual_modules`). Kept so existing code that sets it compiles.
     pub virtual_modules: u64,
-    /// Virtual modules that stop answering (bit m), for fault tests.
+    /// Modules (bit m) whose feedback frames the bridge drops, for fault tests (any module,
+    /// simulated or virtual; for a module that is also limp use `NodeConfig::dead_modules`).
     pub silent: u64,
-    /// Time stamped into re-encoded SYNC frames, ns (set by the caller each poll).
+    /// Deprecated, no effect: hil-sim stamps its SYNC frames with the `now` it is ticked at.
+    /// Kept so existing code that sets it compiles.
     pub now_ns: u64,
-    /// Re-encode hil-sim's sensor payloads (turn off once hil-sim sends the protocol's).
+    /// Deprecated, no effect: hil-sim sends the protocol's payloads, there is nothing to
+    /// re-encode. Kept so existing code that sets it compiles.
     pub translate_wire: bool,
 }
 
 impl<B: CanBus> SimBridge<B> {
-    /// Bridge for the snake on `inner`.
+    /// Bridge for the snake on `inner` (a pass-through; see the module doc).
     pub fn snake(inner: B) -> Self {
-        let mut virt = 0u64;
-        for m in (2..=16).step_by(2) {
-            virt |= 1 << m;
-        }
         SimBridge {
             inner,
-            pending: VecDeque::new(),
-            limits: SnakeDescription::PAPER.limits,
-            virtual_modules: virt,
+            virtual_modules: 0,
             silent: 0,
             now_ns: 0,
-            translate_wire: true,
+            translate_wire: false,
         }
     }
 
-    fn translate(&self, f: &Frame) -> Frame {
-        use ganglion_hil_sim::wire;
-        if !self.translate_wire || f.id().is_extended() {
-            return *f;
-        }
-        let d = f.data();
-        let out = match f.id().raw() as u16 {
-            ids::SYNC => wire::decode_sync(d).ok().and_then(|tick| {
-                Sync {
-                    tick,
-                    time_us: (self.now_ns / 1000) as u32,
-                }
-                .to_frame()
-                .ok()
-            }),
-            ids::IMU => wire::decode_imu(d).ok().and_then(|q| {
-                ImuAttitude {
-                    quat: [q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32],
-                }
-                .to_frame()
-                .ok()
-            }),
-            ids::MOCAP => wire::decode_mocap(d).ok().and_then(|m| {
-                Mocap {
-                    xy: [m[0] as f32, m[1] as f32],
-                }
-                .to_frame()
-                .ok()
-            }),
-            _ => None,
-        };
-        out.unwrap_or(*f)
+    /// The bus underneath.
+    pub fn inner_mut(&mut self) -> &mut B {
+        &mut self.inner
     }
 }
 
@@ -91,42 +51,17 @@ impl<B: CanBus> CanBus for SimBridge<B> {
     type Error = B::Error;
 
     fn try_send(&mut self, frame: &Frame) -> Result<(), TxError<B::Error>> {
-        let f = self.translate(frame);
-        self.inner.try_send(&f)
+        if let Some(m) = ids::fb_module(frame.id()) {
+            if self.silent & 1u64.checked_shl(u32::from(m)).unwrap_or(0) != 0 {
+                // Swallowed as if sent: a silent module, not a full queue.
+                return Ok(());
+            }
+        }
+        self.inner.try_send(frame)
     }
 
     fn try_recv(&mut self) -> Result<Option<Frame>, B::Error> {
-        // Flush the virtual modules' answers first.
-        while let Some(f) = self.pending.front() {
-            match self.inner.try_send(f) {
-                Ok(()) => {
-                    self.pending.pop_front();
-                }
-                Err(_) => break,
-            }
-        }
-        let f = self.inner.try_recv()?;
-        if let Some(f) = &f {
-            if let Some(m) = ids::cmd_module(f.id()) {
-                let bit = 1u64.checked_shl(u32::from(m)).unwrap_or(0);
-                if self.virtual_modules & bit != 0 && self.silent & bit == 0 {
-                    if let Ok(c) = Command::decode(f.data(), &self.limits) {
-                        let fb = Feedback {
-                            module: m,
-                            p: c.p_des,
-                            v: 0.0,
-                            t: 0.0,
-                        };
-                        if let Some(id) = ids::actuator_fb(m) {
-                            if let Ok(ff) = Frame::new(id, &fb.encode(&self.limits)) {
-                                self.pending.push_back(ff);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        Ok(f)
+        self.inner.try_recv()
     }
 }
 
@@ -161,4 +96,68 @@ pub fn snake_sim<B: CanBus>(bus: B, pegs: bool, seed: u64, lockstep: bool) -> Sn
 /// Period of a simulated robot's tick, ns.
 pub fn sim_period_ns<R: SimRobot>(r: &R) -> u64 {
     (r.dt() * 1e9).round() as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ganglion_protocol::actuator::{Command, Feedback};
+    use ganglion_protocol::mem::{BusConfig, MemBus};
+    use ganglion_protocol::robot::SnakeDescription;
+    use ganglion_protocol::sensors::{Mocap, Sync};
+
+    /// Through the pass-through the controller sees all 16 modules answer and decodes the
+    /// simulator's SYNC and mocap with the protocol's codecs; `silent` still mutes modules.
+    #[test]
+    fn all_sixteen_modules_answer_and_payloads_are_the_protocols() {
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let mut sim = snake_sim(bus.endpoint("sim"), false, 1, true);
+        sim.bus_mut().silent = 1 << 3;
+        let mut ctl = bus.endpoint("ctl");
+        let l = SnakeDescription::PAPER.limits;
+        let c = Command {
+            p_des: 0.25,
+            v_des: 0.0,
+            kp: 20.0,
+            kd: 0.5,
+            t_ff: 0.0,
+        };
+        for m in 1..=16u8 {
+            let f = Frame::new(ids::actuator_cmd(m).unwrap(), &c.encode(&l)).unwrap();
+            ctl.try_send(&f).unwrap();
+        }
+        bus.run_until_idle();
+        let now = bus.now_ns();
+        sim.poll(now).unwrap();
+        bus.run_until(now + 100_000);
+        sim.poll(bus.now_ns()).unwrap();
+        let t = bus.run_until_idle();
+        sim.tick(t).unwrap();
+        bus.run_until_idle();
+        let (mut answered, mut sync, mut mocap) = (0u32, None, None);
+        while let Some(f) = ctl.try_recv().unwrap() {
+            if let Some(m) = ids::fb_module(f.id()) {
+                answered |= 1 << m;
+                let fb = Feedback::decode(f.data(), &l).unwrap();
+                if m % 2 == 0 {
+                    assert!((fb.p - 0.25).abs() < 1e-3, "virtual module {m}: {fb:?}");
+                }
+            } else if f.id() == ganglion_protocol::Id::Standard(ids::SYNC) {
+                sync = Some(Sync::decode(f.data()).unwrap());
+            } else if f.id() == ganglion_protocol::Id::Standard(ids::MOCAP) {
+                mocap = Some(Mocap::decode(f.data()).unwrap());
+            }
+        }
+        assert_eq!(answered, 0x1fffe & !(1 << 3));
+        assert_eq!(
+            sync,
+            Some(Sync {
+                tick: 1,
+                time_us: (t / 1000) as u32
+            })
+        );
+        let p = sim.robot().mocap();
+        let m = mocap.unwrap().xy;
+        assert!((f64::from(m[0]) - p[0]).abs() < 2e-6 && (f64::from(m[1]) - p[1]).abs() < 2e-6);
+    }
 }

@@ -1,12 +1,33 @@
 //! `ganglion sim`: run a simulated robot on a bus.
 //!
-//! With `--bus mem` and no controller attached, a built-in open-loop driver sends the nominal
-//! serpenoid as MIT frames, so the command moves the robot for real.
+//! ```text
+//! ganglion sim snake --seed 3 --seconds 10 --log run.csv          # in-memory bus, lockstep
+//! ganglion sim hexapod --terrain slope:10 --realtime               # in-memory bus, wall clock
+//! ganglion sim hexapod --bus vcan0                                 # gated lockstep: waits for
+//! ganglion controller --robot hexapod --bus vcan0 --lockstep       #   this controller's commands
+//! ganglion sim snake --bus vcan0 --realtime --open-loop --candump run.log
+//! ```
+//!
+//! With `--bus mem` (and with `--open-loop` on an interface) a built-in open-loop driver
+//! sends the nominal serpenoid or the hexapod's standing pose as MIT frames on every SYNC,
+//! so the command moves the robot for real. On an interface without `--open-loop` a
+//! controller is expected on the bus.
+//!
+//! Clocks: lockstep on `--bus mem` runs on the bus's virtual time (bit-for-bit repeatable
+//! logs); lockstep on an interface is hil-sim's gated clock (the next SYNC goes out when the
+//! controller's commands for every module are in, or after `--gate-timeout-ms`); `--realtime`
+//! ticks on absolute wall-clock deadlines, sleeping until the next one.
+
+use std::io::Write;
 
 use anyhow::{bail, Context};
-use ganglion_hil_sim::hexapod::{HexapodParams, Terrain};
-use ganglion_hil_sim::run::{run_hexapod_mem, run_snake_mem, HexapodRun, SnakeRun};
-use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams};
+use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
+use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig, SimNode};
+use ganglion_hil_sim::run::{run_lockstep_on, Driver, DriverNode, HexapodRun, Logged, SnakeRun};
+use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams, SnakeWorld};
+
+use crate::bus::{AnyBus, BusArgs, BusSpec, OpenBus};
+use crate::softctl::Clock;
 
 /// Which robot.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -23,26 +44,38 @@ pub struct Args {
     /// Which robot.
     #[arg(value_enum)]
     pub robot: Robot,
-    /// `mem` (in-memory bus) or a SocketCAN interface name.
-    #[arg(long, default_value = "mem")]
-    pub bus: String,
-    /// The simulator is the SYNC master and runs as fast as it can (default).
+    /// Bus (`mem` or a SocketCAN interface) and capture (`--candump FILE`).
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// The simulator is the SYNC master and runs as fast as the controller (default): on
+    /// `--bus mem` on virtual time, on an interface gated by the controller's commands.
     #[arg(long, conflicts_with = "realtime")]
     pub lockstep: bool,
-    /// Run on the wall clock.
+    /// Run on the wall clock (one tick per control period, absolute deadlines).
     #[arg(long)]
     pub realtime: bool,
+    /// On an interface, also run the built-in open-loop driver (on its own socket) instead
+    /// of waiting for a controller (always on with `--bus mem`).
+    #[arg(long)]
+    pub open_loop: bool,
+    /// Lockstep on an interface: longest wait for the controller's commands of a tick, ms.
+    #[arg(long)]
+    pub gate_timeout_ms: Option<f64>,
+    /// Lockstep on an interface: shortest time between two ticks, ms (default 0: as fast as
+    /// the controller answers; the control period keeps real time).
+    #[arg(long)]
+    pub min_period_ms: Option<f64>,
     /// Seed of terrain, pegs and noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Simulated time, s.
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
-    /// Terrain: flat, slope:DEG or rocks (snake: flat = open ground, rocks = peg array).
+    /// Terrain: flat, slope:DEG or rocks (the planar snake: flat or rocks, both the peg
+    /// array unless `--no-pegs`).
     #[arg(long, default_value = "flat")]
     pub terrain: String,
-    /// Peg array for the snake (on by default; `--terrain flat` still uses pegs unless
-    /// `--no-pegs`).
+    /// Open ground for the snake instead of the peg array.
     #[arg(long)]
     pub no_pegs: bool,
     /// Write one CSV row per control tick here.
@@ -50,19 +83,59 @@ pub struct Args {
     pub log: Option<std::path::PathBuf>,
 }
 
+/// How the run keeps time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Pace {
+    /// Lockstep on the in-memory bus's virtual time.
+    Virtual,
+    /// hil-sim's gated clock on the wall clock.
+    Gated { timeout_ns: u64, min_period_ns: u64 },
+    /// One tick per period on absolute wall-clock deadlines.
+    Deadlines,
+}
+
+fn ms_to_ns(name: &str, ms: f64) -> anyhow::Result<u64> {
+    if !(0.0..=3.6e6).contains(&ms) {
+        bail!("--{name} {ms}: expected a duration in ms between 0 and 3600000");
+    }
+    Ok((ms * 1e6).round() as u64)
+}
+
 /// Run `ganglion sim`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.bus != "mem" {
+    if !args.seconds.is_finite() || args.seconds <= 0.0 || args.seconds > 1e6 {
         bail!(
-            "--bus {}: SocketCAN is not wired into `ganglion sim` yet; use --bus mem",
-            args.bus
+            "--seconds {}: expected a simulated time in seconds, > 0",
+            args.seconds
         );
     }
-    if args.realtime {
-        bail!("--realtime is not implemented for --bus mem (the in-memory bus has no wall clock); use --lockstep");
+    let spec = BusSpec::parse(&args.bus.bus);
+    let on_iface = matches!(spec, BusSpec::Iface(_));
+    let pace = match (on_iface, args.realtime) {
+        (_, true) => Pace::Deadlines,
+        (false, false) => Pace::Virtual,
+        (true, false) => Pace::Gated {
+            timeout_ns: ms_to_ns("gate-timeout-ms", args.gate_timeout_ms.unwrap_or(100.0))?,
+            min_period_ns: ms_to_ns("min-period-ms", args.min_period_ms.unwrap_or(0.0))?,
+        },
+    };
+    if !matches!(pace, Pace::Gated { .. })
+        && (args.gate_timeout_ms.is_some() || args.min_period_ms.is_some())
+    {
+        bail!("--gate-timeout-ms and --min-period-ms apply to lockstep on an interface only");
     }
-    match args.robot {
+    if let Pace::Gated { timeout_ns: 0, .. } = pace {
+        bail!("--gate-timeout-ms 0: the gate needs time to wait for the controller");
+    }
+    let driver_on = !on_iface || args.open_loop;
+    let mut open = args.bus.open()?;
+    let log_name = args.log.as_ref().map(|p| p.display().to_string());
+    let mut log = open_log(&args.log)?;
+    let line = match args.robot {
         Robot::Hexapod => {
+            if args.no_pegs {
+                bail!("--no-pegs applies to the snake only");
+            }
             let terrain = match args.terrain.as_str() {
                 "flat" => Terrain::Flat,
                 "rocks" => Terrain::Rocks {
@@ -70,11 +143,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     amplitude: 0.02,
                 },
                 t => match t.strip_prefix("slope:").map(str::parse::<f32>) {
-                    Some(Ok(deg)) => Terrain::Slope(deg),
+                    Some(Ok(deg)) if deg.is_finite() && deg.abs() <= 30.0 => Terrain::Slope(deg),
+                    Some(Ok(deg)) => {
+                        bail!("--terrain slope:{deg}: the slope must be within ±30 degrees")
+                    }
                     _ => bail!("--terrain {t}: expected flat, slope:DEG or rocks"),
                 },
             };
-            let spec = HexapodRun {
+            let run = HexapodRun {
                 params: HexapodParams {
                     terrain,
                     ..HexapodParams::default()
@@ -83,20 +159,40 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seconds: args.seconds,
                 ..HexapodRun::default()
             };
-            let end = with_log(&args.log, |w| run_hexapod_mem(&spec, w))?;
-            println!(
-                "hexapod, {} s, seed {}, {}: body at ({:.4}, {:.4}, {:.4}) m",
-                args.seconds, args.seed, args.terrain, end[0], end[1], end[2]
-            );
+            let driver = driver_on.then(|| run.driver());
+            let (node, stats) = run_on(
+                &mut open,
+                run.world(),
+                driver,
+                args.seed,
+                pace,
+                run.ticks(),
+                &mut *log,
+            )?;
+            let w: &HexapodWorld = node.robot();
+            let p = w.body_position();
+            let (r, pi) = w.roll_pitch();
+            format!(
+                "hexapod, {} s, seed {}, {}: body at ({:.4}, {:.4}, {:.4}) m, roll {:.2} pitch {:.2} deg; {}",
+                w.time(),
+                args.seed,
+                args.terrain,
+                p[0],
+                p[1],
+                p[2],
+                r.to_degrees(),
+                pi.to_degrees(),
+                stats.describe(&node)
+            )
         }
         Robot::Snake => {
-            if args.terrain.starts_with("slope") {
+            if !matches!(args.terrain.as_str(), "flat" | "rocks") {
                 bail!(
-                    "--terrain {} does not apply to the planar snake",
+                    "--terrain {}: the planar snake takes flat or rocks (both the peg array unless --no-pegs)",
                     args.terrain
                 );
             }
-            let spec = SnakeRun {
+            let run = SnakeRun {
                 params: SnakeParams::default(),
                 pegs: if args.no_pegs {
                     None
@@ -107,29 +203,271 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seconds: args.seconds,
                 ..SnakeRun::default()
             };
-            let end = with_log(&args.log, |w| run_snake_mem(&spec, w))?;
-            println!(
-                "snake, {} s, seed {}: centroid moved to ({:.4}, {:.4}) m",
-                args.seconds, args.seed, end[0], end[1]
-            );
+            let driver = driver_on.then(|| run.driver());
+            let (node, stats) = run_on(
+                &mut open,
+                run.world(),
+                driver,
+                args.seed,
+                pace,
+                run.ticks(),
+                &mut *log,
+            )?;
+            let w: &SnakeWorld = node.robot();
+            let m = w.mocap();
+            format!(
+                "snake, {:.2} s, seed {}: centroid moved to ({:.4}, {:.4}) m; {}",
+                w.time(),
+                args.seed,
+                m[0],
+                m[1],
+                stats.describe(&node)
+            )
         }
+    };
+    log.flush()
+        .with_context(|| format!("writing {}", log_name.as_deref().unwrap_or("the log")))?;
+    println!("{line}");
+    open.flush()?;
+    if open.logged_lines() > 0 {
+        println!("candump: {} frames logged", open.logged_lines());
     }
     Ok(())
 }
 
-fn with_log<T>(
-    path: &Option<std::path::PathBuf>,
-    f: impl FnOnce(&mut dyn std::io::Write) -> Result<T, ganglion_hil_sim::run::RunError>,
-) -> anyhow::Result<T> {
-    match path {
+fn open_log(path: &Option<std::path::PathBuf>) -> anyhow::Result<Box<dyn Write>> {
+    Ok(match path {
         Some(path) => {
             let file = std::fs::File::create(path)
                 .with_context(|| format!("creating {}", path.display()))?;
-            let mut w = std::io::BufWriter::new(file);
-            let out = f(&mut w)?;
-            std::io::Write::flush(&mut w)?;
-            Ok(out)
+            Box::new(std::io::BufWriter::new(file))
         }
-        None => Ok(f(&mut std::io::sink())?),
+        None => Box::new(std::io::sink()),
+    })
+}
+
+/// What a wall-clock run measured.
+#[derive(Clone, Copy, Debug, Default)]
+struct WallStats {
+    /// Wall time, s (0 on virtual time).
+    wall_s: f64,
+    /// Deadline pacing: worst lateness of a tick, ns.
+    max_late_ns: u64,
+    /// Deadline pacing: times the run fell more than 4 periods behind and restarted its
+    /// deadlines from now (the skipped time is not simulated).
+    resyncs: u64,
+    /// Clock name.
+    clock: &'static str,
+}
+
+impl WallStats {
+    fn describe<R: Logged>(&self, node: &SimNode<AnyBus, R>) -> String {
+        let st = node.stats();
+        let mut s = format!(
+            "{} ticks ({}), {} commands, {} replies",
+            st.ticks, self.clock, st.commands, st.replies
+        );
+        if self.clock == "gated lockstep" {
+            s.push_str(&format!(", {} gate timeouts", st.gate_timeouts));
+        }
+        if self.wall_s > 0.0 {
+            let sim_s = st.ticks as f64 * node.robot().dt();
+            s.push_str(&format!(
+                "; wall {:.2} s ({:.2}x real time)",
+                self.wall_s,
+                sim_s / self.wall_s
+            ));
+        }
+        if self.clock == "real time" {
+            s.push_str(&format!(
+                ", worst tick lateness {:.2} ms, {} resyncs",
+                self.max_late_ns as f64 / 1e6,
+                self.resyncs
+            ));
+        }
+        s
+    }
+}
+
+/// Put `world` on the opened bus and run `ticks` control ticks at `pace`, with the open-loop
+/// driver if given, logging one row per tick.
+fn run_on<R: Logged>(
+    open: &mut OpenBus,
+    world: R,
+    driver: Option<Driver>,
+    seed: u64,
+    pace: Pace,
+    ticks: u64,
+    out: &mut dyn Write,
+) -> anyhow::Result<(SimNode<AnyBus, R>, WallStats)> {
+    let mut cfg = NodeConfig {
+        seed,
+        ..NodeConfig::default()
+    };
+    if let Pace::Gated {
+        timeout_ns,
+        min_period_ns,
+    } = pace
+    {
+        cfg.clock = SimClock::Gated {
+            timeout_ns,
+            min_period_ns,
+        };
+    }
+    let dt = world.dt();
+    if let Pace::Virtual = pace {
+        let Some(mem) = open.mem().cloned() else {
+            bail!("lockstep on virtual time needs the in-memory bus");
+        };
+        let Some(driver) = driver else {
+            bail!("lockstep on the in-memory bus needs the built-in driver");
+        };
+        // The node and the driver are endpoints of the opened bus, so a --candump tap sees
+        // their traffic; the run is the library's, bit for bit.
+        let (sim, drv) = (open.endpoint("sim")?, open.endpoint("driver")?);
+        let node = run_lockstep_on(&mem, sim, drv, world, driver, cfg, ticks, out)?;
+        return Ok((
+            node,
+            WallStats {
+                clock: "lockstep, virtual time",
+                ..WallStats::default()
+            },
+        ));
+    }
+    // On an interface open every socket before any frame is sent.
+    let sim_bus = open.endpoint("sim")?;
+    let mut drv = match driver {
+        Some(d) => Some(DriverNode::new(open.endpoint("driver")?, d, dt)),
+        None => None,
+    };
+    writeln!(out, "{}", world.log_header())?;
+    let mut node = SimNode::new(sim_bus, world, cfg);
+    let mem = open.mem().cloned();
+    let mut clock = Clock::real_time();
+    let t0 = std::time::Instant::now();
+    let period = (dt * 1e9).round() as u64;
+    let mut next = period;
+    let mut stats = WallStats {
+        clock: if pace == Pace::Deadlines {
+            "real time"
+        } else {
+            "gated lockstep"
+        },
+        ..WallStats::default()
+    };
+    let sim_err = |e: &dyn std::fmt::Display| anyhow::anyhow!("simulator: {e}");
+    while u64::from(node.ticks()) < ticks {
+        let now = clock.now();
+        if let Some(d) = drv.as_mut() {
+            d.poll()?;
+        }
+        let before = node.ticks();
+        node.poll(now).map_err(|e| sim_err(&e))?;
+        if pace == Pace::Deadlines && now >= next {
+            stats.max_late_ns = stats.max_late_ns.max(now - next);
+            node.tick(now).map_err(|e| sim_err(&e))?;
+            next += period;
+            if now > next + 4 * period {
+                stats.resyncs += 1;
+                next = now + period;
+            }
+        }
+        if node.ticks() != before {
+            node.robot().log_row(u64::from(node.ticks()), out)?;
+        }
+        let wake = match pace {
+            Pace::Deadlines => Some(node.next_wakeup(now).map_or(next, |w| w.min(next))),
+            _ => node.next_wakeup(now),
+        };
+        clock.advance(wake, mem.as_ref());
+    }
+    // Let the last replies and SYNC out.
+    let end = clock.now() + 1_000_000;
+    while node.next_wakeup(clock.now()).is_some_and(|w| w <= end) && clock.now() < end {
+        let now = clock.now();
+        node.poll(now).map_err(|e| sim_err(&e))?;
+        clock.advance(Some(end), mem.as_ref());
+    }
+    stats.wall_s = t0.elapsed().as_secs_f64();
+    Ok((node, stats))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn args(line: &str) -> Args {
+        Cli::try_parse_from(std::iter::once("sim").chain(line.split_whitespace()))
+            .unwrap()
+            .args
+    }
+
+    #[test]
+    fn same_seed_same_log_file() {
+        let dir = std::env::temp_dir().join(format!("ganglion-sim-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (a, b, c) = (dir.join("a.csv"), dir.join("b.csv"), dir.join("c.csv"));
+        for (p, seed) in [(&a, 4), (&b, 4), (&c, 5)] {
+            run(args(&format!(
+                "snake --seconds 1 --seed {seed} --log {}",
+                p.display()
+            )))
+            .unwrap();
+        }
+        let (ta, tb, tc) = (
+            std::fs::read(&a).unwrap(),
+            std::fs::read(&b).unwrap(),
+            std::fs::read(&c).unwrap(),
+        );
+        assert_eq!(ta, tb);
+        assert_ne!(ta, tc);
+        assert_eq!(String::from_utf8(ta).unwrap().lines().count(), 1 + 51);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn realtime_on_the_mem_bus_keeps_the_wall_clock() {
+        let dir = std::env::temp_dir().join(format!("ganglion-simrt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("rt.csv");
+        let t0 = std::time::Instant::now();
+        run(args(&format!(
+            "hexapod --realtime --seconds 0.2 --log {}",
+            p.display()
+        )))
+        .unwrap();
+        // 10 ticks of 20 ms on absolute deadlines: the last at 200 ms.
+        assert!(t0.elapsed().as_secs_f64() >= 0.2);
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert_eq!(text.lines().count(), 1 + 10);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn bad_input_is_one_clear_line() {
+        for (line, want) in [
+            ("snake --seconds 0", "--seconds 0"),
+            ("snake --terrain slope:5", "planar snake"),
+            (
+                "hexapod --terrain hills",
+                "expected flat, slope:DEG or rocks",
+            ),
+            ("hexapod --terrain slope:80", "within ±30"),
+            ("hexapod --no-pegs", "snake only"),
+            ("snake --gate-timeout-ms 10", "interface only"),
+            ("snake --bus gnglnnope0", "gnglnnope0"),
+        ] {
+            let e = run(args(line)).unwrap_err();
+            let msg = format!("{e:#}");
+            assert!(msg.contains(want), "{line}: {msg}");
+            assert!(!msg.contains('\n'), "{line}: {msg}");
+        }
     }
 }
