@@ -603,9 +603,16 @@ impl SnakeWorld {
     }
 
     fn body_centre(&self, k: usize) -> [f64; 2] {
+        self.body_centre_sc(&self.sincos(), k)
+    }
+
+    /// [`Self::body_centre`] from the headings' precomputed sines and cosines (the same
+    /// arithmetic, so the same bits).
+    #[inline]
+    fn body_centre_sc(&self, sc: &[(f64, f64); BODIES], k: usize) -> [f64; 2] {
         let mut c = [self.q[0], self.q[1]];
         for i in 0..=k {
-            let (s, co) = self.q[2 + i].sin_cos();
+            let (s, co) = sc[i];
             c[0] += self.d[i][k] * co;
             c[1] += self.d[i][k] * s;
         }
@@ -613,9 +620,13 @@ impl SnakeWorld {
     }
 
     fn all_centres(&self) -> [[f64; 2]; BODIES] {
+        self.all_centres_sc(&self.sincos())
+    }
+
+    fn all_centres_sc(&self, sc: &[(f64, f64); BODIES]) -> [[f64; 2]; BODIES] {
         let mut out = [[0.0; 2]; BODIES];
         for (k, o) in out.iter_mut().enumerate() {
-            *o = self.body_centre(k);
+            *o = self.body_centre_sc(sc, k);
         }
         out
     }
@@ -646,9 +657,14 @@ impl SnakeWorld {
     }
 
     fn centroid(&self) -> [f64; 2] {
+        let sc = self.sincos();
+        let centres = self.all_centres_sc(&sc);
         let mut c = [0.0; 2];
         for m in 0..MODULES {
-            let p = self.module_position(m);
+            // module_position's arithmetic with the trig done once.
+            let (k, off) = self.module_at[m];
+            let (s, co) = sc[k];
+            let p = [centres[k][0] + off * co, centres[k][1] + off * s];
             c[0] += p[0];
             c[1] += p[1];
         }
@@ -717,9 +733,16 @@ impl SnakeWorld {
     }
 
     fn body_velocity(&self, k: usize, off: f64) -> [f64; 2] {
+        self.body_velocity_sc(&self.sincos(), k, off)
+    }
+
+    /// [`Self::body_velocity`] from precomputed sines and cosines (same bits, no trig: the
+    /// sub-step calls it for every module and contact).
+    #[inline]
+    fn body_velocity_sc(&self, sc: &[(f64, f64); BODIES], k: usize, off: f64) -> [f64; 2] {
         let mut v = [self.v[0], self.v[1]];
         for i in 0..=k {
-            let (s, c) = self.q[2 + i].sin_cos();
+            let (s, c) = sc[i];
             let a = if i == k {
                 self.d[i][k] + off
             } else {
@@ -836,14 +859,14 @@ impl SnakeWorld {
         let mut contacts = 0u32;
         let reach = self.pegs.radius + self.radius + p.desc.module_length as f64 / 2.0;
         let hl = p.desc.module_length as f64 / 2.0;
-        let centres = self.all_centres();
+        let centres = self.all_centres_sc(&sc);
         for m in 0..MODULES {
             let (k, off) = self.module_at[m];
             let (s, c) = sc[k];
             let t = [c, s];
             let n = [-s, c];
             let pos = [centres[k][0] + off * c, centres[k][1] + off * s];
-            let vel = self.body_velocity(k, off);
+            let vel = self.body_velocity_sc(&sc, k, off);
             let dim = k + 3;
             if p.mu_t > 0.0 || p.mu_n > 0.0 {
                 let sp = (vel[0] * vel[0] + vel[1] * vel[1] + eps2).sqrt();
@@ -875,7 +898,7 @@ impl SnakeWorld {
                 }
             });
             for &(nrm, sl, pen) in &hits[..nh] {
-                let vpt = self.body_velocity(k, off + sl);
+                let vpt = self.body_velocity_sc(&sc, k, off + sl);
                 let vn = vpt[0] * nrm[0] + vpt[1] * nrm[1];
                 let fn_explicit = ks * pen - kd * vn;
                 if fn_explicit <= 0.0 {
