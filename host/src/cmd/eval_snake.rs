@@ -41,6 +41,14 @@ pub struct Args {
     /// Directory for per-run CSV logs (currentpos_x/y/z, β, actions), the table and the plot.
     #[arg(long, default_value = "runs/eval-snake")]
     pub out: PathBuf,
+    /// Also write the per-array plot (SVG) here (it always goes to OUT/cycles.svg too).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Desired amplitude force τ_DA of the learned loop (default: the firmware's deployment
+    /// value, 3.5; data collection uses 3.0). For diagnosis: τ_DA only shifts the policy's
+    /// amplitude-force observation in the learned loop.
+    #[arg(long)]
+    pub learned_tau_d: Option<f32>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -59,6 +67,9 @@ pub fn evaluate_all(a: &Args) -> anyhow::Result<Vec<Scores>> {
     let mut setting = SimSetting::default();
     if let Some(d) = a.peg_density {
         setting.pegs.density = d;
+    }
+    if let Some(t) = a.learned_tau_d {
+        setting.learned_gait.tau_d_amp = t;
     }
     let gains = match a.gains.as_str() {
         "code" => AdmittanceGains::CODE,
@@ -128,6 +139,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     print!("{t}");
     std::fs::write(a.out.join("table.md"), &t)?;
     plot(&a.out.join("cycles.svg"), &scores)?;
+    if let Some(p) = &a.plot {
+        if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(d)?;
+        }
+        plot(p, &scores)?;
+        println!("plot: {}", p.display());
+    }
     println!("logs, table.md and cycles.svg in {}", a.out.display());
     Ok(())
 }

@@ -1,13 +1,27 @@
-//! `ganglion export CKPT --out P.gnw`: quantize a snake checkpoint's actor into the
-//! protocol's policy blob (firmware `FloatNet` + `quantize`) and report the quantization
-//! error against float on a calibration set taken from the run's database.
+//! `ganglion export CKPT --out P.gnw [--weights int8|int16]`: quantize a checkpoint's
+//! policy into the protocol's policy blob (firmware `FloatNet` + `quantize`) and print the
+//! quantization report (argmax agreement and largest probability error of the firmware's
+//! fixed-point engine against float) on a calibration set from the run.
+//!
+//! The robot is read from the checkpoint's network kind:
+//! - snake (`ganglion train snake`): the actor; calibration = window observations spread
+//!   over the run's database (amplitude force shifted as the run trained on it);
+//! - hexapod (`ganglion train hexapod`, distributed per-leg network): calibration = per-leg
+//!   observation sequences of greedy roll-outs of the trained float policy in the simulator
+//!   ([`crate::hexport::calibration`]), compared step by step through the LSTM.
 
+use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
+use crate::hexport::{self, ExportReport};
 use crate::snake::db::Db;
-use crate::snake::policy::{calibration_states, export_blob, mlp_to_floatnet};
-use crate::snake::train::load_nets;
-use anyhow::Context;
+use crate::snake::policy::{calibration_states, export_blob, mlp_to_floatnet, set_weight_type};
+use crate::snake::train::{load_nets, NET_KIND as SNAKE_KIND};
+use crate::train::checkpoint;
+use crate::train::hexapod::{load_policy, Mode};
+use anyhow::{anyhow, bail, Context};
 use clap::{Args as ClapArgs, ValueEnum};
-use ganglion_firmware::nn::WeightType;
+use ganglion_firmware::nn::{
+    quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, WeightType, Workspace,
+};
 use std::path::{Path, PathBuf};
 
 /// Weight storage of the blob's dense layers.
@@ -31,7 +45,8 @@ impl From<Weights> for WeightType {
 /// Arguments of `ganglion export`.
 #[derive(Debug, ClapArgs)]
 pub struct Args {
-    /// Run directory or checkpoint directory of `ganglion train snake`.
+    /// Run directory or checkpoint directory of `ganglion train snake` or
+    /// `ganglion train hexapod`.
     pub ckpt: PathBuf,
     /// Output blob.
     #[arg(long)]
@@ -39,19 +54,61 @@ pub struct Args {
     /// Weight storage.
     #[arg(long, value_enum, default_value_t = Weights::Int8)]
     pub weights: Weights,
-    /// Database for the calibration set (default: the one recorded in the checkpoint).
+    /// Snake: database for the calibration set (default: the one recorded in the checkpoint).
     #[arg(long)]
     pub db: Option<PathBuf>,
-    /// Calibration observations (window states spread evenly over the database).
+    /// Snake: calibration observations (window states spread evenly over the database).
     #[arg(long, default_value_t = 20000)]
     pub calibration: usize,
+    /// Hexapod: greedy roll-outs of the trained policy in the simulator for the calibration
+    /// set (flat ground, the checkpoint's leg count).
+    #[arg(long, default_value_t = 4)]
+    pub calib_episodes: usize,
+    /// Hexapod: tick limit of a calibration roll-out.
+    #[arg(long, default_value_t = 250)]
+    pub calib_ticks: usize,
+    /// Hexapod: seed of the calibration roll-outs.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     /// Policy id written into the blob.
     #[arg(long, default_value_t = 1)]
     pub policy_id: u32,
 }
 
+/// What an export wrote and measured (either robot).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Exported {
+    /// `snake` or `hexapod`.
+    pub robot: &'static str,
+    /// The blob.
+    pub blob: Vec<u8>,
+    /// Observations compared.
+    pub samples: usize,
+    /// Fraction of them whose argmax agrees with float.
+    pub argmax_agreement: f64,
+    /// Largest |p_fixed − p_float| over all actions and observations.
+    pub max_prob_error: f64,
+}
+
 /// Runs `ganglion export`.
 pub fn run(a: Args) -> anyhow::Result<()> {
+    export(&a).map(|_| ())
+}
+
+/// Exports `a.ckpt` to `a.out`, prints the quantization report and returns it.
+pub fn export(a: &Args) -> anyhow::Result<Exported> {
+    let c = checkpoint::locate(&a.ckpt)?;
+    let (kind, _) = checkpoint::load_weights(&c)?;
+    if kind == SNAKE_KIND {
+        export_snake(a)
+    } else if let Ok(mode) = Mode::parse(&kind) {
+        export_hexapod(a, mode)
+    } else {
+        bail!("{}: unknown network kind {kind:?}", a.ckpt.display())
+    }
+}
+
+fn export_snake(a: &Args) -> anyhow::Result<Exported> {
     let (nets, meta) = load_nets(&a.ckpt)?;
     let db_path = match &a.db {
         Some(p) => p.clone(),
@@ -62,11 +119,22 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ),
     };
     let db = Db::load(Path::new(&db_path))?;
-    let calib = calibration_states(&db, a.calibration);
+    let mut calib = calibration_states(&db, a.calibration);
+    // The states the policy was trained on (and will see deployed): the amplitude force
+    // shifted as in training.
+    let offset = meta
+        .get("torque_offset")
+        .and_then(|v| v.as_f64())
+        .unwrap_or(0.0) as f32;
+    for s in &mut calib {
+        if let Some(t) = s.get_mut(3) {
+            *t += offset;
+        }
+    }
     let net = mlp_to_floatnet(&nets.actor, a.weights.into())?;
     let (blob, rep, parity) = export_blob(&net, &calib, &a.out, a.policy_id)?;
     println!(
-        "{}: {} bytes ({:?} weights), actor of {}",
+        "{}: {} bytes ({:?} weights), snake actor of {}",
         a.out.display(),
         blob.len(),
         a.weights,
@@ -84,5 +152,174 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "quantization report on the calibration set from {}: {parity}",
         db_path.display()
     );
-    Ok(())
+    Ok(Exported {
+        robot: "snake",
+        blob,
+        samples: parity.n,
+        argmax_agreement: parity.argmax_agreement,
+        max_prob_error: parity.max_prob_error,
+    })
+}
+
+fn export_hexapod(a: &Args, mode: Mode) -> anyhow::Result<Exported> {
+    let (mut policy, mode_read, agents) = load_policy(&a.ckpt)?;
+    if mode != Mode::Distributed || mode_read != Mode::Distributed {
+        bail!(
+            "{}: a centralized {} network has no per-leg firmware form; export the \
+             distributed (hexapod-leg) policy",
+            a.ckpt.display(),
+            mode.name()
+        );
+    }
+    let mut env = HexapodEnv::new(HexapodEnvConfig {
+        legs: agents,
+        max_ticks: a.calib_ticks,
+        ..Default::default()
+    })?;
+    let calib = hexport::calibration(&mut env, &mut policy, a.calib_episodes.max(1), a.seed);
+    let (blob, rep) = match a.weights {
+        Weights::Int8 => hexport::export(policy.net(), &calib, a.policy_id, 1)?,
+        Weights::Int16 => {
+            let mut fnet = policy.net().to_firmware_floatnet()?;
+            set_weight_type(&mut fnet, WeightType::I16);
+            export_recurrent(&fnet, &calib, a.policy_id)?
+        }
+    };
+    std::fs::write(&a.out, &blob).with_context(|| format!("writing {}", a.out.display()))?;
+    println!(
+        "{}: {} bytes ({:?} weights), hexapod per-leg policy of {}",
+        a.out.display(),
+        blob.len(),
+        a.weights,
+        a.ckpt.display()
+    );
+    println!(
+        "quantization report on {} calibration observations ({} greedy roll-outs x {} legs, \
+         seed {}): argmax agreement {:.3} %, largest probability error {:.5}",
+        rep.samples,
+        a.calib_episodes.max(1),
+        agents,
+        a.seed,
+        100.0 * rep.argmax_agreement,
+        rep.max_prob_error
+    );
+    Ok(Exported {
+        robot: "hexapod",
+        blob,
+        samples: rep.samples,
+        argmax_agreement: rep.argmax_agreement,
+        max_prob_error: rep.max_prob_error,
+    })
+}
+
+/// [`hexport::export`] for a float network whose weight types are already set (int16):
+/// quantize on `calib` and compare the fixed-point engine with float64, sequence by
+/// sequence through the recurrent state.
+fn export_recurrent(
+    fnet: &FloatNet,
+    calib: &[Vec<Vec<f32>>],
+    policy_id: u32,
+) -> anyhow::Result<(Vec<u8>, ExportReport)> {
+    let opts = QuantOptions {
+        policy_id,
+        policy_version: 1,
+        ..Default::default()
+    };
+    let (blob, _) = quantize(fnet, calib, &opts).map_err(|e| anyhow!("quantize: {}", e.0))?;
+    let mut bank = Box::new(PolicyBank::new());
+    bank.load_from(&blob)
+        .map_err(|e| anyhow!("blob does not load: {e:?}"))?;
+    let policy = bank
+        .policy()
+        .ok_or_else(|| anyhow!("no policy in the bank"))?;
+    let mut ws = Box::new(Workspace::new());
+    let mut out = Output::new();
+    let (mut n, mut agree, mut max_err) = (0usize, 0usize, 0f64);
+    for seq in calib {
+        let mut fs = fnet.new_state();
+        let mut st = AgentState::new();
+        for x in seq {
+            let xf: Vec<f64> = x.iter().map(|v| *v as f64).collect();
+            let f = fnet
+                .forward(&mut fs, &xf)
+                .map_err(|e| anyhow!("float: {}", e.0))?;
+            policy
+                .run(&mut ws, &mut st, x, &mut out)
+                .map_err(|e| anyhow!("fixed: {e:?}"))?;
+            n += 1;
+            agree += usize::from(out.argmax == f.argmax);
+            for (p, q) in out.probabilities().iter().zip(&f.probs) {
+                max_err = max_err.max((*p as f64 - q).abs());
+            }
+        }
+    }
+    Ok((
+        blob.clone(),
+        ExportReport {
+            blob_len: blob.len(),
+            samples: n,
+            argmax_agreement: agree as f64 / n.max(1) as f64,
+            max_prob_error: max_err,
+        },
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::hexapod::{HexapodTrainer, TrainOptions};
+    use crate::train::Preset;
+
+    fn args(ckpt: &Path, out: &Path, weights: Weights) -> Args {
+        Args {
+            ckpt: ckpt.to_path_buf(),
+            out: out.to_path_buf(),
+            weights,
+            db: None,
+            calibration: 2000,
+            calib_episodes: 1,
+            calib_ticks: 40,
+            seed: 3,
+            policy_id: 7,
+        }
+    }
+
+    #[test]
+    fn exports_a_hexapod_checkpoint_in_int8_and_int16() {
+        let dir = std::env::temp_dir().join(format!("ganglion-export-hex-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut preset = Preset::named("paper-hexapod").unwrap();
+        preset.hexapod.episodes = 1;
+        preset.hexapod.max_ticks = 30;
+        preset.hexapod.eval_every = 0;
+        let mut opts = TrainOptions::new(preset.clone(), Mode::Distributed, 5);
+        opts.hidden = 16;
+        opts.lstm = 16;
+        let env = crate::cmd::train::make_env(&preset, 5).unwrap();
+        HexapodTrainer::new(env, opts)
+            .unwrap()
+            .run(&dir.join("run"))
+            .unwrap();
+        for w in [Weights::Int8, Weights::Int16] {
+            let out = dir.join(format!("{w:?}.gnw"));
+            let e = export(&args(&dir.join("run"), &out, w)).unwrap();
+            assert_eq!(e.robot, "hexapod");
+            // One roll-out of at most 40 ticks, 6 legs.
+            assert!(e.samples >= 6 && e.samples <= 6 * 40, "{}", e.samples);
+            assert_eq!(std::fs::read(&out).unwrap(), e.blob);
+            let mut bank = Box::new(PolicyBank::new());
+            bank.load_from(&e.blob).unwrap();
+            let p = bank.policy().unwrap();
+            let (mut ws, mut st, mut o) =
+                (Box::new(Workspace::new()), AgentState::new(), Output::new());
+            p.run(&mut ws, &mut st, &[0.1; 7], &mut o).unwrap();
+            assert_eq!(o.probabilities().len(), 3);
+            assert!(e.max_prob_error < 0.1, "{w:?}: {}", e.max_prob_error);
+            assert!(e.argmax_agreement > 0.9, "{w:?}: {}", e.argmax_agreement);
+        }
+        let i8len = std::fs::metadata(dir.join("Int8.gnw")).unwrap().len();
+        let i16len = std::fs::metadata(dir.join("Int16.gnw")).unwrap().len();
+        assert!(i16len > i8len, "int16 blob {i16len} vs int8 {i8len}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -1,7 +1,7 @@
 //! `ganglion train snake`: offline A3C on a compliant-controller database.
 
 use crate::snake::db::Db;
-use crate::snake::train::{train, ShapeSource, TrainSpec};
+use crate::snake::train::{deployment_torque_offset, train, ShapeSource, TrainSpec};
 use crate::train::Preset;
 use clap::Args as ClapArgs;
 use std::path::PathBuf;
@@ -43,6 +43,17 @@ pub struct Args {
     /// authors did, instead of the cumulated shape changes.
     #[arg(long)]
     pub recorded_shapes: bool,
+    /// Shift the database's amplitude forces (τ_DA = 3.0) by +0.5 to what the deployed
+    /// loop (τ_DA = 3.5) shows the policy; default: as recorded, as the authors trained.
+    #[arg(long)]
+    pub torque_offset: bool,
+    /// Standardise the observations by the database's mean and standard deviation for
+    /// both networks (folded into the blob at export); default: raw, as the authors.
+    #[arg(long)]
+    pub normalize: bool,
+    /// Entropy weight (overrides the preset's 0.01).
+    #[arg(long)]
+    pub entropy: Option<f64>,
     /// Episodes per worker between checkpoints.
     #[arg(long, default_value_t = 500)]
     pub checkpoint_every: u64,
@@ -69,6 +80,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ShapeSource::Cumulative
     };
     spec.round = a.checkpoint_every;
+    spec.torque_offset = if a.torque_offset {
+        deployment_torque_offset()
+    } else {
+        0.0
+    };
+    spec.normalize = a.normalize;
+    if let Some(e) = a.entropy {
+        spec.preset.loss.entropy = e;
+    }
     let db = Db::load(&a.db)?;
     let s = train(&db, &a.db, &spec, &a.run_dir, a.resume, !a.quiet)?;
     println!(

@@ -188,3 +188,35 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
     root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_and_plot_show_both_controllers() {
+        let scores = vec![
+            Scores {
+                name: "compliant".into(),
+                per_array: vec![3.0, 4.0, 5.0],
+            },
+            Scores {
+                name: "learned".into(),
+                per_array: vec![2.0, 3.0, f64::NAN],
+            },
+        ];
+        assert_eq!(scores[0].mean(), 4.0);
+        assert!((scores[0].variance() - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!((scores[1].mean(), scores[1].variance()), (2.5, 0.25));
+        let t = table(&scores);
+        assert!(t.contains("| compliant | 4.000 | 0.667 | 3 |"), "{t}");
+        assert!(t.contains("| learned | 2.500 | 0.250 | 2 |"), "{t}");
+        assert!(t.contains("learned / compliant = 0.625"), "{t}");
+        let p = std::env::temp_dir().join(format!("ganglion-eval-plot-{}.svg", std::process::id()));
+        plot(&p, &scores).unwrap();
+        let svg = std::fs::read_to_string(&p).unwrap();
+        assert!(svg.starts_with("<svg") || svg.contains("<svg"));
+        assert!(svg.contains("compliant (mean 4.00") && svg.contains("learned (mean 2.50"));
+        let _ = std::fs::remove_file(&p);
+    }
+}

@@ -33,6 +33,8 @@ pub struct SimSetting {
     pub kp: f32,
     /// Module damping sent with every command.
     pub kd: f32,
+    /// Gait options of the learned loop (the firmware's [`SnakeOptions::deployment`]).
+    pub learned_gait: SnakeOptions,
 }
 
 impl Default for SimSetting {
@@ -43,6 +45,7 @@ impl Default for SimSetting {
             // ganglion_firmware::node::body::SnakeConfig::default().gains (kp 20, kd 0.5).
             kp: 20.0,
             kd: 0.5,
+            learned_gait: SnakeOptions::deployment(),
         }
     }
 }
@@ -167,7 +170,7 @@ pub struct RunTick {
     pub actions: [u8; WINDOWS],
 }
 
-/// Runs the learned loop ([`SnakeOptions::deployment`]): every tick the six window
+/// Runs the learned loop (`setting.learned_gait`, by default [`SnakeOptions::deployment`]): every tick the six window
 /// observations go through the FIRMWARE fixed-point engine (`policy`), the actions through
 /// `SnakeGait::apply_actions`. Returns the start position and one record per tick.
 pub fn run_learned(
@@ -177,7 +180,7 @@ pub fn run_learned(
     policy: &Policy<'_>,
     choice: ActionChoice,
 ) -> anyhow::Result<([f64; 3], Vec<RunTick>)> {
-    let mut gait = SnakeGait::new(SnakeOptions::deployment());
+    let mut gait = SnakeGait::new(setting.learned_gait);
     let mut w = world(setting, &gait, peg_seed);
     let start = w.mocap();
     let mut ws = Box::new(Workspace::new());

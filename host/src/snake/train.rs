@@ -58,6 +58,122 @@ pub struct TrainSpec {
     pub shapes: ShapeSource,
     /// Episodes per worker between checkpoints (and metric flushes).
     pub round: u64,
+    /// Added to every observation's amplitude force τ_app,A while training, so the policy
+    /// learns on the observation the deployed loop will show it (see
+    /// [`deployment_torque_offset`]). 0 reproduces the authors, who trained on τ_DA = 3.0
+    /// and deployed with 3.5.
+    pub torque_offset: f32,
+    /// Standardise the observations for both networks ((x − μ)/σ per component, μ and σ
+    /// from the database), folded back into the first layers when a checkpoint is loaded
+    /// for export, so the blob still takes the firmware's raw observation.
+    pub normalize: bool,
+}
+
+/// Per-component mean and standard deviation of the observations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InputNorm {
+    /// μ.
+    pub mean: [f32; OBS],
+    /// σ (at least [`InputNorm::MIN_STD`]; a constant component gets 1, so it maps to 0).
+    pub std: [f32; OBS],
+}
+
+impl InputNorm {
+    /// Components whose σ is below this are constants (the nominal shape).
+    pub const MIN_STD: f64 = 1e-4;
+
+    /// The statistics of every window observation of `db` (amplitude force shifted by
+    /// `torque_offset`), in f64.
+    pub fn of_db(db: &Db, torque_offset: f32) -> InputNorm {
+        let (mut s1, mut s2, mut n) = ([0f64; OBS], [0f64; OBS], 0f64);
+        for t in &db.trials {
+            for k in 0..t.ticks() {
+                for w in 0..ganglion_firmware::snake::WINDOWS {
+                    let mut o = t.obs(k, w);
+                    o[3] += torque_offset;
+                    for ((a, b), v) in s1.iter_mut().zip(s2.iter_mut()).zip(o) {
+                        *a += v as f64;
+                        *b += (v as f64) * (v as f64);
+                    }
+                    n += 1.0;
+                }
+            }
+        }
+        let mut mean = [0f32; OBS];
+        let mut std = [1f32; OBS];
+        for i in 0..OBS {
+            let m = s1[i] / n.max(1.0);
+            let var = (s2[i] / n.max(1.0) - m * m).max(0.0);
+            mean[i] = m as f32;
+            let sd = var.sqrt();
+            std[i] = if sd < Self::MIN_STD { 1.0 } else { sd as f32 };
+        }
+        InputNorm { mean, std }
+    }
+
+    /// Standardises one observation in place.
+    pub fn apply(&self, o: &mut [f32]) {
+        for ((x, m), s) in o.iter_mut().zip(&self.mean).zip(&self.std) {
+            *x = (*x - m) / s;
+        }
+    }
+
+    /// Folds the standardisation into `net`'s first layer, so that `net` then takes raw
+    /// observations: W' = W / σ (per input row), b' = b − Σ_r W_r μ_r / σ_r.
+    pub fn fold_into(&self, net: &mut Mlp) -> Result<()> {
+        let (n_in, n_out) = (net.sizes()[0], net.sizes()[1]);
+        ensure!(n_in == OBS, "network takes {n_in} inputs, not {OBS}");
+        // Layer 0's kernel is the first tensor, its bias the second (Mlp::new's layout).
+        let kb = n_in * n_out;
+        let (k, b) = net.layer(0);
+        ensure!(
+            std::ptr::eq(k.as_ptr(), net.params.as_ptr())
+                && std::ptr::eq(b.as_ptr(), net.params[kb..].as_ptr()),
+            "unexpected parameter layout"
+        );
+        for c in 0..n_out {
+            let mut shift = 0f64;
+            for r in 0..n_in {
+                let w = net.params[r * n_out + c] as f64 / self.std[r] as f64;
+                shift += w * self.mean[r] as f64;
+                net.params[r * n_out + c] = w as f32;
+            }
+            net.params[kb + c] = (net.params[kb + c] as f64 - shift) as f32;
+        }
+        Ok(())
+    }
+
+    fn to_json(self) -> serde_json::Value {
+        serde_json::json!({ "mean": self.mean.to_vec(), "std": self.std.to_vec() })
+    }
+
+    fn from_json(v: &serde_json::Value) -> Option<InputNorm> {
+        let arr = |k: &str| -> Option<[f32; OBS]> {
+            let a = v.get(k)?.as_array()?;
+            let mut out = [0f32; OBS];
+            if a.len() != OBS {
+                return None;
+            }
+            for (o, x) in out.iter_mut().zip(a) {
+                *o = x.as_f64()? as f32;
+            }
+            Some(out)
+        };
+        Some(InputNorm {
+            mean: arr("mean")?,
+            std: arr("std")?,
+        })
+    }
+}
+
+/// τ_DA(deployment) − τ_DA(data collection) = 0.5 (SPEC A6 [DEV]). τ_app = τ_D − Jᵀτ_ext,
+/// so the deployed loop shows the policy every amplitude force shifted by this constant
+/// against the database; in the learned loop τ_D enters nothing but the observation. On
+/// the simulated database most windows touch no peg and read exactly τ_DA (the median is
+/// 3.000, the 10–90 % range 2.85–3.21), so 3.5 is far outside what the policy saw.
+pub fn deployment_torque_offset() -> f32 {
+    use ganglion_firmware::snake::SnakeOptions;
+    SnakeOptions::deployment().tau_d_amp - SnakeOptions::data_collection().tau_d_amp
 }
 
 impl TrainSpec {
@@ -75,6 +191,10 @@ impl TrainSpec {
             },
             shapes: ShapeSource::Cumulative,
             round: 500,
+            // Both off by default: on the simulated database neither helped (see the
+            // snake section of docs/figures/README.md).
+            torque_offset: 0.0,
+            normalize: false,
         })
     }
 }
@@ -159,6 +279,8 @@ pub struct SnakeWorker<'a> {
     value_coef: f64,
     env: TrainingOptions,
     shapes: ShapeSource,
+    torque_offset: f32,
+    norm: Option<InputNorm>,
     /// Episodes done (by this worker, in total).
     pub episodes: u64,
     /// Stats of the episodes since the last drain.
@@ -179,6 +301,7 @@ impl<'a> SnakeWorker<'a> {
         window: usize,
         nets: SnakeNets,
         spec: &TrainSpec,
+        norm: Option<InputNorm>,
         rng: SplitMix64,
     ) -> Self {
         let len = spec.preset.snake.episode_len;
@@ -195,6 +318,8 @@ impl<'a> SnakeWorker<'a> {
             value_coef: spec.preset.loss.value,
             env: spec.env,
             shapes: spec.shapes,
+            torque_offset: spec.torque_offset,
+            norm,
             episodes: 0,
             stats: Vec::new(),
             obs: vec![0.0; len * OBS],
@@ -209,8 +334,6 @@ impl<'a> SnakeWorker<'a> {
     /// Builds one episode's observations, actions and rewards (window `self.window`).
     fn draw(&mut self) -> bool {
         let n = self.len;
-        let eligible: Vec<usize> = Vec::new();
-        let _ = eligible;
         let nt = self.db.trials.len();
         if nt == 0 {
             return false;
@@ -226,6 +349,24 @@ impl<'a> SnakeWorker<'a> {
             self.obs[i * OBS..(i + 1) * OBS].copy_from_slice(&t.obs(k0 + i, w));
         }
         self.next_obs.copy_from_slice(&t.obs(k0 + n, w));
+        if self.torque_offset != 0.0 {
+            for o in self
+                .obs
+                .chunks_exact_mut(OBS)
+                .chain([&mut self.next_obs[..]])
+            {
+                o[3] += self.torque_offset;
+            }
+        }
+        if let Some(nm) = &self.norm {
+            for o in self
+                .obs
+                .chunks_exact_mut(OBS)
+                .chain([&mut self.next_obs[..]])
+            {
+                nm.apply(o);
+            }
+        }
         // Shapes: the episode's first observed shape, then the shape after each step.
         let first = t.obs(k0, w);
         let mut shapes = vec![[first[1], first[2]]; n + 1];
@@ -380,6 +521,9 @@ pub fn train(
     let global = Global::new(nets.flat(), layout.clone(), &spec.preset.optimizer);
     let mut rngs: Vec<SplitMix64> = (0..workers_n).map(|w| worker_rng(spec.seed, w)).collect();
     let mut done = 0u64;
+    let mut norm = spec
+        .normalize
+        .then(|| InputNorm::of_db(db, spec.torque_offset));
     if resume && checkpoint::locate(run_dir).is_ok() {
         let ck = checkpoint::load(run_dir, &layout)?;
         ensure!(ck.net == NET_KIND, "checkpoint holds a {} network", ck.net);
@@ -405,6 +549,12 @@ pub fn train(
         for (r, s) in rngs.iter_mut().zip(rs) {
             *r = SplitMix64(s.as_str().context("rng")?.parse()?);
         }
+        // The run's own statistics (bit for bit, whatever database is passed now).
+        norm = m.get("input_norm").and_then(InputNorm::from_json);
+        ensure!(
+            norm.is_some() == spec.normalize,
+            "the checkpoint's input normalisation differs from this run's"
+        );
     }
     std::fs::write(run_dir.join("preset.toml"), spec.preset.to_toml()?)?;
     let mut cols: Vec<String> = vec!["episode".into()];
@@ -429,7 +579,7 @@ pub fn train(
     let mut workers: Vec<SnakeWorker> = rngs
         .into_iter()
         .enumerate()
-        .map(|(w, r)| SnakeWorker::new(db, w, nets.clone(), spec, r))
+        .map(|(w, r)| SnakeWorker::new(db, w, nets.clone(), spec, norm, r))
         .collect();
     let sched = if spec.deterministic {
         Schedule::Deterministic
@@ -469,7 +619,7 @@ pub fn train(
         }
         done += n;
         let _g = meta_lock.lock();
-        save(&global, &workers, done, spec, db_path, run_dir)?;
+        save(&global, &workers, done, spec, norm, db_path, run_dir)?;
         bar.set_position(done);
         bar.set_message(format!(
             "reward {:.3}",
@@ -490,6 +640,7 @@ fn save(
     workers: &[SnakeWorker],
     done: u64,
     spec: &TrainSpec,
+    norm: Option<InputNorm>,
     db_path: &Path,
     run_dir: &Path,
 ) -> Result<()> {
@@ -506,6 +657,8 @@ fn save(
         "reward_wraparound": spec.env.reward_wraparound,
         "reset_returns_last": spec.env.reset_returns_last,
         "shapes": spec.shapes,
+        "torque_offset": spec.torque_offset,
+        "input_norm": norm.map(InputNorm::to_json),
         "preset": spec.preset.name,
         // u64 as strings: JSON numbers lose bits above 2^53.
         "worker_rng": workers.iter().map(|w| w.rng.0.to_string()).collect::<Vec<_>>(),
@@ -528,8 +681,10 @@ fn save(
     )
 }
 
-/// The actor of a snake checkpoint (`dir`: run dir or checkpoint dir), with the critic
-/// named in its metadata, and the metadata.
+/// The networks of a snake checkpoint (`dir`: run dir or checkpoint dir), with the critic
+/// named in its metadata, and the metadata. If the run standardised its inputs, the
+/// standardisation is folded into both networks' first layers: what is returned takes the
+/// raw observation (amplitude force as the deployed loop shows it), as the firmware does.
 pub fn load_nets(dir: &Path) -> Result<(SnakeNets, serde_json::Value)> {
     let c = checkpoint::locate(dir)?;
     let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)?;
@@ -548,5 +703,102 @@ pub fn load_nets(dir: &Path) -> Result<(SnakeNets, serde_json::Value)> {
     let mut flat = vec![0.0; layout.len()];
     checkpoint::fill_flat(&layout, &tensors, "", &mut flat)?;
     nets.set_flat(&flat);
+    if let Some(nm) = meta.get("input_norm").and_then(InputNorm::from_json) {
+        nm.fold_into(&mut nets.actor)?;
+        nm.fold_into(&mut nets.critic)?;
+    }
     Ok((nets, meta))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::snake::db::{collect, CollectSpec};
+    use crate::snake::sim::SimSetting;
+    use std::f32::consts::{FRAC_PI_4, PI};
+
+    #[test]
+    fn folding_the_standardisation_gives_the_same_outputs_on_raw_observations() {
+        let nets = SnakeNets::new(4, "mlp").unwrap();
+        let nm = InputNorm {
+            mean: [0.5, 1.5, 9.4, 3.0, 0.0, 0.785, 9.42],
+            std: [0.29, 0.4, 0.1, 0.2, 0.5, 1.0, 1.0],
+        };
+        let mut folded = nets.clone();
+        nm.fold_into(&mut folded.actor).unwrap();
+        nm.fold_into(&mut folded.critic).unwrap();
+        let raw = [0.3f32, 1.2, 9.5, 3.1, -0.2, FRAC_PI_4, 3.0 * PI];
+        let mut z = raw;
+        nm.apply(&mut z);
+        for (a, b) in [(&nets.actor, &folded.actor), (&nets.critic, &folded.critic)] {
+            let (mut w1, mut w2) = (a.workspace(1), b.workspace(1));
+            let y1 = a.forward(&z, 1, &mut w1).to_vec();
+            let y2 = b.forward(&raw, 1, &mut w2).to_vec();
+            for (p, q) in y1.iter().zip(&y2) {
+                assert!((p - q).abs() < 1e-4, "{y1:?} vs {y2:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn normalised_training_with_the_torque_offset_resumes_and_loads_for_raw_inputs() {
+        let spec_c = CollectSpec {
+            trials: 2,
+            seconds: 2.0,
+            seed: 11,
+            threads: 2,
+            ..CollectSpec::default()
+        };
+        let db = collect(&SimSetting::default(), &spec_c, &|| {});
+        let nm0 = InputNorm::of_db(&db, 0.0);
+        let nm = InputNorm::of_db(&db, deployment_torque_offset());
+        assert!((deployment_torque_offset() - 0.5).abs() < 1e-6);
+        assert!((nm.mean[3] - nm0.mean[3] - 0.5).abs() < 1e-4);
+        assert_eq!(nm.std[3], nm0.std[3]);
+        // The nominal shape is constant: σ 1, so it maps to 0 after the mean.
+        assert_eq!((nm.std[5], nm.std[6]), (1.0, 1.0));
+        assert!(nm.std[0] > 0.1 && nm.std[0] < 0.35, "{:?}", nm.std);
+
+        let dir = std::env::temp_dir().join(format!("ganglion-snake-norm-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let dbp = dir.join("db.gsnk");
+        std::fs::create_dir_all(&dir).unwrap();
+        db.save(&dbp).unwrap();
+        let mut spec = TrainSpec::paper(2).unwrap();
+        spec.deterministic = true;
+        spec.normalize = true;
+        spec.torque_offset = deployment_torque_offset();
+        spec.round = 3;
+        spec.episodes = 6;
+        train(&db, &dbp, &spec, &dir.join("one"), false, false).unwrap();
+        spec.episodes = 3;
+        train(&db, &dbp, &spec, &dir.join("two"), false, false).unwrap();
+        spec.episodes = 6;
+        train(&db, &dbp, &spec, &dir.join("two"), true, false).unwrap();
+        let (a, meta) = load_nets(&dir.join("one")).unwrap();
+        let (b, _) = load_nets(&dir.join("two")).unwrap();
+        assert_eq!(a.flat(), b.flat());
+        assert_eq!(meta["torque_offset"], 0.5);
+        let stored = InputNorm::from_json(&meta["input_norm"]).unwrap();
+        assert_eq!(stored, nm);
+        // The loaded (folded) actor on a raw deployed observation equals the trained actor
+        // on the standardised one.
+        let c = checkpoint::locate(&dir.join("one")).unwrap();
+        let mut trained = SnakeNets::new(0, "mlp").unwrap();
+        let (_, tensors) = checkpoint::load_weights(&c).unwrap();
+        let mut flat = vec![0.0; trained.layout().len()];
+        checkpoint::fill_flat(&trained.layout(), &tensors, "", &mut flat).unwrap();
+        trained.set_flat(&flat);
+        let mut raw = db.trials[0].obs(10, 2);
+        raw[3] += 0.5;
+        let mut z = raw;
+        nm.apply(&mut z);
+        let (mut w1, mut w2) = (trained.actor.workspace(1), a.actor.workspace(1));
+        let y1 = trained.actor.forward(&z, 1, &mut w1).to_vec();
+        let y2 = a.actor.forward(&raw, 1, &mut w2).to_vec();
+        for (p, q) in y1.iter().zip(&y2) {
+            assert!((p - q).abs() < 1e-4, "{y1:?} vs {y2:?}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
