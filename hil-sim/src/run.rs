@@ -394,7 +394,8 @@ impl Default for HexapodRun {
 
 impl HexapodRun {
     /// The world: the standing pose dropped onto the terrain (from 12 cm above the origin
-    /// unless flat).
+    /// unless flat), the modules holding it at `kp`, `kd` until the first command arrives
+    /// (so an external controller that connects a few ticks late finds the robot standing).
     pub fn world(&self) -> HexapodWorld {
         use crate::hexapod::{default_stance, Terrain};
         let q = default_stance(&self.params.desc);
@@ -404,6 +405,7 @@ impl HexapodRun {
         } else {
             0.12
         });
+        world.hold(&q, self.kp, self.kd);
         world
     }
     /// The built-in driver: the standing pose at `kp`, `kd`.

@@ -58,7 +58,8 @@ pub struct Args {
     /// of waiting for a controller (always on with `--bus mem`).
     #[arg(long)]
     pub open_loop: bool,
-    /// Lockstep on an interface: longest wait for the controller's commands of a tick, ms.
+    /// Lockstep on an interface: longest wait for the controller's commands of a tick, ms
+    /// (default 500: generous, so a slow or emulated controller never loses a tick).
     #[arg(long)]
     pub gate_timeout_ms: Option<f64>,
     /// Lockstep on an interface: shortest time between two ticks, ms (default 0: as fast as
@@ -115,7 +116,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (_, true) => Pace::Deadlines,
         (false, false) => Pace::Virtual,
         (true, false) => Pace::Gated {
-            timeout_ns: ms_to_ns("gate-timeout-ms", args.gate_timeout_ms.unwrap_or(100.0))?,
+            timeout_ns: ms_to_ns("gate-timeout-ms", args.gate_timeout_ms.unwrap_or(500.0))?,
             min_period_ns: ms_to_ns("min-period-ms", args.min_period_ms.unwrap_or(0.0))?,
         },
     };
@@ -173,7 +174,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let p = w.body_position();
             let (r, pi) = w.roll_pitch();
             format!(
-                "hexapod, {} s, seed {}, {}: body at ({:.4}, {:.4}, {:.4}) m, roll {:.2} pitch {:.2} deg; {}",
+                "hexapod, {:.2} s, seed {}, {}: body at ({:.4}, {:.4}, {:.4}) m, roll {:.2} pitch {:.2} deg; {}",
                 w.time(),
                 args.seed,
                 args.terrain,
