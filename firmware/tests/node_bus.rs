@@ -238,7 +238,7 @@ fn transfer_under_faults_goes_live_at_a_tick_boundary_never_mixed() {
     assert_eq!(st.swaps, 1);
     assert_eq!(
         rig.node.live_policy().map(|p| (p.version, p.crc32)),
-        Some((2, crc32(&v2)))
+        Some((2, ganglion_protocol::crc::transfer_crc(&v2)))
     );
     let swap = st.last_swap_tick;
     // The live version flips exactly once, at the swap tick.

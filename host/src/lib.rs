@@ -2,6 +2,7 @@
 #![deny(missing_docs)]
 
 pub mod bus;
+pub mod bustrain;
 pub mod cmd;
 pub mod env;
 pub mod hexport;

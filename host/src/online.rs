@@ -77,6 +77,7 @@ pub struct ExperienceCollector {
     node: u8,
     agents: usize,
     episode_ticks: u32,
+    settle: u32,
     reasm: Reassembler<256, 2>,
     /// Open episodes by index, each agent's records by tick.
     open: BTreeMap<u64, (u32, Vec<BTreeMap<u32, TelemetryRecord>>)>,
@@ -102,12 +103,20 @@ impl ExperienceCollector {
             node,
             agents,
             episode_ticks: episode_ticks.max(1),
+            settle: 0,
             reasm: Reassembler::new(),
             open: BTreeMap::new(),
             closed_below: 0,
             ready: VecDeque::new(),
             stats: CollectStats::default(),
         }
+    }
+
+    /// The first `settle` ticks of every episode send no telemetry (the controller holds
+    /// the start stance): they are not counted as lost.
+    pub fn with_settle(mut self, settle: u32) -> Self {
+        self.settle = settle.min(self.episode_ticks.saturating_sub(1));
+        self
     }
 
     /// Counters.
@@ -175,7 +184,7 @@ impl ExperienceCollector {
         let first_tick = if self.stats.episodes == 0 && self.closed_below == 0 {
             first_seen
         } else {
-            start
+            start.wrapping_add(self.settle)
         };
         let end = start.wrapping_add(self.episode_ticks);
         let ticks = end.saturating_sub(first_tick);

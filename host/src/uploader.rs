@@ -230,7 +230,7 @@ impl<'b> Uploader<'b> {
             blob,
             policy_id,
             version,
-            crc: crc32(blob),
+            crc: ganglion_protocol::crc::transfer_crc(blob),
             arch,
             sender,
             attempts: 1,
@@ -316,6 +316,7 @@ impl<'b> Uploader<'b> {
         self.done_before.frames_sent += p.frames_sent;
         self.done_before.timeouts += p.timeouts;
         self.done_before.chunks_resent += p.chunks_resent;
+        let (ctrl, bulk) = self.sender.transfer_ids();
         self.sender = UploadSender::new(
             self.blob,
             self.policy_id,
@@ -324,8 +325,22 @@ impl<'b> Uploader<'b> {
             self.opts.sender_config(),
         )
         .map_err(|e| anyhow!("cannot send this blob: {e:?}"))?;
+        // The new attempt continues the transfer ids: the controller drops a transfer whose
+        // id repeats the last one it completed.
+        self.sender.set_transfer_ids(ctrl, bulk);
         self.attempts += 1;
         Ok(())
+    }
+
+    /// Continue the transfer-id sequences of earlier messages on the same ids (a previous
+    /// upload, or the caller's own link messages); call before the first poll.
+    pub fn set_transfer_ids(&mut self, ids: (u8, u8)) {
+        self.sender.set_transfer_ids(ids.0, ids.1);
+    }
+
+    /// The next transfer ids (control, bulk), to continue after this upload.
+    pub fn transfer_ids(&self) -> (u8, u8) {
+        self.sender.transfer_ids()
     }
 
     /// Send what is due at `now`. Errors: the controller refused the blob, it never

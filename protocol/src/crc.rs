@@ -33,18 +33,14 @@ const fn crc16_table() -> [u16; 256] {
 // Indexing in a const fn: `i < 256` by the loop bound, and the table is evaluated at
 // compile time, so an out-of-bounds index would be a build error, not a run-time panic.
 #[allow(clippy::indexing_slicing)]
-const fn crc32_table() -> [u32; 256] {
+const fn crc32_table(poly: u32) -> [u32; 256] {
     let mut t = [0u32; 256];
     let mut i = 0;
     while i < 256 {
         let mut c = i as u32;
         let mut k = 0;
         while k < 8 {
-            c = if c & 1 != 0 {
-                (c >> 1) ^ 0xEDB8_8320
-            } else {
-                c >> 1
-            };
+            c = if c & 1 != 0 { (c >> 1) ^ poly } else { c >> 1 };
             k += 1;
         }
         t[i] = c;
@@ -54,7 +50,8 @@ const fn crc32_table() -> [u32; 256] {
 }
 
 static CRC16_TABLE: [u16; 256] = crc16_table();
-static CRC32_TABLE: [u32; 256] = crc32_table();
+static CRC32_TABLE: [u32; 256] = crc32_table(0xEDB8_8320);
+static CRC32C_TABLE: [u32; 256] = crc32_table(0x82F6_3B78);
 
 /// Incremental CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor).
 ///
@@ -135,6 +132,22 @@ pub fn crc32(data: &[u8]) -> u32 {
     c.finish()
 }
 
+/// CRC-32C (Castagnoli: reflected poly 0x82F63B78, init and final xor 0xFFFFFFFF; check
+/// value of `b"123456789"` is 0xE3069283).
+///
+/// The upload transfer's checksum and a policy's identity on the link. Not the blob's own
+/// CRC-32: a blob ends with the CRC-32 of everything before it, so the CRC-32 of a whole
+/// blob is the same constant (the CRC residue 0x2144DF1C) for every blob, useless as an
+/// identity; the CRC-32C of the same bytes differs from blob to blob.
+pub fn transfer_crc(data: &[u8]) -> u32 {
+    let mut c = 0xFFFF_FFFFu32;
+    for &b in data {
+        let idx = ((c as u8) ^ b) as usize;
+        c = (c >> 8) ^ CRC32C_TABLE.get(idx).copied().unwrap_or(0);
+    }
+    c ^ 0xFFFF_FFFF
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,6 +158,25 @@ mod tests {
         assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
         assert_eq!(crc32(b""), 0);
         assert_eq!(crc16(b""), 0xFFFF);
+        assert_eq!(transfer_crc(b"123456789"), 0xE306_9283);
+    }
+
+    #[test]
+    fn transfer_crc_tells_blobs_apart_where_crc32_cannot() {
+        // Two "blobs" that end with the CRC-32 of their body, as policy blobs do.
+        let mk = |seed: u8| {
+            let mut v = [0u8; 68];
+            for (i, b) in v.iter_mut().take(64).enumerate() {
+                *b = (i as u8).wrapping_mul(seed);
+            }
+            let c = crc32(&v[..64]);
+            v[64..].copy_from_slice(&c.to_le_bytes());
+            v
+        };
+        let (a, b) = (mk(3), mk(5));
+        assert_eq!(crc32(&a), crc32(&b)); // the residue
+        assert_eq!(crc32(&a), 0x2144_DF1C);
+        assert_ne!(transfer_crc(&a), transfer_crc(&b));
     }
 
     #[test]

@@ -20,7 +20,7 @@
 //! all converge: a BEGIN equal to the session in progress resumes it. The live bank is never
 //! passed to the receiver, so no failure at any moment can touch the running policy.
 
-use crate::crc::crc32;
+use crate::crc::transfer_crc as crc32;
 use crate::frame::{Frame, Id};
 use crate::ids;
 use crate::msg::{ArchDescriptor, CtrlMsg, ErrorCode, HostMsg, MsgError, PolicyInfo, UploadState};
@@ -833,6 +833,19 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
             tick: u64::MAX,
             frames_this_tick: 0,
         })
+    }
+
+    /// Continue the transfer-id sequences of an earlier sender (or of other messages sent
+    /// on the same ids): the receiver drops a transfer whose id repeats the last one it
+    /// completed, so a second upload must not start over at 0. Call before the first frame.
+    pub fn set_transfer_ids(&mut self, ctrl: u8, bulk: u8) {
+        self.tid_ctrl = ctrl & 0x1F;
+        self.tid_bulk = bulk & 0x1F;
+    }
+
+    /// The next transfer ids this sender would use (control, bulk).
+    pub fn transfer_ids(&self) -> (u8, u8) {
+        (self.tid_ctrl, self.tid_bulk)
     }
 
     /// CRC-32 of the blob.

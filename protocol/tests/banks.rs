@@ -1,7 +1,7 @@
 //! Two weight banks on the controller: a transfer cut at any point, an ABORT, a new BEGIN or
 //! a reset never touches the live bank; a commit swaps at the node's tick boundary.
 
-use ganglion_protocol::crc::crc32;
+use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::frame::Frame;
 use ganglion_protocol::msg::{ArchDescriptor, HostMsg, PolicyInfo, UploadState};
 use ganglion_protocol::transfer::FrameKind;

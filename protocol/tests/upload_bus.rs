@@ -4,7 +4,7 @@
 mod common;
 
 use common::{run, Scenario};
-use ganglion_protocol::crc::crc32;
+use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::fault::FaultConfig;
 use ganglion_protocol::upload::UploadEvent;
 

@@ -5,7 +5,7 @@
 
 use ganglion_host::softctl::{Banks, Robot};
 use ganglion_host::uploader::{UploadOptions, Uploader};
-use ganglion_protocol::crc::crc32;
+use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::msg::Mode;
 use ganglion_tests::{hexapod_blob, on_vcan, Hil};
 

@@ -200,7 +200,7 @@ impl<'a> Node<'a> {
             policy_id: p.plan().header().policy_id,
             version: p.plan().header().policy_version,
             length: p.plan().blob_len() as u32,
-            crc32: ganglion_protocol::crc::crc32(bank_a.blob_bytes()),
+            crc32: ganglion_protocol::crc::transfer_crc(bank_a.blob_bytes()),
         });
         rx.set_active(info);
         Node {

@@ -1,7 +1,8 @@
 //! `ganglion demo`: the main job on the built-in defaults, no hardware needed.
 //!
 //! 1. Train the hexapod's per-leg policy online with distributed A3C (one worker per leg) in
-//!    the in-process simulator, through the firmware's gait, estimator and observation code.
+//!    the in-process simulator, through the firmware's gait, estimator and observation code,
+//!    on a 10° slope by default.
 //! 2. Export it: quantize to the controller's int8 policy blob and report the error.
 //! 3. Stream it over the in-memory CAN bus (classic, 1 Mbit/s) to the soft controller (the
 //!    firmware control node) while it drives the simulated hexapod on the same bus, beside
@@ -36,6 +37,9 @@ pub struct Args {
     /// Random starts per evaluation condition.
     #[arg(long, default_value_t = 20)]
     pub starts: usize,
+    /// Training terrain: flat, slope:DEG or rocks.
+    #[arg(long, default_value = "slope:10")]
+    pub terrain: String,
     /// Hide progress bars.
     #[arg(long)]
     pub quiet: bool,
@@ -87,6 +91,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     let mut preset = Preset::named("paper-hexapod")?;
     preset.hexapod.episodes = a.episodes;
+    // Trained on the 10° slope (the robot turned by π/4 every episode, so the slope comes
+    // from every side): the policy then also holds flat ground, rocks and 4 legs, while one
+    // trained on flat ground does not hold the slope (5 % of starts in our runs).
+    preset.hexapod.terrain = a.terrain.clone();
     let mut opts = TrainOptions::new(preset.clone(), Mode::Distributed, a.seed);
     opts.progress = !a.quiet;
     let env = crate::cmd::train::make_env(&preset, a.seed)?;

@@ -55,6 +55,26 @@ pub struct HexapodArgs {
     /// Trunk and LSTM width (128 in the paper).
     #[arg(long, default_value_t = 128)]
     pub width: usize,
+    /// Train online over a CAN bus instead of in process: `mem` (an in-memory bus with the
+    /// soft controller and the simulated hexapod in this process) or a SocketCAN interface
+    /// where a controller and a robot are (`--with-sim` puts them in this process too).
+    #[arg(long)]
+    pub bus: Option<String>,
+    /// With `--bus IFACE`: run the soft controller and the simulated hexapod here as well.
+    #[arg(long, requires = "bus")]
+    pub with_sim: bool,
+    /// Write a can-utils log of the bus traffic (with `--bus`).
+    #[arg(long, requires = "bus")]
+    pub candump: Option<PathBuf>,
+    /// Controller node number (with `--bus`).
+    #[arg(long, default_value_t = 0)]
+    pub node: u8,
+    /// Export and stream the weights down every K learned episodes (with `--bus`).
+    #[arg(long, default_value_t = 4)]
+    pub upload_every: u64,
+    /// Policy ticks per bus episode, after the settle (with `--bus`).
+    #[arg(long, default_value_t = 250)]
+    pub episode_ticks: u32,
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -103,6 +123,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     opts.hidden = a.width;
     opts.lstm = a.width;
     opts.progress = !a.quiet;
+    if let Some(bus) = a.bus.clone() {
+        let env = make_env(&preset, a.seed)?;
+        let t = if a.resume {
+            HexapodTrainer::resume(env, opts, &run_dir)?
+        } else {
+            HexapodTrainer::new(env, opts)?
+        };
+        return run_on_bus(&a, &bus, &preset, t, &run_dir);
+    }
     let mut t = if a.resume {
         // The environment must match the checkpoint's preset.
         let env = make_env(&preset, a.seed)?;
@@ -130,4 +159,127 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         run_dir.display()
     );
     Ok(())
+}
+
+/// `ganglion train hexapod --bus ...`: online training with the robot behind a controller on
+/// the bus.
+fn run_on_bus(
+    a: &HexapodArgs,
+    bus: &str,
+    preset: &Preset,
+    trainer: HexapodTrainer<HexapodEnv>,
+    run_dir: &std::path::Path,
+) -> anyhow::Result<()> {
+    use crate::bus::{BusSpec, OpenBus};
+    use crate::bustrain::{train_with_simulated_robot, BusTrainOptions};
+    use crate::hexsim::HexapodSimConfig;
+    use crate::train::checkpoint;
+    use crate::train::hexapod::{metrics_columns, metrics_row};
+    use crate::train::metrics::MetricsWriter;
+    anyhow::ensure!(
+        trainer.opts.mode == Mode::Distributed,
+        "--bus trains the distributed per-leg policy (the centralized baselines train in process)"
+    );
+    let spec = BusSpec::parse(bus);
+    if let BusSpec::Iface(i) = &spec {
+        anyhow::ensure!(
+            a.with_sim,
+            "--bus {i}: the trainer alone on an interface needs a controller and a robot there; \
+             run them as separate processes is not supported yet: add --with-sim to run the soft \
+             controller and the simulated hexapod in this process"
+        );
+    }
+    let mut open = OpenBus::open(&spec, a.candump.as_deref())?;
+    let done_before = trainer.episode;
+    let remaining = preset.hexapod.episodes.saturating_sub(done_before);
+    anyhow::ensure!(
+        remaining > 0,
+        "nothing to do: the run already has {done_before} episodes"
+    );
+    let mut opts = BusTrainOptions::new(a.node, remaining, a.seed);
+    opts.upload_every = a.upload_every.max(1);
+    opts.active_ticks = a.episode_ticks.max(20);
+    opts.threaded = matches!(spec, BusSpec::Iface(_));
+    if let BusSpec::Mem { fd: true } = spec {
+        opts.upload.kind = ganglion_protocol::transfer::FrameKind::Fd { brs: true };
+    }
+    std::fs::create_dir_all(run_dir)?;
+    std::fs::write(run_dir.join("preset.toml"), preset.to_toml()?)?;
+    let cols = metrics_columns(crate::env::MultiAgentEnv::agents(&trainer.env));
+    let colrefs: Vec<&str> = cols.iter().map(String::as_str).collect();
+    let resume_after = (done_before > 0).then_some(done_before);
+    let mut metrics = MetricsWriter::open(&run_dir.join("metrics.csv"), &colrefs, resume_after)?;
+    let sim = HexapodSimConfig {
+        terrain: crate::env::hexapod::parse_terrain(&preset.hexapod.terrain, a.seed)?,
+        seed: a.seed,
+        ..HexapodSimConfig::default()
+    };
+    let bar = crate::train::progress_bar(remaining, 0, !a.quiet, "bus-train");
+    let t0 = std::time::Instant::now();
+    let mut err = None;
+    let res = train_with_simulated_robot(&mut open, trainer, opts, sim, |s, st| {
+        if let Err(e) = metrics.row(&metrics_row(s, t0.elapsed().as_secs_f64())) {
+            err.get_or_insert(e);
+        }
+        bar.inc(1);
+        let r = s.reward_per_agent.iter().sum::<f64>() / s.reward_per_agent.len().max(1) as f64;
+        bar.set_message(format!(
+            "reward {r:.3} live v{} lost {}",
+            st.live_version, st.records_lost
+        ));
+    })?;
+    bar.finish();
+    if let Some(e) = err {
+        return Err(e);
+    }
+    open.flush()?;
+    checkpoint::save(run_dir, &res.trainer.checkpoint())?;
+    let st = &res.stats;
+    let first: Vec<f64> = res.summaries.iter().take(5).map(mean_reward).collect();
+    let last: Vec<f64> = res
+        .summaries
+        .iter()
+        .rev()
+        .take(5)
+        .map(mean_reward)
+        .collect();
+    println!(
+        "online over {bus}: {} episodes learned ({} announced, {} not learned from: no policy or outdated, {} unusable) in {:.0} s of bus time, {:.0} s wall",
+        st.learned, st.announced, st.discarded, st.unusable, res.rig.bus_seconds, t0.elapsed().as_secs_f64()
+    );
+    println!(
+        "  mean episode reward: first 5 {:.3}, last 5 {:.3}; stabilized in {} of {} episodes",
+        first.iter().sum::<f64>() / first.len().max(1) as f64,
+        last.iter().sum::<f64>() / last.len().max(1) as f64,
+        res.summaries.iter().filter(|s| s.success).count(),
+        res.summaries.len()
+    );
+    println!(
+        "  telemetry: {} records, {} lost ({:.2} %), {} bad transfers; {} uploads, live version {}",
+        st.records,
+        st.records_lost,
+        100.0 * st.records_lost as f64 / (st.records + st.records_lost).max(1) as f64,
+        st.bad_transfers,
+        st.uploads,
+        st.live_version
+    );
+    for u in &res.uploads {
+        println!("  upload: {u}");
+    }
+    println!(
+        "  controller: {} ticks, {} missed, {} watchdog trips, {} swaps, {} episodes; simulator: {} ticks, {} gate timeouts",
+        res.rig.controller.ticks,
+        res.rig.controller.overruns,
+        res.rig.controller.trips,
+        res.rig.controller.swaps,
+        res.rig.controller.episodes,
+        res.rig.sim.ticks,
+        res.rig.sim.timeouts
+    );
+    println!("  run dir {}", run_dir.display());
+    Ok(())
+}
+
+fn mean_reward(s: &crate::train::hexapod::EpisodeSummary) -> f64 {
+    s.reward_per_agent.iter().sum::<f64>() / s.reward_per_agent.len().max(1) as f64
 }

@@ -799,6 +799,147 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
     /// One full training episode: collect, train, (evaluate).
     pub fn train_episode(&mut self) -> EpisodeSummary {
         let (ticks, success, rewards) = self.collect_episode();
+        self.learn_round(ticks, success, rewards)
+    }
+
+    /// Stores an episode that ran on a robot over the bus (the controller's telemetry:
+    /// per leg, the observation, the action it sampled and the reward inputs VE and contact)
+    /// in the legs' pools, as [`Self::collect_episode`] stores one from the in-process
+    /// simulator. Returns (ticks, success, reward sums per leg), or `None` when too little
+    /// arrived to learn from (distributed mode only: the baselines train in process).
+    ///
+    /// Differences from an in-process episode, by necessity: the actions were sampled by
+    /// the controller's fixed-point copy of the weights (close to, not exactly, the float
+    /// policy); the contact flags are the controller's estimate, not the simulator's truth;
+    /// the B6 label override is not applied (the controller has no auxiliary heads on the
+    /// bus), so every tick has value weight 1; the LSTM states are recomputed here with the
+    /// current weights. Lost records cut a leg's episode into contiguous pieces, each
+    /// stored on its own (bootstrapped, never terminal); a piece shorter than 16 ticks is
+    /// dropped. The episode succeeds at the first tick where every leg is done (SPEC B6
+    /// thresholds, counted from the first tick that arrived), and is cut there.
+    pub fn ingest_bus_episode(
+        &mut self,
+        ep: &crate::online::Episode,
+    ) -> Option<(usize, bool, Vec<f64>)> {
+        use ganglion_firmware::hexapod::train as fwtrain;
+        const MIN_PIECE: usize = 16;
+        if self.opts.mode != Mode::Distributed {
+            return None;
+        }
+        self.acting.params.copy_from_slice(&self.global.params());
+        let na = self.env.agents();
+        let (no, naux) = (self.env.obs_size(), self.env.aux_size());
+        let dt = ganglion_firmware::hexapod::CONTROL_DT;
+        // Records by leg, keyed by tick.
+        let legs: Vec<&crate::online::AgentEpisode> = ep.agents.iter().take(na).collect();
+        if legs.len() < na || legs.iter().all(|a| a.steps.is_empty()) {
+            return None;
+        }
+        let first = legs
+            .iter()
+            .filter_map(|a| a.steps.first().map(|r| r.tick))
+            .min()?;
+        // Success: the first tick at which every leg that reported is done.
+        let mut cut: Option<u32> = None;
+        {
+            let mut by_tick: std::collections::BTreeMap<u32, Vec<f32>> = Default::default();
+            for a in &legs {
+                for r in &a.steps {
+                    by_tick
+                        .entry(r.tick)
+                        .or_default()
+                        .push(fwtrain::z_err(r.reward_inputs[0]));
+                }
+            }
+            for (&t, zs) in &by_tick {
+                let steps = (t - first) as usize;
+                if zs.len() == na && zs.iter().all(|&z| fwtrain::leg_done(z, steps)) {
+                    cut = Some(t);
+                    break;
+                }
+            }
+        }
+        let success = cut.is_some();
+        let og = self.on_ground_weight();
+        let mut aux_w = vec![1.0f32; naux];
+        if naux >= 2 {
+            aux_w[1] = og;
+        }
+        let cfg = self.acting.config().clone();
+        let mut sums = vec![0.0f64; na];
+        let mut ticks = 0usize;
+        let mut stored = 0usize;
+        for (leg, a) in legs.iter().enumerate() {
+            let steps: Vec<&ganglion_protocol::msg::TelemetryRecord> = a
+                .steps
+                .iter()
+                .filter(|r| cut.is_none_or(|c| r.tick <= c))
+                .collect();
+            // Contiguous pieces.
+            let mut pieces: Vec<Vec<&ganglion_protocol::msg::TelemetryRecord>> = Vec::new();
+            for r in steps {
+                match pieces.last_mut() {
+                    Some(p) if p.last().is_some_and(|l| l.tick + 1 == r.tick) => p.push(r),
+                    _ => pieces.push(vec![r]),
+                }
+            }
+            for (pi, piece) in pieces.iter().enumerate() {
+                if piece.len() < MIN_PIECE {
+                    continue;
+                }
+                // Rewards need the next tick's VE: the last record only closes the piece.
+                let z: Vec<f32> = piece
+                    .iter()
+                    .map(|r| fwtrain::z_err(r.reward_inputs[0]))
+                    .collect();
+                let g: Vec<f32> = piece[..piece.len() - 1]
+                    .iter()
+                    .map(|r| r.reward_inputs[1])
+                    .collect();
+                let mut rewards = vec![0.0f32; g.len()];
+                fwtrain::rewards(&z, &g, dt, true, &mut rewards);
+                let mut rec = AgentEpisode::new(no, 1, naux, cfg.lstm);
+                let mut state = self.acting.zero_state();
+                for r in &piece[..piece.len() - 1] {
+                    rec.states.extend_from_slice(&state.h);
+                    rec.states.extend_from_slice(&state.c);
+                    rec.obs.extend_from_slice(&r.obs[..no]);
+                    let _ = self
+                        .acting
+                        .forward(&r.obs[..no], 1, &state, &mut self.acting_ws);
+                    state = self.acting_ws.final_state();
+                    rec.actions
+                        .push((r.action as usize).min(self.env.actions() - 1));
+                    rec.value_weights.push(1.0);
+                    rec.aux_labels
+                        .push(fwtrain::too_high_label(r.reward_inputs[0]));
+                    rec.aux_labels.push(r.reward_inputs[1]);
+                }
+                let last = piece[piece.len() - 1];
+                let terminal = success && pi + 1 == pieces.len() && cut == Some(last.tick);
+                rec.rewards = rewards;
+                rec.terminal = terminal;
+                rec.final_obs = last.obs[..no].to_vec();
+                rec.final_state = [state.h.clone(), state.c.clone()].concat();
+                rec.aux_weights = aux_w.clone();
+                sums[leg] += rec.rewards.iter().map(|&v| v as f64).sum::<f64>();
+                ticks = ticks.max((last.tick - first) as usize);
+                stored += 1;
+                if let Some(w) = self.workers.get_mut(leg) {
+                    w.pool.push(rec);
+                }
+            }
+        }
+        (stored > 0).then_some((ticks, success, sums))
+    }
+
+    /// Train on the pools (the updates of one round), count the episode, evaluate if due.
+    pub fn learn_round(
+        &mut self,
+        ticks: usize,
+        success: bool,
+        rewards: Vec<f64>,
+    ) -> EpisodeSummary {
         let updates = self.updates_per_round();
         let reps: Vec<WorkerReport> =
             run_workers(&self.global, &mut self.workers, updates, self.opts.schedule);
@@ -999,26 +1140,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         while self.episode < total {
             let s = self.train_episode();
             let mean_r = s.reward_per_agent.iter().sum::<f64>() / legs as f64;
-            let mut row = vec![
-                s.episode as f64,
-                s.ticks as f64,
-                s.success as u8 as f64,
-                mean_r,
-            ];
-            row.extend(s.reward_per_agent.iter().copied());
-            row.extend([
-                s.stats.total,
-                s.stats.policy,
-                s.stats.value,
-                s.stats.aux,
-                s.entropy_per_sample,
-                s.max_norm,
-                s.applied as f64,
-                s.skipped as f64,
-                s.eval_success.unwrap_or(f64::NAN),
-                start.elapsed().as_secs_f64(),
-            ]);
-            metrics.row(&row)?;
+            metrics.row(&metrics_row(&s, start.elapsed().as_secs_f64()))?;
             recent.push_back(mean_r);
             if recent.len() > 10 {
                 recent.pop_front();
@@ -1040,6 +1162,32 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         bar.finish();
         Ok(out)
     }
+}
+
+/// The metrics CSV row of an episode (columns [`metrics_columns`]).
+pub fn metrics_row(s: &EpisodeSummary, wall_s: f64) -> Vec<f64> {
+    let legs = s.reward_per_agent.len().max(1);
+    let mean_r = s.reward_per_agent.iter().sum::<f64>() / legs as f64;
+    let mut row = vec![
+        s.episode as f64,
+        s.ticks as f64,
+        s.success as u8 as f64,
+        mean_r,
+    ];
+    row.extend(s.reward_per_agent.iter().copied());
+    row.extend([
+        s.stats.total,
+        s.stats.policy,
+        s.stats.value,
+        s.stats.aux,
+        s.entropy_per_sample,
+        s.max_norm,
+        s.applied as f64,
+        s.skipped as f64,
+        s.eval_success.unwrap_or(f64::NAN),
+        wall_s,
+    ]);
+    row
 }
 
 /// Loads the greedy float policy of a checkpoint (any mode) and its mode.
