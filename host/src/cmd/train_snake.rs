@@ -1,7 +1,7 @@
 //! `ganglion train snake`: offline A3C on a compliant-controller database.
 
 use crate::snake::db::Db;
-use crate::snake::train::{deployment_torque_offset, train, ShapeSource, TrainSpec};
+use crate::snake::train::{deployment_torque_offset, train, ShapeSource, TrainSpec, Weighting};
 use crate::train::Preset;
 use clap::Args as ClapArgs;
 use std::path::PathBuf;
@@ -51,6 +51,10 @@ pub struct Args {
     /// both networks (folded into the blob at export); default: raw, as the authors.
     #[arg(long)]
     pub normalize: bool,
+    /// Weight the logged actions by min(exp((R − V)/β), 20) (advantage-weighted
+    /// regression) instead of A3C's R − V; see `snake::train::Weighting`.
+    #[arg(long)]
+    pub awr_beta: Option<f32>,
     /// Entropy weight (overrides the preset's 0.01).
     #[arg(long)]
     pub entropy: Option<f64>,
@@ -86,6 +90,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         0.0
     };
     spec.normalize = a.normalize;
+    if let Some(beta) = a.awr_beta {
+        anyhow::ensure!(beta > 0.0, "--awr-beta must be positive");
+        spec.weighting = Weighting::Awr { beta, max: 20.0 };
+    }
     if let Some(e) = a.entropy {
         spec.preset.loss.entropy = e;
     }

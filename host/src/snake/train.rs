@@ -67,6 +67,32 @@ pub struct TrainSpec {
     /// from the database), folded back into the first layers when a checkpoint is loaded
     /// for export, so the blob still takes the firmware's raw observation.
     pub normalize: bool,
+    /// How the logged actions are weighted in the policy-gradient term.
+    pub weighting: Weighting,
+}
+
+/// The weight of a logged action's log-likelihood in the policy loss.
+///
+/// Offline, every action scored is the logged one. With A3C's advantage R − V, a well-fitted
+/// critic makes the weights zero-mean in every state: negative weights push probability from
+/// the logged action to actions the database never shows (nothing pushes it back), and
+/// with the entropy bonus the policy drifts toward a near-uniform distribution whose small
+/// biases integrate, in the sampled deployed loop, into a random walk of the shape. The
+/// authors' critic outputs 0 (SPEC A10), so their weights were the returns R ≥ 0 (mostly):
+/// return-weighted imitation of the compliant controller. [`Weighting::Awr`] keeps the
+/// weights positive and still prefers better-than-expected actions (advantage-weighted
+/// regression, Peng et al. 2019).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum Weighting {
+    /// A3C: R − V (the paper's loss).
+    Advantage,
+    /// min(exp((R − V)/β), max).
+    Awr {
+        /// Temperature β.
+        beta: f32,
+        /// Largest weight.
+        max: f32,
+    },
 }
 
 /// Per-component mean and standard deviation of the observations.
@@ -195,6 +221,7 @@ impl TrainSpec {
             // snake section of docs/figures/README.md).
             torque_offset: 0.0,
             normalize: false,
+            weighting: Weighting::Advantage,
         })
     }
 }
@@ -281,6 +308,7 @@ pub struct SnakeWorker<'a> {
     shapes: ShapeSource,
     torque_offset: f32,
     norm: Option<InputNorm>,
+    weighting: Weighting,
     /// Episodes done (by this worker, in total).
     pub episodes: u64,
     /// Stats of the episodes since the last drain.
@@ -320,6 +348,7 @@ impl<'a> SnakeWorker<'a> {
             shapes: spec.shapes,
             torque_offset: spec.torque_offset,
             norm,
+            weighting: spec.weighting,
             episodes: 0,
             stats: Vec::new(),
             obs: vec![0.0; len * OBS],
@@ -430,7 +459,10 @@ impl Worker for SnakeWorker<'_> {
         let boot = v_all[n];
         loss::discounted_returns(&self.rew, self.gamma, boot, &mut self.ret);
         for ((a, r), v) in self.adv.iter_mut().zip(&self.ret).zip(&v_all).take(n) {
-            *a = r - v;
+            *a = match self.weighting {
+                Weighting::Advantage => r - v,
+                Weighting::Awr { beta, max } => ((r - v) / beta).exp().min(max),
+            };
         }
         let na = self.nets.actor.params.len();
         let (ga, gc) = grads.split_at_mut(na);
@@ -659,6 +691,7 @@ fn save(
         "shapes": spec.shapes,
         "torque_offset": spec.torque_offset,
         "input_norm": norm.map(InputNorm::to_json),
+        "weighting": spec.weighting,
         "preset": spec.preset.name,
         // u64 as strings: JSON numbers lose bits above 2^53.
         "worker_rng": workers.iter().map(|w| w.rng.0.to_string()).collect::<Vec<_>>(),
@@ -799,6 +832,21 @@ mod tests {
         for (p, q) in y1.iter().zip(&y2) {
             assert!((p - q).abs() < 1e-4, "{y1:?} vs {y2:?}");
         }
+        // Advantage-weighted regression: the same machinery, positive weights, recorded.
+        spec.weighting = Weighting::Awr {
+            beta: 0.1,
+            max: 20.0,
+        };
+        spec.episodes = 3;
+        train(&db, &dbp, &spec, &dir.join("awr"), false, false).unwrap();
+        let (w, meta) = load_nets(&dir.join("awr")).unwrap();
+        assert_eq!(
+            meta["weighting"],
+            serde_json::json!({"Awr": {"beta": 0.1f32, "max": 20.0}})
+        );
+        assert!(w.flat().iter().all(|v| v.is_finite()));
+        let fresh = SnakeNets::new(2, "mlp").unwrap();
+        assert_ne!(w.flat(), fresh.flat());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
