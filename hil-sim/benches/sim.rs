@@ -34,6 +34,54 @@ fn snake(c: &mut Criterion) {
         "control tick = {:.4} s: real-time factor = {:.4} s / (time per tick)",
         params.dt, params.dt
     );
+    let ticks = 2000u64;
+    let spec = SnakeRun {
+        seconds: ticks as f64 * params.dt,
+        ..SnakeRun::default()
+    };
+    let mut k = 0;
+    cpu_figures(
+        "snake",
+        params.dt,
+        ticks,
+        &mut || {
+            for _ in 0..ticks {
+                w.step_with(&cmds[k % 178]);
+                k += 1;
+            }
+        },
+        &mut || {
+            run_snake_mem(&spec, &mut std::io::sink()).unwrap();
+        },
+    );
+}
+
+/// CPU time per tick of `ticks` ticks in process and over the bus, and the real-time factor
+/// on one core.
+fn cpu_figures<'a>(
+    name: &str,
+    dt: f64,
+    ticks: u64,
+    in_process: &'a mut dyn FnMut(),
+    over_bus: &'a mut dyn FnMut(),
+) {
+    for (how, run) in [("in process", in_process), ("over MemBus", over_bus)] {
+        let (c0, t0) = (thread_cpu_ns(), std::time::Instant::now());
+        run();
+        let wall = t0.elapsed().as_secs_f64() / ticks as f64;
+        if let (Some(c0), Some(c1)) = (c0, thread_cpu_ns()) {
+            let cpu = (c1 - c0) as f64 * 1e-9 / ticks as f64;
+            println!(
+                "{name} {how}: {:.1} us CPU per tick ({:.1}x real time on one core), {:.1} us wall",
+                cpu * 1e6,
+                dt / cpu,
+                wall * 1e6
+            );
+        }
+    }
+    if let Ok(l) = std::fs::read_to_string("/proc/loadavg") {
+        println!("load average at measurement: {}", l.trim());
+    }
 }
 
 /// CPU time this thread has run, ns (Linux `/proc/thread-self/schedstat`, first field), so
@@ -68,36 +116,19 @@ fn hexapod(c: &mut Criterion) {
         seconds: ticks as f64 * params.dt as f64,
         ..HexapodRun::default()
     };
-    for (name, run) in [
-        (
-            "in process",
-            Box::new(|| {
-                for _ in 0..ticks {
-                    w.step();
-                }
-            }) as Box<dyn FnMut()>,
-        ),
-        (
-            "over MemBus",
-            Box::new(|| {
-                run_hexapod_mem(&spec, &mut std::io::sink()).unwrap();
-            }),
-        ),
-    ] {
-        let mut run = run;
-        let (c0, t0) = (thread_cpu_ns(), std::time::Instant::now());
-        run();
-        let wall = t0.elapsed().as_secs_f64() / ticks as f64;
-        if let (Some(c0), Some(c1)) = (c0, thread_cpu_ns()) {
-            let cpu = (c1 - c0) as f64 * 1e-9 / ticks as f64;
-            println!(
-                "hexapod {name}: {:.1} us CPU per tick ({:.1}x real time on one core), {:.1} us wall",
-                cpu * 1e6,
-                params.dt as f64 / cpu,
-                wall * 1e6
-            );
-        }
-    }
+    cpu_figures(
+        "hexapod",
+        params.dt as f64,
+        ticks,
+        &mut || {
+            for _ in 0..ticks {
+                w.step();
+            }
+        },
+        &mut || {
+            run_hexapod_mem(&spec, &mut std::io::sink()).unwrap();
+        },
+    );
 }
 
 criterion_group!(benches, snake, hexapod);

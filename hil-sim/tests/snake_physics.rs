@@ -198,3 +198,44 @@ fn same_seed_bit_identical() {
     };
     assert_eq!(run(), run());
 }
+
+/// The default sub-step count (8 per tick) is stable and converged in step size where the
+/// snake works hardest: the open-loop serpenoid among the default pegs for 6 s, against
+/// twice and four times as many sub-steps.
+#[test]
+fn substeps_are_converged_among_pegs() {
+    let run = |substeps: u32| {
+        let params = SnakeParams {
+            substeps,
+            ..SnakeParams::default()
+        };
+        let gait = Serpenoid::default();
+        let pegs = PegArray::generate(&PegArrayParams::default(), 3);
+        let mut w = SnakeWorld::new(params, pegs, gait.pose(0.0, [0.0, 0.0], 0.0), 1);
+        let (mut path, mut contacts) = (Vec::new(), 0u32);
+        for _ in 0..306 {
+            w.step_with(&gait.commands(w.time() + params.dt));
+            path.push(w.mocap());
+            contacts += w.peg_contacts();
+        }
+        (path, contacts, w.joint_angles())
+    };
+    let (a, ca, qa) = run(SnakeParams::default().substeps);
+    let (b, cb, _) = run(2 * SnakeParams::default().substeps);
+    let (c, _, _) = run(4 * SnakeParams::default().substeps);
+    let gap = |x: &[[f64; 3]], y: &[[f64; 3]]| {
+        x.iter()
+            .zip(y)
+            .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+            .fold(0.0f64, f64::max)
+    };
+    let (g8, g16) = (gap(&a, &c), gap(&b, &c));
+    let travel = (a[305][0] - a[0][0]).hypot(a[305][1] - a[0][1]);
+    println!(
+        "6 s among pegs: centroid path vs 32 sub-steps: 8 -> {g8:.4} m, 16 -> {g16:.4} m (travel {travel:.3} m); sub-step contacts {ca} at 8, {cb} at 16"
+    );
+    assert!(ca > 0, "the gait touches pegs");
+    assert!(qa.iter().all(|q| q.is_finite() && q.abs() < 2.0), "{qa:?}");
+    assert!(g8 < 0.005, "8 sub-steps within 5 mm of 32: {g8}");
+    assert!(g16 <= g8 + 1e-9, "halving the step moves toward the limit");
+}
