@@ -2,8 +2,10 @@
 //! per array, mean and variance, against the real robot's 2.75–3.73 (mean 3.22).
 //!
 //! `cargo run --release -p ganglion-hil-sim --example calibrate_snake -- [key=value ...]`
-//! with keys `mu_t mu_n peg_mu eps density radius spacing jitter kp_scale kd_scale
-//! seconds seeds first_seed substeps` overriding the defaults (for sensitivity sweeps).
+//! with keys `mu_t mu_n peg_mu eps peg_k peg_c density radius spacing jitter kp_scale kd_scale
+//! joint_damping gravity mass seconds seeds first_seed substeps` overriding the defaults (for
+//! sensitivity sweeps; `gravity` scales only the ground friction's normal force, `mass` the
+//! module mass, hence both inertia and friction).
 
 #[path = "../tests/support/calib.rs"]
 mod calib;
@@ -42,6 +44,8 @@ fn main() {
             "kp_scale" => s.params.kp_scale = x,
             "kd_scale" => s.params.kd_scale = x,
             "joint_damping" => s.params.joint_damping = x,
+            "gravity" => s.params.gravity = x,
+            "mass" => s.params.desc.module_mass = x as f32,
             "substeps" => s.params.substeps = x as u32,
             "seconds" => s.ticks = (x / s.params.dt).round() as usize,
             "seeds" => seeds = x as u64,
