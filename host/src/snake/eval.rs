@@ -127,12 +127,15 @@ pub fn table(scores: &[Scores]) -> String {
 /// Per-array cycles per metre of every controller, as an SVG plot.
 pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
     let n = scores.iter().map(|s| s.per_array.len()).max().unwrap_or(0);
-    let ymax = scores
-        .iter()
-        .flat_map(|s| s.per_array.iter())
-        .copied()
-        .filter(|v| v.is_finite())
-        .fold(0.0, f64::max);
+    let finite = || {
+        scores
+            .iter()
+            .flat_map(|s| s.per_array.iter())
+            .copied()
+            .filter(|v| v.is_finite() && *v > 0.0)
+    };
+    let ymax = finite().fold(0.0, f64::max).max(1.0);
+    let ymin = finite().fold(f64::INFINITY, f64::min).min(ymax);
     let root = SVGBackend::new(path, (900, 540)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let mut chart = ChartBuilder::on(&root)
@@ -143,12 +146,18 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..(ymax * 1.1).max(1.0))
+        // Log scale: a controller that stalls (tens of cycles/m) and the ones near 3 stay
+        // readable on one plot.
+        .build_cartesian_2d(
+            -0.5..(n as f64 - 0.5),
+            ((ymin * 0.8).max(0.1)..ymax * 1.25).log_scale(),
+        )
         .map_err(|e| anyhow!("{e}"))?;
     chart
         .configure_mesh()
         .x_desc("peg array")
-        .y_desc("cycles per metre")
+        .y_desc("cycles per metre (log scale)")
+        .y_label_formatter(&|v| format!("{v:.1}"))
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
     for (k, s) in scores.iter().enumerate() {
