@@ -192,11 +192,21 @@ fn replay_matches(blob: &[u8], tel: &[TelemetryRecord], from: u32, to: u32) -> (
     let mut states: Vec<AgentState> = (0..6).map(|_| AgentState::new()).collect();
     let mut out = Output::new();
     let (mut ok, mut n) = (0, 0);
+    let mut seen = false;
+    let mut gap = false;
     for tick in from..to {
         let recs: Vec<&TelemetryRecord> = tel.iter().filter(|r| r.tick == tick).collect();
         if recs.len() != 6 {
+            // No telemetry: the node held the robot (watchdog); it forgets the agents'
+            // recurrent state when it recovers, and so does the replay.
+            gap |= seen;
             continue;
         }
+        if gap {
+            states.iter_mut().for_each(AgentState::reset);
+            gap = false;
+        }
+        seen = true;
         n += 1;
         let mut all = true;
         for r in recs {
@@ -270,7 +280,7 @@ fn transfer_under_faults_goes_live_at_a_tick_boundary_never_mixed() {
     );
     let (ok1, n1) = replay_matches(&v1, &rig.node_telemetry, 0, swap);
     let (bus1, busn) = replay_matches(&v1, &rig.telemetry, 0, swap);
-    println!("replayed from the bus's telemetry: {bus1}/{busn}");
+    println!("replayed from the bus's telemetry: {bus1}/{busn}; stats {st:?}");
     assert_eq!(bus1, busn);
     let (ok2, n2) = replay_matches(&v2, &rig.node_telemetry, swap, st.last_tick);
     println!(
@@ -278,12 +288,11 @@ fn transfer_under_faults_goes_live_at_a_tick_boundary_never_mixed() {
         sender.progress()
     );
     assert!(n1 > 5 && n2 > 5);
-    // Watchdog trips from the lost feedback reset the LSTM states, which the offline replay
-    // does not model: the mismatch budget is those ticks only.
-    assert_eq!(
-        st.trips, 0,
-        "no trips expected: modules' frames are not faulted"
-    );
+    // The 5 % loss also hits the modules' feedback: four lost replies in a row of one module
+    // trip the watchdog now and then (the replay models the reset that follows); it must
+    // always recover.
+    assert!(st.trips <= 3, "{st:?}");
+    assert!(!rig.node.is_safe_state());
     assert_eq!((ok1, ok2), (n1, n2));
 }
 

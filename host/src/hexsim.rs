@@ -128,7 +128,7 @@ impl Default for HexapodSimConfig {
             terrain: Terrain::Flat,
             seed: 1,
             node: 0,
-            timeout_ns: 40_000_000,
+            timeout_ns: 500_000_000,
             min_period_ns: 20_000_000,
             yaw_step: core::f32::consts::FRAC_PI_4,
         }
@@ -172,6 +172,9 @@ impl<B: CanBus> HexapodSim<B> {
         let params = HexapodParams {
             desc,
             dt: 0.02,
+            // As in the training environment (host/src/env/hexapod.rs), so a policy meets
+            // the same physics in process and on the bus.
+            substeps: 8,
             terrain: cfg.terrain,
             ..HexapodParams::default()
         };

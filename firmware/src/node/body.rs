@@ -87,9 +87,11 @@ impl Default for HexapodConfig {
     fn default() -> Self {
         HexapodConfig {
             gait: HexapodOptions::deployment(HexapodDescription::PAPER),
+            // The module impedance the policies are trained with (host/src/env/hexapod.rs):
+            // the same robot in process and on the bus.
             gains: Gains {
-                kp: 40.0,
-                kd: 1.0,
+                kp: 30.0,
+                kd: 0.5,
                 hold_kp: 20.0,
                 hold_kd: 2.0,
             },

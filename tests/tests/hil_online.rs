@@ -1,0 +1,97 @@
+//! HIL (c): a short online training run over the bus improves the episode reward.
+//!
+//! Three parties on one bus (the in-memory bus, or the interface `GANGLION_VCAN` names): the
+//! simulated hexapod (rapier, gated lockstep; placed in each episode's start stance), the
+//! soft controller (the firmware core: random start stance every 275 ticks, 25 ticks to
+//! settle, then the policy samples the paper's training actions and streams telemetry up)
+//! and the trainer (per-leg pools from the telemetry, A3C rounds, a new policy exported and
+//! streamed down every 2 episodes, live at the next episode start).
+
+use ganglion_host::bus::OpenBus;
+use ganglion_host::bustrain::{train_with_simulated_robot, BusTrainOptions};
+use ganglion_host::cmd::train::make_env;
+use ganglion_host::hexsim::HexapodSimConfig;
+use ganglion_host::train::hexapod::{HexapodTrainer, Mode, TrainOptions};
+use ganglion_host::train::{Preset, Schedule};
+use ganglion_tests::{bus_spec, on_vcan};
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+#[test]
+fn online_training_over_the_bus_improves_the_episode_reward() {
+    let seed = 1;
+    let episodes = 20;
+    let mut preset = Preset::named("paper-hexapod").unwrap();
+    preset.hexapod.episodes = 10_000;
+    preset.hexapod.eval_starts = 0; // no in-process evaluation: only the bus counts here
+    let mut topts = TrainOptions::new(preset.clone(), Mode::Distributed, seed);
+    topts.schedule = Schedule::Deterministic;
+    topts.progress = false;
+    let trainer = HexapodTrainer::new(make_env(&preset, seed).unwrap(), topts).unwrap();
+    let mut opts = BusTrainOptions::new(0, episodes, seed);
+    opts.upload_every = 2;
+    let mut open = OpenBus::open(&bus_spec(), None).unwrap();
+    let sim = HexapodSimConfig {
+        seed,
+        ..HexapodSimConfig::default()
+    };
+    let res = train_with_simulated_robot(&mut open, trainer, opts, sim, |s, st| {
+        println!(
+            "episode {:>2}: {:>3} ticks, reward {:>7.2}, stabilized {}, live v{}",
+            s.episode,
+            s.ticks,
+            mean(&s.reward_per_agent),
+            s.success,
+            st.live_version
+        );
+    })
+    .unwrap();
+    let st = &res.stats;
+    println!("{st:?}");
+    println!("rig: {:?}", res.rig);
+    let rewards: Vec<f64> = res
+        .summaries
+        .iter()
+        .map(|s| mean(&s.reward_per_agent))
+        .collect();
+    assert_eq!(rewards.len(), episodes as usize);
+    // The first 5 episodes (the initial weights and the first updates) against the second
+    // half of the run. (The second half, not the last 5: this trainer, like the paper's
+    // settings it keeps, still swings after it first stabilizes: see host/README.md.)
+    let half = rewards.len() / 2;
+    let (first, later) = (mean(&rewards[..5]), mean(&rewards[half..]));
+    let stabilized = |r: &[ganglion_host::train::hexapod::EpisodeSummary]| {
+        r.iter().filter(|s| s.success).count()
+    };
+    let (ok_first, ok_later) = (
+        stabilized(&res.summaries[..half]),
+        stabilized(&res.summaries[half..]),
+    );
+    println!(
+        "mean episode reward: first 5 {first:.3}, second half {later:.3}; stabilized episodes: first half {ok_first}, second half {ok_later}"
+    );
+    // Weights went down the bus again and again, each live at an episode start.
+    assert!(st.uploads >= 5, "{st:?}");
+    assert!(st.live_version >= 5, "{st:?}");
+    // (The last upload may go live after the trainer stopped listening: one swap more.)
+    assert!(
+        res.rig.controller.swaps as u64 >= st.uploads,
+        "{:?}",
+        res.rig
+    );
+    assert_eq!(res.rig.controller.last_swap_tick % 275, 0);
+    // No deadline missed, no watchdog trip; lost telemetry is counted (none on the
+    // in-memory bus), never fatal.
+    assert_eq!(res.rig.controller.overruns, 0, "{:?}", res.rig);
+    assert_eq!(res.rig.controller.trips, 0, "{:?}", res.rig);
+    if !on_vcan() {
+        assert_eq!(st.records_lost, 0, "{st:?}");
+    }
+    assert!(
+        later > first + 2.0,
+        "the episode reward did not improve: first 5 {first:.3}, second half {later:.3}"
+    );
+    assert!(ok_later > ok_first, "{ok_first} -> {ok_later} stabilized episodes");
+}
