@@ -146,18 +146,21 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        // Log scale: a controller that stalls (tens of cycles/m) and the ones near 3 stay
-        // readable on one plot.
+        // Log scale (y is ln of the value, labelled with the value): a controller that
+        // stalls (tens of cycles/m) and the ones near 3 stay readable on one plot.
         .build_cartesian_2d(
             -0.5..(n as f64 - 0.5),
-            ((ymin * 0.8).max(0.1)..ymax * 1.25).log_scale(),
+            (ymin * 0.8).max(0.1).ln()..(ymax * 1.25).ln(),
         )
         .map_err(|e| anyhow!("{e}"))?;
     chart
         .configure_mesh()
         .x_desc("peg array")
         .y_desc("cycles per metre (log scale)")
-        .y_label_formatter(&|v| format!("{v:.1}"))
+        .x_labels(n + 1)
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_labels(20)
+        .y_label_formatter(&|v| format!("{:.2}", v.exp()))
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
     for (k, s) in scores.iter().enumerate() {
@@ -167,7 +170,7 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
             .iter()
             .enumerate()
             .filter(|(_, v)| v.is_finite())
-            .map(|(i, v)| (i as f64, *v))
+            .map(|(i, v)| (i as f64, v.ln()))
             .collect();
         let m = s.mean();
         chart
@@ -182,7 +185,7 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
         chart
             .draw_series(LineSeries::new(
-                vec![(-0.5, m), (n as f64 - 0.5, m)],
+                vec![(-0.5, m.ln()), (n as f64 - 0.5, m.ln())],
                 c.stroke_width(1),
             ))
             .map_err(|e| anyhow!("{e}"))?;
