@@ -89,6 +89,10 @@ struct Rig {
 
 impl Rig {
     fn new(bank_a_blob: Option<&[u8]>) -> Rig {
+        Rig::with(bank_a_blob, |_| {})
+    }
+
+    fn with(bank_a_blob: Option<&[u8]>, tweak: impl FnOnce(&mut NodeConfig)) -> Rig {
         let bus = MemBus::new(BusConfig::CLASSIC_1M);
         let ctrl = bus.endpoint("ctrl");
         let mods = bus.endpoint("modules");
@@ -102,6 +106,7 @@ impl Rig {
         cfg.tick = TickSource::Timer;
         cfg.mode = Mode::Learned;
         cfg.greedy = true;
+        tweak(&mut cfg);
         let node = Node::new(cfg, a, b);
         let limits = ganglion_protocol::robot::HexapodDescription::PAPER.limits;
         Rig {
@@ -356,4 +361,57 @@ fn watchdog_trips_on_a_silent_module_and_recovers() {
     rig.run(800_000_000, None);
     assert!(!rig.node.is_safe_state(), "did not recover");
     assert_eq!(rig.node.stats().trips, 1);
+}
+
+#[test]
+fn episodes_start_from_random_stances_and_swaps_wait_for_them() {
+    let v1 = hexapod_blob(1, 1);
+    let v2 = hexapod_blob(2, 2);
+    let (n, settle) = (50u32, 5u32);
+    let mut rig = Rig::with(Some(&v1), |c| {
+        c.episode_ticks = n;
+        c.episode_settle = settle;
+        c.training = true;
+        c.greedy = false;
+    });
+    rig.run(300_000_000, None);
+    let mut sender =
+        UploadSender::new(&v2, 7, 2, arch(&v2), SenderConfig::classic(0)).expect("sender");
+    let mut t = 300_000_000;
+    while !sender.is_done() && t < 30_000_000_000 {
+        t += 1_000_000_000;
+        rig.run(t, Some(&mut sender));
+    }
+    assert!(sender.is_done(), "{:?}", sender.progress());
+    // Until the next episode start and one more.
+    rig.run(t + 2 * u64::from(n) * 20_000_000, None);
+    let st = rig.node.stats();
+    // One episode per n ticks, announced on the heartbeat stream.
+    assert_eq!(st.episodes, st.last_tick / n + 1, "{st:?}");
+    // The committed policy went live at an episode start, not at the next tick.
+    assert_eq!(st.swaps, 1);
+    assert_eq!(st.last_swap_tick % n, 0, "{st:?}");
+    // No telemetry while the start stance settles; every other tick has all 6 legs.
+    for tick in 0..st.last_tick {
+        let recs = rig.node_telemetry.iter().filter(|r| r.tick == tick).count();
+        let expect = if tick % n < settle { 0 } else { 6 };
+        assert_eq!(recs, expect, "tick {tick}");
+    }
+    // Each episode starts from its own stance: the commands of the episodes' first ticks
+    // differ, and they hold through the settle.
+    let cmds = |tick: u32| -> Vec<Frame> {
+        rig.commands
+            .iter()
+            .filter(|(t, _)| *t == tick)
+            .map(|(_, f)| *f)
+            .collect()
+    };
+    let (a, b) = (cmds(n), cmds(2 * n));
+    assert_eq!(a.len(), 18);
+    assert_ne!(a, b, "two episodes started from the same stance");
+    assert_eq!(
+        cmds(n + settle - 1),
+        a,
+        "the stance did not hold through the settle"
+    );
 }

@@ -911,3 +911,35 @@ pub fn send_host_msg(
     }
     Ok(())
 }
+
+/// Online training with the controller and the robot elsewhere on the bus (other processes,
+/// or hardware): the trainer alone on its endpoint, on the wall clock, learning on a worker
+/// thread so the telemetry keeps being read. Prints a status line now and then; fails with a
+/// clear message when no controller announces an episode.
+pub fn train_alone<E: MultiAgentEnv + Send + 'static>(
+    open: &mut crate::bus::OpenBus,
+    trainer: HexapodTrainer<E>,
+    mut opts: BusTrainOptions,
+    mut on_episode: impl FnMut(&EpisodeSummary, &BusTrainStats),
+) -> Result<HexapodTrainer<E>> {
+    use crate::softctl::Clock;
+    opts.threaded = true;
+    let mut bus = open.endpoint("host")?;
+    let mut bt = BusTrainer::new(trainer, opts);
+    let mut clock = Clock::real_time();
+    let mut seen = 0;
+    while !bt.is_done() {
+        let now = clock.now();
+        while let Ok(Some(f)) = bus.try_recv() {
+            bt.on_frame(now, &f);
+        }
+        let wake = bt.poll(now, &mut bus)?;
+        while seen < bt.summaries().len() {
+            on_episode(&bt.summaries()[seen], &bt.stats());
+            seen += 1;
+        }
+        check_progress(&bt.stats(), now as f64 / 1e9)?;
+        clock.advance(wake, open.mem());
+    }
+    bt.finish()
+}

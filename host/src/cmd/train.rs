@@ -181,14 +181,6 @@ fn run_on_bus(
         "--bus trains the distributed per-leg policy (the centralized baselines train in process)"
     );
     let spec = BusSpec::parse(bus);
-    if let BusSpec::Iface(i) = &spec {
-        anyhow::ensure!(
-            a.with_sim,
-            "--bus {i}: the trainer alone on an interface needs a controller and a robot there; \
-             run them as separate processes is not supported yet: add --with-sim to run the soft \
-             controller and the simulated hexapod in this process"
-        );
-    }
     let mut open = OpenBus::open(&spec, a.candump.as_deref())?;
     let done_before = trainer.episode;
     let remaining = preset.hexapod.episodes.saturating_sub(done_before);
@@ -217,7 +209,8 @@ fn run_on_bus(
     let bar = crate::train::progress_bar(remaining, 0, !a.quiet, "bus-train");
     let t0 = std::time::Instant::now();
     let mut err = None;
-    let res = train_with_simulated_robot(&mut open, trainer, opts, sim, |s, st| {
+    let on_episode = |s: &crate::train::hexapod::EpisodeSummary,
+                      st: &crate::bustrain::BusTrainStats| {
         if let Err(e) = metrics.row(&metrics_row(s, t0.elapsed().as_secs_f64())) {
             err.get_or_insert(e);
         }
@@ -227,7 +220,23 @@ fn run_on_bus(
             "reward {r:.3} live v{} lost {}",
             st.live_version, st.records_lost
         ));
-    })?;
+    };
+    if matches!(spec, BusSpec::Iface(_)) && !a.with_sim {
+        // The controller and the robot are other processes (or hardware) on the interface.
+        let trainer = crate::bustrain::train_alone(&mut open, trainer, opts, on_episode)?;
+        bar.finish();
+        if let Some(e) = err {
+            return Err(e);
+        }
+        open.flush()?;
+        checkpoint::save(run_dir, &trainer.checkpoint())?;
+        println!(
+            "online over {bus}: {remaining} episodes learned; run dir {}",
+            run_dir.display()
+        );
+        return Ok(());
+    }
+    let res = train_with_simulated_robot(&mut open, trainer, opts, sim, on_episode)?;
     bar.finish();
     if let Some(e) = err {
         return Err(e);
