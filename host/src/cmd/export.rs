@@ -182,7 +182,10 @@ fn export_hexapod(a: &Args, mode: Mode) -> anyhow::Result<Exported> {
         Weights::Int16 => {
             let mut fnet = policy.net().to_firmware_floatnet()?;
             set_weight_type(&mut fnet, WeightType::I16);
-            export_recurrent(&fnet, &calib, a.policy_id)?
+            export_recurrent(&fnet, &calib, a.policy_id).context(
+                "int16 weights: the firmware's weight bank holds 262,144 bytes (the paper's \
+                 128-wide hexapod network needs about 314 kB in int16; int8 fits)",
+            )?
         }
     };
     std::fs::write(&a.out, &blob).with_context(|| format!("writing {}", a.out.display()))?;
