@@ -586,21 +586,53 @@ pub fn run_with_simulated_robot(
     cfg.node = node;
     cfg.link = link;
     let mut ctl = SoftController::new(cfg, &mut banks, ctl_bus);
-    let mut robot =
-        crate::hexsim::HexapodSim::new(robot_bus, crate::hexsim::HexapodSimConfig { node, ..sim });
-    let mut clock = match open.spec() {
-        crate::bus::BusSpec::Mem { .. } => Clock::virtual_time(100_000),
-        crate::bus::BusSpec::Iface(_) => Clock::real_time(),
+    let mut robot = Some(crate::hexsim::HexapodSim::new(
+        robot_bus,
+        crate::hexsim::HexapodSimConfig { node, ..sim },
+    ));
+    let on_iface = matches!(open.spec(), crate::bus::BusSpec::Iface(_));
+    let mut clock = if on_iface {
+        Clock::real_time()
+    } else {
+        Clock::virtual_time(100_000)
     };
+    // On an interface the robot runs on its own thread, as it would be its own machine: a
+    // slow physics step (in the emulated VM) then holds up only the robot, not the
+    // controller's and the host's handling of the bus. On the in-memory bus everything runs
+    // in this thread, in a fixed order, on virtual time: repeatable bit for bit.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut robot_thread = None;
+    // (`take` only on an interface: on the in-memory bus the robot stays in this thread.)
+    if let Some(mut r) = robot.take_if(|_| on_iface) {
+        let stop = stop.clone();
+        robot_thread = Some(std::thread::spawn(
+            move || -> Result<crate::hexsim::HexapodSimStats> {
+                let mut clock = Clock::real_time();
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let now = clock.now();
+                    let wake = r.poll(now)?;
+                    clock.advance(wake, None);
+                }
+                Ok(r.stats())
+            },
+        ));
+    }
     while !host.is_done() {
         let now = clock.now();
         if now > limit_ns {
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
             bail!(
                 "the run did not finish in {:.0} s of bus time",
                 now as f64 / 1e9
             );
         }
-        let w_robot = robot.poll(now)?;
+        if robot_thread.as_ref().is_some_and(|t| t.is_finished()) {
+            break;
+        }
+        let w_robot = match robot.as_mut() {
+            Some(r) => r.poll(now)?,
+            None => None,
+        };
         ctl.step(now);
         while let Ok(Some(f)) = host_bus.try_recv() {
             host.on_frame(now, &f);
@@ -613,9 +645,19 @@ pub fn run_with_simulated_robot(
             .min();
         clock.advance(wake, open.mem());
     }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let sim_stats = match robot_thread {
+        Some(t) => t
+            .join()
+            .map_err(|_| anyhow!("the simulator thread panicked"))??,
+        None => robot.map(|r| r.stats()).unwrap_or_default(),
+    };
+    if !host.is_done() {
+        bail!("the simulator stopped before the run was done");
+    }
     Ok(RigReport {
         controller: ctl.stats(),
-        sim: robot.stats(),
+        sim: sim_stats,
         bus_seconds: clock.now() as f64 / 1e9,
     })
 }
@@ -648,7 +690,12 @@ pub fn train_with_simulated_robot<E: MultiAgentEnv + Send + 'static>(
     let (node, link) = (opts.node, opts.upload.kind);
     // Generous: every episode may run three times (episodes of an outdated policy are not
     // learned from), plus the first upload.
-    let limit_ns = (opts.episodes + 4) * 3 * u64::from(opts.episode_ticks()) * 20_000_000;
+    let mut limit_ns = (opts.episodes + 4) * 3 * u64::from(opts.episode_ticks()) * 20_000_000;
+    if matches!(open.spec(), crate::bus::BusSpec::Iface(_)) {
+        // On the wall clock, gated lockstep stretches time when a party is slow (an
+        // emulated machine) and inline learning holds everyone: be generous.
+        limit_ns *= 10;
+    }
     let mut bt = BusTrainer::new(trainer, opts);
     let mut seen = 0;
     let rig = {

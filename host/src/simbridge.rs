@@ -72,7 +72,24 @@ pub type SnakeSim<B> =
 /// The snake simulator (open ground unless `pegs`) on `bus`, ticking in lockstep (the
 /// caller calls `tick`) or on its own clock.
 pub fn snake_sim<B: CanBus>(bus: B, pegs: bool, seed: u64, lockstep: bool) -> SnakeSim<B> {
-    use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode};
+    use ganglion_hil_sim::node::Clock as SimClock;
+    let clock = if lockstep {
+        SimClock::Lockstep
+    } else {
+        SimClock::RealTime
+    };
+    snake_sim_with(bus, pegs, seed, clock)
+}
+
+/// The snake simulator on `bus` under `clock` (e.g. gated lockstep against a controller
+/// ticking on its SYNC, on a real interface).
+pub fn snake_sim_with<B: CanBus>(
+    bus: B,
+    pegs: bool,
+    seed: u64,
+    clock: ganglion_hil_sim::node::Clock,
+) -> SnakeSim<B> {
+    use ganglion_hil_sim::node::{NodeConfig as SimConfig, SimNode};
     use ganglion_hil_sim::snake::{PegArray, PegArrayParams, Serpenoid, SnakeParams, SnakeWorld};
     let peg_array = if pegs {
         PegArray::generate(&PegArrayParams::default(), seed)
@@ -82,11 +99,7 @@ pub fn snake_sim<B: CanBus>(bus: B, pegs: bool, seed: u64, lockstep: bool) -> Sn
     let pose = Serpenoid::default().pose(0.0, [0.0, 0.0], 0.0);
     let world = SnakeWorld::new(SnakeParams::default(), peg_array, pose, seed);
     let cfg = SimConfig {
-        clock: if lockstep {
-            SimClock::Lockstep
-        } else {
-            SimClock::RealTime
-        },
+        clock,
         seed,
         ..SimConfig::default()
     };

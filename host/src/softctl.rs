@@ -613,6 +613,23 @@ pub enum RobotParty<B: CanBus> {
 }
 
 impl<B: CanBus> RobotParty<B> {
+    /// The snake simulator in gated lockstep (the SYNC master: the next tick once every
+    /// module has its command, or after `timeout_ns`, never sooner than the snake's period),
+    /// for a controller ticking on SYNC over a real interface.
+    pub fn snake_gated(bus: B, seed: u64, timeout_ns: u64) -> RobotParty<B> {
+        let period = (core::f64::consts::PI / 160.0 * 1e9).round() as u64;
+        let clock = ganglion_hil_sim::node::Clock::Gated {
+            timeout_ns,
+            min_period_ns: period,
+        };
+        let sim = crate::simbridge::snake_sim_with(bus, false, seed, clock);
+        RobotParty::Snake {
+            sim: Box::new(sim),
+            lockstep: false,
+            next_tick_ns: period,
+        }
+    }
+
     /// The in-process robot for `robot`: scripted hexapod modules sending sensor frames every
     /// 20 ms, or the snake on open ground.
     pub fn new(robot: Robot, bus: B, lockstep: bool, seed: u64) -> RobotParty<B> {
@@ -652,11 +669,11 @@ impl<B: CanBus> RobotParty<B> {
                 }
                 sim.poll(now)
                     .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;
-                let next = if *lockstep {
-                    *next_tick_ns
-                } else {
-                    sim.next_tick_ns()
-                };
+                if !*lockstep {
+                    // Real time or gated lockstep: the simulator keeps its own clock.
+                    return Ok(sim.next_wakeup(now));
+                }
+                let next = *next_tick_ns;
                 Ok(Some(sim.next_due_ns().map_or(next, |d| d.min(next))))
             }
         }

@@ -207,7 +207,11 @@ impl<'a> Hil<'a> {
         let mut cfg = node_config(robot, mode, lockstep);
         cfg.greedy = true;
         let ctl = SoftController::new(cfg, banks, ctl_bus);
-        let mut robot = RobotParty::new(robot, robot_bus, false, 1);
+        let mut robot = match (lockstep, robot) {
+            // The snake simulator is the SYNC master in gated lockstep over an interface.
+            (true, Robot::Snake) => RobotParty::snake_gated(robot_bus, 1, 500_000_000),
+            _ => RobotParty::new(robot, robot_bus, false, 1),
+        };
         if let (true, RobotParty::Scripted(r)) = (lockstep, &mut robot) {
             r.sync = Some(SyncGate::new(18, 40_000_000, 20_000_000));
         }

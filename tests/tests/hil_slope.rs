@@ -33,7 +33,8 @@ fn uploaded_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
         seed: 11,
         ..HexapodSimConfig::default()
     };
-    let limit = (episodes as u64 + 6) * 275 * 20_000_000;
+    // Bus time; over vcan the wall clock, which gated lockstep stretches on a slow machine.
+    let limit = (episodes as u64 + 6) * 275 * 20_000_000 * if on_vcan() { 10 } else { 1 };
     let rig = run_with_simulated_robot(
         &mut open,
         0,

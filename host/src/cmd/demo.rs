@@ -37,6 +37,9 @@ pub struct Args {
     /// Random starts per evaluation condition.
     #[arg(long, default_value_t = 20)]
     pub starts: usize,
+    /// Training preset: `stable-hexapod`, `paper-hexapod` or a TOML file.
+    #[arg(long, default_value = "stable-hexapod")]
+    pub preset: String,
     /// Training terrain: flat, slope:DEG or rocks.
     #[arg(long, default_value = "slope:10")]
     pub terrain: String,
@@ -89,7 +92,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "[1/5] training the hexapod: distributed A3C, one worker per leg, {} episodes",
         a.episodes
     );
-    let mut preset = Preset::named("paper-hexapod")?;
+    // The paper's settings at a lower learning rate: the same seed then holds its policy
+    // instead of swinging between good and bad ones (host/presets/stable-hexapod.toml).
+    let mut preset = Preset::named(&a.preset)?;
     preset.hexapod.episodes = a.episodes;
     // Trained on the 10° slope (the robot turned by π/4 every episode, so the slope comes
     // from every side): the policy then also holds flat ground, rocks and 4 legs, while one

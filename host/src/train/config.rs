@@ -1,7 +1,7 @@
 //! Training configuration, read from TOML presets (`host/presets/*.toml`).
 //!
 //! Every field has a default (`#[serde(default)]`), so a preset or a user file only names
-//! what it changes. The two named presets ship inside the binary ([`Preset::named`]); any
+//! what it changes. The named presets (`paper-hexapod`, `stable-hexapod`, `paper-snake`) ship inside the binary ([`Preset::named`]); any
 //! other value of `--preset` is read as a path.
 
 use serde::{Deserialize, Serialize};
@@ -178,6 +178,8 @@ pub struct Preset {
 
 /// The `paper-hexapod` preset's text.
 pub const PAPER_HEXAPOD: &str = include_str!("../../presets/paper-hexapod.toml");
+/// `stable-hexapod`: the paper's hexapod settings at a lower learning rate (see the file).
+pub const STABLE_HEXAPOD: &str = include_str!("../../presets/stable-hexapod.toml");
 /// The `paper-snake` preset's text.
 pub const PAPER_SNAKE: &str = include_str!("../../presets/paper-snake.toml");
 
@@ -191,6 +193,7 @@ impl Preset {
     pub fn named(name: &str) -> anyhow::Result<Self> {
         match name {
             "paper-hexapod" => Self::from_toml(PAPER_HEXAPOD),
+            "stable-hexapod" => Self::from_toml(STABLE_HEXAPOD),
             "paper-snake" => Self::from_toml(PAPER_SNAKE),
             path => {
                 let text = std::fs::read_to_string(path).map_err(|e| {
@@ -213,6 +216,8 @@ mod tests {
 
     #[test]
     fn presets_parse_with_the_paper_values() {
+        let st = Preset::named("stable-hexapod").unwrap();
+        assert_eq!(st.optimizer.lr, 5e-5);
         let h = Preset::named("paper-hexapod").unwrap();
         assert_eq!(h.optimizer.kind, OptimizerKind::Nadam);
         assert!((h.optimizer.lr - 1.0 / 6000.0).abs() < 1e-12);
