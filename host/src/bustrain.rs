@@ -381,20 +381,11 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
         if let Some(u) = self.uploader.as_mut() {
             u.on_frame(now, f);
         }
-        if Some(f.id()) == ids::heartbeat(self.opts.node) {
-            if let Ok(Some(t)) = self.reasm.push(f) {
-                if let Ok(CtrlMsg::Episode {
-                    index,
-                    tick,
-                    version,
-                }) = CtrlMsg::decode(t.payload)
-                {
-                    self.stats.announced += 1;
-                    self.versions.insert(u64::from(index), version);
-                    // Everything of the episodes before has been sent by now.
-                    self.collector.close_through(tick);
-                }
-            }
+        if let Some((index, tick, version)) = announced(&mut self.reasm, self.opts.node, f) {
+            self.stats.announced += 1;
+            self.versions.insert(u64::from(index), version);
+            // Everything of the episodes before has been sent by now.
+            self.collector.close_through(tick);
         }
     }
 
@@ -696,6 +687,11 @@ pub fn train_with_simulated_robot<E: MultiAgentEnv + Send + 'static>(
         // emulated machine) and inline learning holds everyone: be generous.
         limit_ns *= 10;
     }
+    let mut opts = opts;
+    if matches!(open.spec(), crate::bus::BusSpec::Iface(_)) {
+        // On the wall clock the controller must keep being served while the host learns.
+        opts.threaded = true;
+    }
     let mut bt = BusTrainer::new(trainer, opts);
     let mut seen = 0;
     let rig = {
@@ -876,18 +872,9 @@ impl HostParty for BusEvaluator<'_> {
         if let Some(u) = self.uploader.as_mut() {
             u.on_frame(now, f);
         }
-        if Some(f.id()) == ids::heartbeat(self.node) {
-            if let Ok(Some(t)) = self.reasm.push(f) {
-                if let Ok(CtrlMsg::Episode {
-                    index,
-                    tick,
-                    version,
-                }) = CtrlMsg::decode(t.payload)
-                {
-                    self.versions.insert(u64::from(index), version);
-                    self.collector.close_through(tick);
-                }
-            }
+        if let Some((index, tick, version)) = announced(&mut self.reasm, self.node, f) {
+            self.versions.insert(u64::from(index), version);
+            self.collector.close_through(tick);
         }
     }
 
@@ -934,6 +921,25 @@ impl HostParty for BusEvaluator<'_> {
 
     fn is_done(&self) -> bool {
         self.outcomes.len() >= self.episodes
+    }
+}
+
+/// An episode announcement (index, first tick, policy version) of controller `node`, when
+/// `f` completes one on its heartbeat stream.
+fn announced(reasm: &mut Reassembler<64, 1>, node: u8, f: &Frame) -> Option<(u32, u32, u32)> {
+    if Some(f.id()) != ids::heartbeat(node) {
+        return None;
+    }
+    match reasm.push(f) {
+        Ok(Some(t)) => match CtrlMsg::decode(t.payload) {
+            Ok(CtrlMsg::Episode {
+                index,
+                tick,
+                version,
+            }) => Some((index, tick, version)),
+            _ => None,
+        },
+        _ => None,
     }
 }
 

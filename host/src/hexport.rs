@@ -64,12 +64,24 @@ pub fn export(
     version: u32,
 ) -> Result<(Vec<u8>, ExportReport)> {
     let fnet: FloatNet = net.to_firmware_floatnet()?;
+    export_floatnet(&fnet, calib, policy_id, version)
+}
+
+/// [`export`] for a firmware float network (its weight types already chosen, e.g. int16):
+/// quantize on `calib` and compare the fixed-point engine with float64, sequence by
+/// sequence through the recurrent state.
+pub fn export_floatnet(
+    fnet: &FloatNet,
+    calib: &[Vec<Vec<f32>>],
+    policy_id: u32,
+    version: u32,
+) -> Result<(Vec<u8>, ExportReport)> {
     let opts = QuantOptions {
         policy_id,
         policy_version: version,
         ..Default::default()
     };
-    let (blob, _) = quantize(&fnet, calib, &opts).map_err(|e| anyhow!("quantize: {}", e.0))?;
+    let (blob, _) = quantize(fnet, calib, &opts).map_err(|e| anyhow!("quantize: {}", e.0))?;
     let mut bank = Box::new(PolicyBank::new());
     bank.load_from(&blob)
         .map_err(|e| anyhow!("blob does not load: {e:?}"))?;

@@ -17,11 +17,9 @@ use crate::snake::policy::{calibration_states, export_blob, mlp_to_floatnet, set
 use crate::snake::train::{load_nets, NET_KIND as SNAKE_KIND};
 use crate::train::checkpoint;
 use crate::train::hexapod::{load_policy, Mode};
-use anyhow::{anyhow, bail, Context};
+use anyhow::{bail, Context};
 use clap::{Args as ClapArgs, ValueEnum};
-use ganglion_firmware::nn::{
-    quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, WeightType, Workspace,
-};
+use ganglion_firmware::nn::{FloatNet, WeightType};
 use std::path::{Path, PathBuf};
 
 /// Weight storage of the blob's dense layers.
@@ -215,56 +213,13 @@ fn export_hexapod(a: &Args, mode: Mode) -> anyhow::Result<Exported> {
     })
 }
 
-/// [`hexport::export`] for a float network whose weight types are already set (int16):
-/// quantize on `calib` and compare the fixed-point engine with float64, sequence by
-/// sequence through the recurrent state.
+/// [`hexport::export_floatnet`] at version 1.
 fn export_recurrent(
     fnet: &FloatNet,
     calib: &[Vec<Vec<f32>>],
     policy_id: u32,
 ) -> anyhow::Result<(Vec<u8>, ExportReport)> {
-    let opts = QuantOptions {
-        policy_id,
-        policy_version: 1,
-        ..Default::default()
-    };
-    let (blob, _) = quantize(fnet, calib, &opts).map_err(|e| anyhow!("quantize: {}", e.0))?;
-    let mut bank = Box::new(PolicyBank::new());
-    bank.load_from(&blob)
-        .map_err(|e| anyhow!("blob does not load: {e:?}"))?;
-    let policy = bank
-        .policy()
-        .ok_or_else(|| anyhow!("no policy in the bank"))?;
-    let mut ws = Box::new(Workspace::new());
-    let mut out = Output::new();
-    let (mut n, mut agree, mut max_err) = (0usize, 0usize, 0f64);
-    for seq in calib {
-        let mut fs = fnet.new_state();
-        let mut st = AgentState::new();
-        for x in seq {
-            let xf: Vec<f64> = x.iter().map(|v| *v as f64).collect();
-            let f = fnet
-                .forward(&mut fs, &xf)
-                .map_err(|e| anyhow!("float: {}", e.0))?;
-            policy
-                .run(&mut ws, &mut st, x, &mut out)
-                .map_err(|e| anyhow!("fixed: {e:?}"))?;
-            n += 1;
-            agree += usize::from(out.argmax == f.argmax);
-            for (p, q) in out.probabilities().iter().zip(&f.probs) {
-                max_err = max_err.max((*p as f64 - q).abs());
-            }
-        }
-    }
-    Ok((
-        blob.clone(),
-        ExportReport {
-            blob_len: blob.len(),
-            samples: n,
-            argmax_agreement: agree as f64 / n.max(1) as f64,
-            max_prob_error: max_err,
-        },
-    ))
+    hexport::export_floatnet(fnet, calib, policy_id, 1)
 }
 
 #[cfg(test)]
@@ -272,6 +227,7 @@ mod tests {
     use super::*;
     use crate::train::hexapod::{HexapodTrainer, TrainOptions};
     use crate::train::Preset;
+    use ganglion_firmware::nn::{AgentState, Output, PolicyBank, Workspace};
 
     fn args(ckpt: &Path, out: &Path, weights: Weights) -> Args {
         Args {
