@@ -511,7 +511,7 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
 /// Fails with a clear message when a run cannot learn (e.g. the controller never
 /// announced an episode).
 pub fn check_progress(stats: &BusTrainStats, waited_s: f64) -> Result<()> {
-    if stats.announced == 0 && waited_s > 10.0 {
+    if stats.announced == 0 && waited_s > 60.0 {
         bail!(
             "no episode announced by the controller in {waited_s:.0} s: is a controller on the \
              bus (e.g. `ganglion controller --robot hexapod --bus IFACE --lockstep`) with a robot \
