@@ -68,8 +68,18 @@ impl UploadSummary {
 
 /// Upload `blob` to the soft controller while it holds the simulated hexapod standing on a
 /// 10° slope (baseline CPG until the policy goes live, then the policy).
-pub fn upload_while_standing(blob: &[u8], seed: u64) -> Result<UploadSummary> {
-    let bus = MemBus::new(BusConfig::CLASSIC_1M);
+pub fn upload_while_standing(
+    blob: &[u8],
+    seed: u64,
+    candump: Option<&std::path::Path>,
+) -> Result<UploadSummary> {
+    // The bus (with its can-utils log, if asked for) as every command opens it.
+    let open = crate::bus::OpenBus::open(&crate::bus::BusSpec::Mem { fd: false }, candump)?;
+    let bus: MemBus = open
+        .mem()
+        .cloned()
+        .ok_or_else(|| anyhow::anyhow!("in-memory bus expected"))?;
+    debug_assert_eq!(bus.config(), BusConfig::CLASSIC_1M);
     let desc = HexapodDescription::PAPER;
     let params = HexapodParams {
         dt: 0.02,
@@ -152,6 +162,7 @@ pub fn upload_while_standing(blob: &[u8], seed: u64) -> Result<UploadSummary> {
         .class(Class::ActuatorCommand)
         .max_wait_ns
         .max(load.class(Class::ActuatorFeedback).max_wait_ns);
+    open.flush()?;
     Ok(UploadSummary {
         report,
         ticks: st.ticks,

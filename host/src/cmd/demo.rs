@@ -43,6 +43,9 @@ pub struct Args {
     /// Training terrain: flat, slope:DEG or rocks.
     #[arg(long, default_value = "slope:10")]
     pub terrain: String,
+    /// Write a can-utils (`candump -L`) log of the upload's bus traffic to this file.
+    #[arg(long)]
+    pub candump: Option<PathBuf>,
     /// Hide progress bars.
     #[arg(long)]
     pub quiet: bool,
@@ -133,7 +136,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
 
     println!("[3/5] streaming the policy over the in-memory CAN bus to the soft controller");
-    let up = crate::hil::upload_while_standing(&blob, a.seed)?;
+    let up = crate::hil::upload_while_standing(&blob, a.seed, a.candump.as_deref())?;
     println!("      {}", up.summary());
 
     println!(
