@@ -760,31 +760,6 @@ pub struct BusOutcome {
     pub lost: u32,
 }
 
-/// First tick (counted from the episode's first record) at which every leg is done
-/// (SPEC B6), from the records of an episode.
-pub fn stabilized_at(ep: &Episode) -> Option<usize> {
-    use ganglion_firmware::hexapod::train as fwtrain;
-    let first = ep
-        .agents
-        .iter()
-        .filter_map(|a| a.steps.first().map(|r| r.tick))
-        .min()?;
-    let mut by_tick: BTreeMap<u32, Vec<f32>> = BTreeMap::new();
-    for a in &ep.agents {
-        for r in &a.steps {
-            by_tick
-                .entry(r.tick)
-                .or_default()
-                .push(fwtrain::z_err(r.reward_inputs[0]));
-        }
-    }
-    by_tick.iter().find_map(|(&t, zs)| {
-        let steps = (t - first) as usize;
-        (zs.len() == ep.agents.len() && zs.iter().all(|&z| fwtrain::leg_done(z, steps)))
-            .then_some(steps)
-    })
-}
-
 /// Host party that uploads a policy and then scores the controller's episodes with it.
 pub struct BusEvaluator<'b> {
     node: u8,
@@ -905,7 +880,7 @@ impl HostParty for BusEvaluator<'_> {
             if !self.live || v != self.version || self.outcomes.len() >= self.episodes {
                 continue;
             }
-            let at = stabilized_at(&ep);
+            let at = ep.stabilized_at().map(|(_, steps)| steps);
             self.outcomes.push(BusOutcome {
                 episode: ep.index,
                 success: at.is_some(),

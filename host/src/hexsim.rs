@@ -156,8 +156,9 @@ pub struct HexapodSim<B: CanBus> {
     stats: HexapodSimStats,
 }
 
-/// Height over the highest ground under the feet when the robot is placed.
-fn clearance(t: Terrain) -> f32 {
+/// Height over the highest ground under the feet when the robot is placed (also the
+/// training environment's).
+pub fn clearance(t: Terrain) -> f32 {
     match t {
         Terrain::Flat => 0.0,
         Terrain::Slope(deg) => 0.3 * deg.to_radians().tan().abs() + 0.01,

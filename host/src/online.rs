@@ -53,6 +53,32 @@ impl Episode {
     pub fn received(&self) -> usize {
         self.agents.iter().map(|a| a.steps.len()).sum()
     }
+
+    /// The first tick at which every agent reported and every one is done (SPEC B6: |VE| <
+    /// 7.07 mm after >= 10 steps, VE the first reward input), with the steps since the
+    /// episode's first record: (tick, steps). `None`: never stabilized.
+    pub fn stabilized_at(&self) -> Option<(u32, usize)> {
+        use ganglion_firmware::hexapod::train as fwtrain;
+        let first = self
+            .agents
+            .iter()
+            .filter_map(|a| a.steps.first().map(|r| r.tick))
+            .min()?;
+        let mut by_tick: BTreeMap<u32, Vec<f32>> = BTreeMap::new();
+        for a in &self.agents {
+            for r in &a.steps {
+                by_tick
+                    .entry(r.tick)
+                    .or_default()
+                    .push(fwtrain::z_err(r.reward_inputs[0]));
+            }
+        }
+        by_tick.iter().find_map(|(&t, zs)| {
+            let steps = (t - first) as usize;
+            (zs.len() == self.agents.len() && zs.iter().all(|&z| fwtrain::leg_done(z, steps)))
+                .then_some((t, steps))
+        })
+    }
 }
 
 /// Counters of the collector.

@@ -270,12 +270,7 @@ impl MultiAgentEnv for HexapodEnv {
             (episode as f64 * self.cfg.yaw_step as f64).rem_euclid(core::f64::consts::TAU) as f32;
         let mut w = HexapodWorld::new(params, q, 0.5, yaw, rng.next_u64());
         // Clearance above the highest ground under the feet (slopes and rocks), then settle.
-        let clearance = match self.cfg.terrain {
-            Terrain::Flat => 0.0,
-            Terrain::Slope(deg) => 0.3 * deg.to_radians().tan().abs() + 0.01,
-            Terrain::Rocks { amplitude, .. } => amplitude + 0.01,
-        };
-        w.drop_to(clearance);
+        w.drop_to(crate::hexsim::clearance(self.cfg.terrain));
         self.world = Some(w);
         self.gait = HexapodGait::with_state(self.gait_options(), pose.cpg);
         let hold = self.gait.commands();

@@ -839,26 +839,8 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
             .iter()
             .filter_map(|a| a.steps.first().map(|r| r.tick))
             .min()?;
-        // Success: the first tick at which every leg that reported is done.
-        let mut cut: Option<u32> = None;
-        {
-            let mut by_tick: std::collections::BTreeMap<u32, Vec<f32>> = Default::default();
-            for a in &legs {
-                for r in &a.steps {
-                    by_tick
-                        .entry(r.tick)
-                        .or_default()
-                        .push(fwtrain::z_err(r.reward_inputs[0]));
-                }
-            }
-            for (&t, zs) in &by_tick {
-                let steps = (t - first) as usize;
-                if zs.len() == na && zs.iter().all(|&z| fwtrain::leg_done(z, steps)) {
-                    cut = Some(t);
-                    break;
-                }
-            }
-        }
+        // Success: the first tick at which every leg reported and is done.
+        let cut: Option<u32> = ep.stabilized_at().map(|(tick, _)| tick);
         let success = cut.is_some();
         let og = self.on_ground_weight();
         let mut aux_w = vec![1.0f32; naux];
