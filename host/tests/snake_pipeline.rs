@@ -201,3 +201,52 @@ fn training_resumes_bit_for_bit_exports_and_evaluates() {
     let v = ganglion_host::logs::file_cycles_per_metre(&logs.join("compliant_00.csv")).unwrap();
     assert!((v - c.per_array[0]).abs() < 1e-9);
 }
+
+#[test]
+fn rest_shapes_are_drawn_per_trial_without_changing_the_gains_and_move_the_shape() {
+    use ganglion_firmware::snake::{SnakeOptions, WINDOWS};
+    use ganglion_host::snake::db::{trial_setup, RestShape};
+    use std::f32::consts::PI;
+    let spread = CollectSpec::default();
+    assert_eq!(spread.rest_shape, RestShape::SPREAD);
+    let authors = CollectSpec {
+        rest_shape: RestShape::Authors,
+        ..CollectSpec::default()
+    };
+    let o = SnakeOptions::data_collection();
+    let (mut lo_s, mut hi_s) = (f32::INFINITY, f32::NEG_INFINITY);
+    for i in 0..50 {
+        let (a, b) = (trial_setup(&authors, i), trial_setup(&spread, i));
+        assert_eq!(a.peg_seed, b.peg_seed);
+        assert_eq!(a.gains, b.gains);
+        assert_eq!((a.beta_nom, a.beta_init), (o.beta_nom, o.beta_init));
+        let (na, ns) = (b.beta_nom[0], b.beta_nom[WINDOWS]);
+        assert!((-0.6..=0.8).contains(&na), "{na}");
+        assert!((1.5 * PI..=4.0 * PI).contains(&ns), "{ns}");
+        assert!(b.beta_nom[..WINDOWS].iter().all(|&v| v == na));
+        assert_eq!(b.beta_init[0], na + (o.beta_init[0] - o.beta_nom[0]));
+        assert_eq!(b.beta_init[WINDOWS], ns);
+        lo_s = lo_s.min(ns);
+        hi_s = hi_s.max(ns);
+    }
+    assert!(hi_s - lo_s > 1.5 * PI, "{lo_s}..{hi_s}");
+    // A trial with a low rest S keeps a low S: the database covers shapes the authors'
+    // rest point never reaches in our simulator.
+    let (i, _) = (0..50)
+        .map(|i| (i, trial_setup(&spread, i).beta_nom[WINDOWS]))
+        .fold((0, f32::INFINITY), |b, x| if x.1 < b.1 { x } else { b });
+    let one = |spec: &CollectSpec| {
+        let s = CollectSpec {
+            trials: i + 1,
+            seconds: 4.0,
+            threads: 2,
+            ..*spec
+        };
+        let db = collect(&SimSetting::default(), &s, &|| {});
+        let t = &db.trials[i];
+        t.obs(t.ticks() - 1, 2)[2]
+    };
+    let (s_authors, s_spread) = (one(&authors), one(&spread));
+    assert!((s_authors - 3.0 * PI).abs() < 0.5, "{s_authors}");
+    assert!(s_spread < 2.6 * PI, "{s_spread}");
+}

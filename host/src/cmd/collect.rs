@@ -1,7 +1,7 @@
 //! `ganglion collect ...`: the snake's replay database from the compliant controller in the
 //! simulator, and its NumPy export.
 
-use crate::snake::db::{self, CollectSpec, Db};
+use crate::snake::db::{self, CollectSpec, Db, RestShape};
 use crate::snake::npz;
 use crate::snake::sim::SimSetting;
 use clap::{Args as ClapArgs, Subcommand};
@@ -46,6 +46,11 @@ pub enum CollectCommand {
         /// Worker threads (results do not depend on it).
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Start shape of every trial: `spread` (A ~ U[0.3, 2], S ~ U[1.5π, 4π] per trial,
+        /// so the database covers the shape space; see `snake::db::RestShape`) or `authors`
+        /// (A = π/2, S = 3π, which in our simulator keeps S within 3.00-3.05 π).
+        #[arg(long, default_value = "spread")]
+        rest_shape: String,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -74,8 +79,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             gain_max,
             peg_density,
             threads,
+            rest_shape,
             quiet,
         } => {
+            let rest_shape = match rest_shape.as_str() {
+                "spread" => RestShape::SPREAD,
+                "authors" => RestShape::Authors,
+                other => anyhow::bail!("--rest-shape must be spread or authors, not {other:?}"),
+            };
             anyhow::ensure!(
                 gain_min > 0.0 && gain_max >= gain_min,
                 "need 0 < gain-min <= gain-max"
@@ -90,6 +101,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seed,
                 gain_range: (gain_min, gain_max),
                 threads,
+                rest_shape,
             };
             let bar = crate::train::progress_bar(trials as u64, 0, !quiet, "collect snake");
             let t0 = std::time::Instant::now();

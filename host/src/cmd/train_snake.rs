@@ -55,6 +55,13 @@ pub struct Args {
     /// regression) instead of A3C's R − V; see `snake::train::Weighting`.
     #[arg(long)]
     pub awr_beta: Option<f32>,
+    /// Score all 9 actions in every logged state by the critic's one-step lookahead
+    /// r + γ V(next state with the action's shape change) (see `snake::train::Weighting`).
+    #[arg(long)]
+    pub lookahead: bool,
+    /// The critic sees the phase and the shape only (the torques zeroed in its input).
+    #[arg(long)]
+    pub shape_critic: bool,
     /// Entropy weight (overrides the preset's 0.01).
     #[arg(long)]
     pub entropy: Option<f64>,
@@ -90,6 +97,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         0.0
     };
     spec.normalize = a.normalize;
+    spec.critic_sees_torques = !a.shape_critic;
+    if a.lookahead {
+        anyhow::ensure!(
+            a.awr_beta.is_none(),
+            "--lookahead and --awr-beta exclude each other"
+        );
+        spec.weighting = Weighting::Lookahead;
+    }
     if let Some(beta) = a.awr_beta {
         anyhow::ensure!(beta > 0.0, "--awr-beta must be positive");
         spec.weighting = Weighting::Awr { beta, max: 20.0 };

@@ -29,13 +29,14 @@
 //!               the step's window shift, so free of the shift's jump)
 //!     [58..70]  β after the step (after floor and shift) [A_0..5, S_0..5]
 //! ```
-//! The shape (A_w, S_w) and the projected torques of a tick are inside its observations.
+//! The shape (A_w, S_w) and the projected torques of a tick are inside its observations; the
+//! trial's rest shape β₀ is not recorded in v1 (see [`RestShape`]; [`trial_setup`] recomputes it).
 //! A reader must check magic, version, W, the observation width and R, and that the file
 //! ends exactly after the last trial. `ganglion collect export DB --npz OUT.npz` writes the
 //! same data as NumPy arrays (see [`crate::snake::npz`] and [`Db::to_npz`]).
 
 use anyhow::{bail, ensure, Context, Result};
-use ganglion_firmware::snake::{AdmittanceGains, SHAPE_DIM, WINDOWS};
+use ganglion_firmware::snake::{AdmittanceGains, SnakeOptions, SHAPE_DIM, WINDOWS};
 use std::path::Path;
 
 /// File magic.
@@ -326,6 +327,41 @@ pub struct CollectSpec {
     pub gain_range: (f32, f32),
     /// Worker threads.
     pub threads: usize,
+    /// The admittance's rest shape in every trial.
+    pub rest_shape: RestShape,
+}
+
+/// The rest shape β₀ = (A₀, S₀) of a collection trial's admittance (the same in every window).
+///
+/// The authors use β₀ = (π/4, 3π) in every trial and start at (π/2, 3π). In our simulator
+/// the projected spatial-frequency torque averages near zero over a gait cycle (mean 0.33,
+/// sd 1.25 on window 2), so such trials keep S within 3.00-3.05 π, and the amplitude at
+/// A₀ + τ_DA/K_A ≥ 1.4: a database of them never shows the learner another shape, and
+/// offline training cannot rate shapes it never saw. Drawing β₀ per trial (the trial starts
+/// at β₀ + (π/4, 0), the authors' offset) moves the compliant controller's operating point
+/// over the shape space while the controller, its torque response and its gains stay the
+/// paper's. β₀ is not part of the observation: its last two entries are the constants π/4
+/// and 3π, as in the authors' code, so the learned policy sees the same inputs either way.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RestShape {
+    /// The authors': β₀ = (π/4, 3π) in every trial.
+    Authors,
+    /// A₀ ~ U[amp.0, amp.1], S₀ ~ U[spf.0, spf.1], one draw per trial.
+    Uniform {
+        /// Range of A₀, rad.
+        amp: (f32, f32),
+        /// Range of S₀, rad per body length.
+        spf: (f32, f32),
+    },
+}
+
+impl RestShape {
+    /// The default draw: A₀ ~ U[-0.6, 0.8] (with τ_DA = 3 the amplitude settles near
+    /// A₀ + 3/K_A), S₀ ~ U[1.5π, 4π].
+    pub const SPREAD: RestShape = RestShape::Uniform {
+        amp: (-0.6, 0.8),
+        spf: (1.5 * core::f32::consts::PI, 4.0 * core::f32::consts::PI),
+    };
 }
 
 impl Default for CollectSpec {
@@ -336,12 +372,27 @@ impl Default for CollectSpec {
             seed: 0,
             gain_range: (0.5, 5.0),
             threads: 2,
+            rest_shape: RestShape::SPREAD,
         }
     }
 }
 
-/// The seed and gains of trial `i` (a pure function of the master seed and `i`).
-pub fn trial_setup(spec: &CollectSpec, i: usize) -> (u64, AdmittanceGains) {
+/// How trial `i` is set up (a pure function of the master seed and `i`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrialSetup {
+    /// Seed of the trial's peg array.
+    pub peg_seed: u64,
+    /// Admittance gains.
+    pub gains: AdmittanceGains,
+    /// Rest shape β₀ of the admittance.
+    pub beta_nom: [f32; SHAPE_DIM],
+    /// β the trial starts from.
+    pub beta_init: [f32; SHAPE_DIM],
+}
+
+/// The seed, gains and shapes of trial `i`. The rest shape is drawn after the gains, so the
+/// gains of trial `i` do not depend on [`CollectSpec::rest_shape`].
+pub fn trial_setup(spec: &CollectSpec, i: usize) -> TrialSetup {
     let mut rng =
         crate::nn::SplitMix64::new(spec.seed ^ (i as u64).wrapping_mul(0xA24B_AED4_963E_E407));
     let peg_seed = rng.next_u64();
@@ -352,23 +403,46 @@ pub fn trial_setup(spec: &CollectSpec, i: usize) -> (u64, AdmittanceGains) {
             *v = rng.uniform(lo, hi) as f32;
         }
     }
-    (peg_seed, g)
+    let authors = SnakeOptions::data_collection();
+    let (mut beta_nom, mut beta_init) = (authors.beta_nom, authors.beta_init);
+    if let RestShape::Uniform { amp, spf } = spec.rest_shape {
+        let a = rng.uniform(amp.0 as f64, amp.1 as f64) as f32;
+        let s = rng.uniform(spf.0 as f64, spf.1 as f64) as f32;
+        let (na, ns) = beta_nom.split_at_mut(WINDOWS);
+        na.fill(a);
+        ns.fill(s);
+        let (ia, is) = beta_init.split_at_mut(WINDOWS);
+        ia.fill(a + (authors.beta_init[0] - authors.beta_nom[0]));
+        is.fill(s);
+    }
+    TrialSetup {
+        peg_seed,
+        gains: g,
+        beta_nom,
+        beta_init,
+    }
 }
 
 /// Runs one trial.
 pub fn run_trial(setting: &super::sim::SimSetting, spec: &CollectSpec, i: usize) -> Trial {
-    let (seed, gains) = trial_setup(spec, i);
+    let TrialSetup {
+        peg_seed: seed,
+        gains,
+        beta_nom,
+        beta_init,
+    } = trial_setup(spec, i);
     let ticks = (spec.seconds / setting.params.dt).round() as usize;
     let mut records = Vec::with_capacity(ticks * RECORD);
-    let start = super::sim::run_compliant(setting, seed, ticks, &gains, |r| {
-        records.push(r.phase);
-        records.extend(r.pos.iter().map(|&p| p as f32));
-        for o in &r.obs {
-            records.extend_from_slice(o);
-        }
-        records.extend_from_slice(&r.change);
-        records.extend_from_slice(&r.shape_after);
-    });
+    let start =
+        super::sim::run_compliant_from(setting, seed, ticks, &gains, beta_nom, beta_init, |r| {
+            records.push(r.phase);
+            records.extend(r.pos.iter().map(|&p| p as f32));
+            for o in &r.obs {
+                records.extend_from_slice(o);
+            }
+            records.extend_from_slice(&r.change);
+            records.extend_from_slice(&r.shape_after);
+        });
     Trial {
         index: i as u32,
         seed,

@@ -118,9 +118,35 @@ pub fn run_compliant(
     peg_seed: u64,
     ticks: usize,
     gains: &AdmittanceGains,
+    on_tick: impl FnMut(&TickRecord),
+) -> [f64; 3] {
+    let o = SnakeOptions::data_collection();
+    run_compliant_from(
+        setting,
+        peg_seed,
+        ticks,
+        gains,
+        o.beta_nom,
+        o.beta_init,
+        on_tick,
+    )
+}
+
+/// [`run_compliant`] with the rest shape `beta_nom` and the start shape `beta_init` instead
+/// of the authors' ((π/4, 3π) and (π/2, 3π)). The start pose is the same (the gait's first
+/// step uses the nominal shape and loads β from the second).
+pub fn run_compliant_from(
+    setting: &SimSetting,
+    peg_seed: u64,
+    ticks: usize,
+    gains: &AdmittanceGains,
+    beta_nom: [f32; SHAPE_DIM],
+    beta_init: [f32; SHAPE_DIM],
     mut on_tick: impl FnMut(&TickRecord),
 ) -> [f64; 3] {
-    let opts = SnakeOptions::data_collection();
+    let mut opts = SnakeOptions::data_collection();
+    opts.beta_nom = beta_nom;
+    opts.beta_init = beta_init;
     let mut gait = SnakeGait::new(opts);
     let mut w = world(setting, &gait, peg_seed);
     let start = w.mocap();
@@ -180,9 +206,6 @@ pub fn run_learned(
     policy: &Policy<'_>,
     choice: ActionChoice,
 ) -> anyhow::Result<([f64; 3], Vec<RunTick>)> {
-    let mut gait = SnakeGait::new(setting.learned_gait);
-    let mut w = world(setting, &gait, peg_seed);
-    let start = w.mocap();
     let mut ws = Box::new(Workspace::new());
     let mut states: Vec<AgentState> = (0..WINDOWS).map(|_| AgentState::new()).collect();
     let mut out = Output::new();
@@ -190,21 +213,46 @@ pub fn run_learned(
         ActionChoice::Sample(s) => s,
         ActionChoice::Greedy => 0,
     });
-    let mut log = Vec::with_capacity(ticks);
-    for _ in 0..ticks {
-        let tau = sensed_torques(&w);
-        let obs = gait.observe(&tau);
+    let mut err = None;
+    let r = run_actions(setting, peg_seed, ticks, |obs| {
         let mut actions = [4u8; WINDOWS];
-        for ((a, o), st) in actions.iter_mut().zip(&obs).zip(states.iter_mut()) {
-            policy
-                .run(&mut ws, st, o, &mut out)
-                .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
+        for ((a, o), st) in actions.iter_mut().zip(obs).zip(states.iter_mut()) {
+            if let Err(e) = policy.run(&mut ws, st, o, &mut out) {
+                err.get_or_insert(e);
+                continue;
+            }
             let k = match choice {
                 ActionChoice::Sample(_) => sample(&out, &mut rng),
                 ActionChoice::Greedy => out.argmax,
             };
             *a = k as u8;
         }
+        actions
+    });
+    match err {
+        Some(e) => Err(anyhow::anyhow!("policy: {e}")),
+        None => Ok(r),
+    }
+}
+
+/// Runs the learned loop (`setting.learned_gait`) with actions from `choose`, which sees the
+/// six window observations of every tick (any controller that acts through the 9 actions:
+/// a policy, or a hand-written rule for diagnosis). Returns the start position and one
+/// record per tick.
+pub fn run_actions(
+    setting: &SimSetting,
+    peg_seed: u64,
+    ticks: usize,
+    mut choose: impl FnMut(&[[f32; 7]; WINDOWS]) -> [u8; WINDOWS],
+) -> ([f64; 3], Vec<RunTick>) {
+    let mut gait = SnakeGait::new(setting.learned_gait);
+    let mut w = world(setting, &gait, peg_seed);
+    let start = w.mocap();
+    let mut log = Vec::with_capacity(ticks);
+    for _ in 0..ticks {
+        let tau = sensed_torques(&w);
+        let obs = gait.observe(&tau);
+        let actions = choose(&obs);
         let theta = gait.apply_actions(&actions);
         step_world(&mut w, setting, &theta);
         log.push(RunTick {
@@ -213,7 +261,7 @@ pub fn run_learned(
             actions: gait.applied_actions(),
         });
     }
-    Ok((start, log))
+    (start, log)
 }
 
 /// Runs the compliant loop with `gains` and returns the same records as [`run_learned`].

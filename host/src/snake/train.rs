@@ -69,6 +69,11 @@ pub struct TrainSpec {
     pub normalize: bool,
     /// How the logged actions are weighted in the policy-gradient term.
     pub weighting: Weighting,
+    /// The critic sees the projected torques (the paper). `false` zeroes them in the
+    /// critic's input, so V is a function of the phase and the shape only: the torques
+    /// follow from the shape and the pegs, and a critic that reads them rates the shape
+    /// through them, which misleads [`Weighting::Lookahead`] when it moves the shape alone.
+    pub critic_sees_torques: bool,
 }
 
 /// The weight of a logged action's log-likelihood in the policy loss.
@@ -93,6 +98,16 @@ pub enum Weighting {
         /// Largest weight.
         max: f32,
     },
+    /// Every action scored, not only the logged one: the learned loop's action a changes the
+    /// shape by a known Δ(a) (β += Δ(a)), so its one-step value is
+    /// Q(s, a) = r + γ V(s′ with the shape s_β + Δ(a)), s′ the logged next state; the actor
+    /// climbs Σ_a π(a|s) (Q(s, a) − Σ_b π(b|s) Q(s, b)) (an all-action policy gradient, as in
+    /// Mean Actor-Critic, Allen et al. 2017), with the advantages divided by their RMS over
+    /// the episode so the step size does not depend on how steep V is. Off-policy data then
+    /// rates every action in every logged state, where the logged action is a function of
+    /// the compliant controller's hidden state β̇ and confounds the advantage with the
+    /// state; the critic is trained on the returns as in A3C.
+    Lookahead,
 }
 
 /// Per-component mean and standard deviation of the observations.
@@ -222,6 +237,7 @@ impl TrainSpec {
             torque_offset: 0.0,
             normalize: false,
             weighting: Weighting::Advantage,
+            critic_sees_torques: true,
         })
     }
 }
@@ -298,6 +314,8 @@ pub struct SnakeWorker<'a> {
     nets: SnakeNets,
     aws: MlpWorkspace,
     cws: MlpWorkspace,
+    /// Critic workspace of the lookahead's 9 candidates per state (empty otherwise).
+    lws: MlpWorkspace,
     /// Episode draws.
     pub rng: SplitMix64,
     len: usize,
@@ -309,6 +327,7 @@ pub struct SnakeWorker<'a> {
     torque_offset: f32,
     norm: Option<InputNorm>,
     weighting: Weighting,
+    critic_sees_torques: bool,
     /// Episodes done (by this worker, in total).
     pub episodes: u64,
     /// Stats of the episodes since the last drain.
@@ -338,6 +357,13 @@ impl<'a> SnakeWorker<'a> {
             window,
             aws: nets.actor.workspace(len + 1),
             cws: nets.critic.workspace(len + 1),
+            lws: nets
+                .critic
+                .workspace(if spec.weighting == Weighting::Lookahead {
+                    9 * len
+                } else {
+                    1
+                }),
             nets,
             rng,
             len,
@@ -349,6 +375,7 @@ impl<'a> SnakeWorker<'a> {
             torque_offset: spec.torque_offset,
             norm,
             weighting: spec.weighting,
+            critic_sees_torques: spec.critic_sees_torques,
             episodes: 0,
             stats: Vec::new(),
             obs: vec![0.0; len * OBS],
@@ -440,6 +467,71 @@ impl<'a> SnakeWorker<'a> {
     }
 }
 
+impl SnakeWorker<'_> {
+    /// [`Weighting::Lookahead`]: ADDS d loss / d logits into `d` for the episode whose states
+    /// and bootstrap state are the rows of `xs`; returns the loss terms (policy = −Σ J).
+    fn lookahead_gradient(
+        &mut self,
+        logits: &[f32],
+        xs: &[f32],
+        d: &mut [f32],
+    ) -> loss::PolicyLoss {
+        let n = self.len;
+        // The shape components' scale in the network's input space.
+        let (sa, ss) = match &self.norm {
+            Some(nm) => (1.0 / nm.std[1], 1.0 / nm.std[2]),
+            None => (1.0, 1.0),
+        };
+        let mut cand = Vec::with_capacity(n * 9 * OBS);
+        for i in 0..n {
+            let cur = &xs[i * OBS..(i + 1) * OBS];
+            let next = &xs[(i + 1) * OBS..(i + 2) * OBS];
+            for a in 0..9u8 {
+                let (da, ds) = ganglion_firmware::snake::action_delta(a);
+                let mut x = [0f32; OBS];
+                x.copy_from_slice(next);
+                x[1] = cur[1] + da * sa;
+                x[2] = cur[2] + ds * ss;
+                cand.extend_from_slice(&x);
+            }
+        }
+        let q: Vec<f32> = self
+            .nets
+            .critic
+            .forward(&cand, n * 9, &mut self.lws)
+            .to_vec();
+        let gamma = self.gamma as f32;
+        let mut adv = vec![0f32; n * 9];
+        let mut p = [0f32; 9];
+        let mut sq = 0f64;
+        let mut objective = 0f64;
+        for i in 0..n {
+            crate::nn::layers::softmax(&logits[i * 9..(i + 1) * 9], &mut p);
+            let qi: Vec<f32> = (0..9).map(|a| self.rew[i] + gamma * q[i * 9 + a]).collect();
+            let j: f32 = p.iter().zip(&qi).map(|(p, q)| p * q).sum();
+            objective += j as f64;
+            for a in 0..9 {
+                let v = qi[a] - j;
+                adv[i * 9 + a] = v;
+                sq += (p[a] * v * v) as f64;
+            }
+        }
+        let rms = ((sq / n as f64).sqrt() as f32).max(1e-6);
+        for i in 0..n {
+            crate::nn::layers::softmax(&logits[i * 9..(i + 1) * 9], &mut p);
+            for a in 0..9 {
+                // d(−Σ π Â)/dz_a = −π_a (Â_a − Σ π Â) = −π_a Â_a (Σ π Â = 0 by construction).
+                d[i * 9 + a] -= p[a] * adv[i * 9 + a] / rms;
+            }
+        }
+        // The entropy bonus (policy_loss with zero advantages adds only its gradient).
+        let zeros = vec![0f32; n];
+        let mut pl = loss::policy_loss(logits, &[9], &self.actions, &zeros, self.entropy, d);
+        pl.policy = -objective;
+        pl
+    }
+}
+
 impl Worker for SnakeWorker<'_> {
     fn param_count(&self) -> usize {
         self.nets.actor.params.len() + self.nets.critic.params.len()
@@ -455,37 +547,47 @@ impl Worker for SnakeWorker<'_> {
         // Values of the episode's states and of the state after it (bootstrap).
         let mut xs = self.obs.clone();
         xs.extend_from_slice(&self.next_obs);
+        if !self.critic_sees_torques {
+            for o in xs.chunks_exact_mut(OBS) {
+                o[3] = 0.0;
+                o[4] = 0.0;
+            }
+        }
         let v_all = self.nets.critic.forward(&xs, n + 1, &mut self.cws).to_vec();
         let boot = v_all[n];
         loss::discounted_returns(&self.rew, self.gamma, boot, &mut self.ret);
         for ((a, r), v) in self.adv.iter_mut().zip(&self.ret).zip(&v_all).take(n) {
             *a = match self.weighting {
-                Weighting::Advantage => r - v,
+                Weighting::Advantage | Weighting::Lookahead => r - v,
                 Weighting::Awr { beta, max } => ((r - v) / beta).exp().min(max),
             };
         }
         let na = self.nets.actor.params.len();
-        let (ga, gc) = grads.split_at_mut(na);
         let logits = self
             .nets
             .actor
             .forward(&self.obs, n, &mut self.aws)
             .to_vec();
         let mut d = vec![0f32; n * 9];
-        let pl = loss::policy_loss(
-            &logits,
-            &[9],
-            &self.actions,
-            &self.adv,
-            self.entropy,
-            &mut d,
-        );
+        let pl = if self.weighting == Weighting::Lookahead {
+            self.lookahead_gradient(&logits, &xs, &mut d)
+        } else {
+            loss::policy_loss(
+                &logits,
+                &[9],
+                &self.actions,
+                &self.adv,
+                self.entropy,
+                &mut d,
+            )
+        };
+        let (ga, gc) = grads.split_at_mut(na);
         self.nets.actor.backward(&mut self.aws, &d, ga, None);
         // Critic on the episode's states only.
         let v = self
             .nets
             .critic
-            .forward(&self.obs, n, &mut self.cws)
+            .forward(&xs[..n * OBS], n, &mut self.cws)
             .to_vec();
         let mut dv = vec![0f32; n];
         let vl = loss::value_loss(&v, &self.ret, None, self.value_coef, &mut dv);
@@ -692,6 +794,7 @@ fn save(
         "torque_offset": spec.torque_offset,
         "input_norm": norm.map(InputNorm::to_json),
         "weighting": spec.weighting,
+        "critic_sees_torques": spec.critic_sees_torques,
         "preset": spec.preset.name,
         // u64 as strings: JSON numbers lose bits above 2^53.
         "worker_rng": workers.iter().map(|w| w.rng.0.to_string()).collect::<Vec<_>>(),
@@ -847,6 +950,50 @@ mod tests {
         assert!(w.flat().iter().all(|v| v.is_finite()));
         let fresh = SnakeNets::new(2, "mlp").unwrap();
         assert_ne!(w.flat(), fresh.flat());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn lookahead_with_a_shape_critic_trains_repeatably_and_never_reads_the_torques() {
+        let spec_c = CollectSpec {
+            trials: 2,
+            seconds: 3.0,
+            seed: 5,
+            threads: 2,
+            ..CollectSpec::default()
+        };
+        let db = collect(&SimSetting::default(), &spec_c, &|| {});
+        let dir = std::env::temp_dir().join(format!("ganglion-snake-look-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let dbp = dir.join("db.gsnk");
+        db.save(&dbp).unwrap();
+        let mut spec = TrainSpec::paper(4).unwrap();
+        spec.deterministic = true;
+        spec.weighting = Weighting::Lookahead;
+        spec.critic_sees_torques = false;
+        spec.round = 4;
+        spec.episodes = 4;
+        train(&db, &dbp, &spec, &dir.join("a"), false, false).unwrap();
+        train(&db, &dbp, &spec, &dir.join("b"), false, false).unwrap();
+        let (a, meta) = load_nets(&dir.join("a")).unwrap();
+        let (b, _) = load_nets(&dir.join("b")).unwrap();
+        assert_eq!(a.flat(), b.flat());
+        assert_eq!(meta["weighting"], serde_json::json!("Lookahead"));
+        assert_eq!(meta["critic_sees_torques"], false);
+        let fresh = SnakeNets::new(4, "mlp").unwrap();
+        assert_ne!(a.actor.params, fresh.actor.params, "the actor learned");
+        assert_ne!(a.critic.params, fresh.critic.params, "the critic learned");
+        // The critic's first-layer weights from the two torque inputs never got a gradient.
+        let (k, _) = a.critic.layer(0);
+        let (k0, _) = fresh.critic.layer(0);
+        let outs = a.critic.layer(0).1.len();
+        for (i, (x, y)) in k.iter().zip(k0).enumerate() {
+            let input = i / outs;
+            if input == 3 || input == 4 {
+                assert_eq!(x, y, "weight {i}");
+            }
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
