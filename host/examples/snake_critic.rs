@@ -1,5 +1,5 @@
 //! Diagnosis: a trained snake critic's value over the shape (A, S), averaged over the phase,
-//! at the database's mean torques. `cargo run --release -p ganglion-host --example snake_critic -- RUN_DIR`
+//! at the database's mean torques, and the actor's amplitude drift on the same inputs. `cargo run --release -p ganglion-host --example snake_critic -- RUN_DIR`
 use ganglion_host::snake::train::load_nets;
 
 fn main() -> anyhow::Result<()> {
@@ -26,6 +26,29 @@ fn main() -> anyhow::Result<()> {
             }
             let v = nets.critic.forward(&xs, 20, &mut ws);
             print!(" {:6.3}", v.iter().sum::<f32>() / 20.0);
+        }
+        println!();
+    }
+    // The actor's drift of the amplitude, P(+A) − P(−A), on the same inputs.
+    let mut aws = nets.actor.workspace(20);
+    println!("actor P(+A) - P(-A):");
+    for ia in 0..12 {
+        let a = 0.2 * ia as f32;
+        print!("{a:6.1}");
+        for s in spfs {
+            let mut xs = Vec::new();
+            for k in 0..20 {
+                xs.extend_from_slice(&[k as f32 / 20.0, a, s * pi, 2.85, 0.33, pi / 4.0, 3.0 * pi]);
+            }
+            let z = nets.actor.forward(&xs, 20, &mut aws).to_vec();
+            let mut drift = 0.0;
+            for row in z.chunks_exact(9) {
+                let m = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+                let e: Vec<f32> = row.iter().map(|v| (v - m).exp()).collect();
+                let sum: f32 = e.iter().sum();
+                drift += (e[6] + e[7] + e[8] - e[0] - e[1] - e[2]) / sum;
+            }
+            print!(" {:6.3}", drift / 20.0);
         }
         println!();
     }

@@ -9,11 +9,17 @@ fn main() -> anyhow::Result<()> {
     let (na, ns) = (8usize, 6usize);
     let mut sum = vec![0f64; na * ns];
     let mut cnt = vec![0usize; na * ns];
+    let (mut neg, mut all) = (0usize, 0usize);
     for t in &db.trials {
         let n = t.ticks();
         for k in (100..n.saturating_sub(177)).step_by(20) {
             let o = t.obs(k, 2);
             let (a, s) = (o[1], o[2] / pi);
+            all += 1;
+            if a < 0.0 {
+                neg += 1;
+                continue;
+            }
             let p0 = t.pos(k);
             let p1 = t.pos(k + 177);
             let mut d = ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2)).sqrt() as f64;
@@ -59,6 +65,7 @@ fn main() -> anyhow::Result<()> {
         }
         println!();
     }
+    println!("{neg} of {all} samples with A < 0 (left out)");
     println!("(cycles per metre = 1 / metres per 177 ticks, or with DBMAP_REWARD the mean 100 P_89; samples in brackets)");
     Ok(())
 }

@@ -220,12 +220,17 @@ fn rest_shapes_are_drawn_per_trial_without_changing_the_gains_and_move_the_shape
         assert_eq!(a.peg_seed, b.peg_seed);
         assert_eq!(a.gains, b.gains);
         assert_eq!((a.beta_nom, a.beta_init), (o.beta_nom, o.beta_init));
-        let (na, ns) = (b.beta_nom[0], b.beta_nom[WINDOWS]);
-        assert!((-0.6..=0.8).contains(&na), "{na}");
+        // The trial starts at its operating point, which the rest shape and K hold.
+        let (ea, ns) = (b.beta_init[0], b.beta_init[WINDOWS]);
+        assert!((0.1..=2.0).contains(&ea), "{ea}");
         assert!((1.5 * PI..=4.0 * PI).contains(&ns), "{ns}");
-        assert!(b.beta_nom[..WINDOWS].iter().all(|&v| v == na));
-        assert_eq!(b.beta_init[0], na + (o.beta_init[0] - o.beta_nom[0]));
-        assert_eq!(b.beta_init[WINDOWS], ns);
+        for w in 0..WINDOWS {
+            assert_eq!(b.beta_init[w], ea);
+            assert_eq!(b.beta_init[WINDOWS + w], ns);
+            assert_eq!(b.beta_nom[WINDOWS + w], ns);
+            let eq = b.beta_nom[w] + o.tau_d_amp / b.gains.k[w];
+            assert!((eq - ea).abs() < 1e-5, "{eq} {ea}");
+        }
         lo_s = lo_s.min(ns);
         hi_s = hi_s.max(ns);
     }
@@ -233,7 +238,7 @@ fn rest_shapes_are_drawn_per_trial_without_changing_the_gains_and_move_the_shape
     // A trial with a low rest S keeps a low S: the database covers shapes the authors'
     // rest point never reaches in our simulator.
     let (i, _) = (0..50)
-        .map(|i| (i, trial_setup(&spread, i).beta_nom[WINDOWS]))
+        .map(|i| (i, trial_setup(&spread, i).beta_init[WINDOWS]))
         .fold((0, f32::INFINITY), |b, x| if x.1 < b.1 { x } else { b });
     let one = |spec: &CollectSpec| {
         let s = CollectSpec {

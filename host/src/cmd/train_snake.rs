@@ -27,8 +27,10 @@ pub struct Args {
     /// Continue from the run directory's checkpoint.
     #[arg(long)]
     pub resume: bool,
-    /// Preset name (paper-snake) or TOML file.
-    #[arg(long, default_value = "paper-snake")]
+    /// Preset name or TOML file: `lookahead-snake` (default: whole-cycle episodes, γ 0.9,
+    /// all-action lookahead, shape-only critic, standardised inputs: what learns in our
+    /// simulator) or `paper-snake` (the paper's A3C).
+    #[arg(long, default_value = "lookahead-snake")]
     pub preset: String,
     /// Critic: mlp (ours, default) or paper (the authors' 7-1-1-1-1 ReLU6 chain).
     #[arg(long)]
@@ -48,7 +50,7 @@ pub struct Args {
     #[arg(long)]
     pub torque_offset: bool,
     /// Standardise the observations by the database's mean and standard deviation for
-    /// both networks (folded into the blob at export); default: raw, as the authors.
+    /// both networks (folded into the blob at export); default: the preset's.
     #[arg(long)]
     pub normalize: bool,
     /// Weight the logged actions by min(exp((R − V)/β), 20) (advantage-weighted
@@ -56,10 +58,12 @@ pub struct Args {
     #[arg(long)]
     pub awr_beta: Option<f32>,
     /// Score all 9 actions in every logged state by the critic's one-step lookahead
-    /// r + γ V(next state with the action's shape change) (see `snake::train::Weighting`).
+    /// r + γ V(next state with the action's shape change) (see `snake::train::Weighting`);
+    /// default: the preset's.
     #[arg(long)]
     pub lookahead: bool,
-    /// The critic sees the phase and the shape only (the torques zeroed in its input).
+    /// The critic sees the phase and the shape only (the torques zeroed in its input);
+    /// default: the preset's.
     #[arg(long)]
     pub shape_critic: bool,
     /// Entropy weight (overrides the preset's 0.01).
@@ -76,9 +80,8 @@ pub struct Args {
 /// Runs `ganglion train snake`.
 pub fn run(a: Args) -> anyhow::Result<()> {
     let preset = Preset::named(&a.preset)?;
-    let mut spec = TrainSpec::paper(a.seed)?;
-    spec.episodes = a.episodes.unwrap_or(preset.snake.episodes_per_worker);
-    spec.preset = preset;
+    let mut spec = TrainSpec::from_preset(preset, a.seed)?;
+    spec.episodes = a.episodes.unwrap_or(spec.preset.snake.episodes_per_worker);
     if let Some(c) = a.critic {
         spec.preset.snake.critic = c;
     }
@@ -96,8 +99,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else {
         0.0
     };
-    spec.normalize = a.normalize;
-    spec.critic_sees_torques = !a.shape_critic;
+    spec.normalize |= a.normalize;
+    spec.critic_sees_torques &= !a.shape_critic;
     if a.lookahead {
         anyhow::ensure!(
             a.awr_beta.is_none(),
@@ -107,6 +110,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     if let Some(beta) = a.awr_beta {
         anyhow::ensure!(beta > 0.0, "--awr-beta must be positive");
+        anyhow::ensure!(
+            spec.weighting == Weighting::Advantage,
+            "--awr-beta needs a preset with weighting = \"advantage\" (e.g. --preset paper-snake)"
+        );
         spec.weighting = Weighting::Awr { beta, max: 20.0 };
     }
     if let Some(e) = a.entropy {

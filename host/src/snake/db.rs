@@ -331,35 +331,36 @@ pub struct CollectSpec {
     pub rest_shape: RestShape,
 }
 
-/// The rest shape β₀ = (A₀, S₀) of a collection trial's admittance (the same in every window).
+/// Where a collection trial's admittance operates: its rest shape β₀ and its start shape.
 ///
 /// The authors use β₀ = (π/4, 3π) in every trial and start at (π/2, 3π). In our simulator
 /// the projected spatial-frequency torque averages near zero over a gait cycle (mean 0.33,
-/// sd 1.25 on window 2), so such trials keep S within 3.00-3.05 π, and the amplitude at
-/// A₀ + τ_DA/K_A ≥ 1.4: a database of them never shows the learner another shape, and
-/// offline training cannot rate shapes it never saw. Drawing β₀ per trial (the trial starts
-/// at β₀ + (π/4, 0), the authors' offset) moves the compliant controller's operating point
-/// over the shape space while the controller, its torque response and its gains stay the
-/// paper's. β₀ is not part of the observation: its last two entries are the constants π/4
-/// and 3π, as in the authors' code, so the learned policy sees the same inputs either way.
+/// sd 1.25 on window 2), so such trials keep S within 3.00-3.05 π, and the amplitude near
+/// its equilibrium A₀ + τ_DA/K_A ≥ 1.4: a database of them never shows the learner another
+/// shape, and offline training cannot rate shapes it never saw. [`RestShape::Operating`]
+/// draws per trial the shape the admittance settles at, β_eq = β₀ + τ_D/K (τ_D = (3, 0)),
+/// uniformly over a range, sets β₀ = β_eq − τ_D/K per window from the trial's own K, and
+/// starts the trial at β_eq: the compliant controller, its torque response and its gains
+/// stay the paper's, and the database covers the shapes the learned loop can reach
+/// (A ≥ 0, as its limit rule keeps it). β₀ is not part of the observation: its last two
+/// entries are the constants π/4 and 3π, as in the authors' code.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum RestShape {
-    /// The authors': β₀ = (π/4, 3π) in every trial.
+    /// The authors': β₀ = (π/4, 3π), start (π/2, 3π) in every trial.
     Authors,
-    /// A₀ ~ U[amp.0, amp.1], S₀ ~ U[spf.0, spf.1], one draw per trial.
-    Uniform {
-        /// Range of A₀, rad.
+    /// β_eq = (A, S) with A ~ U[amp.0, amp.1], S ~ U[spf.0, spf.1], one draw per trial.
+    Operating {
+        /// Range of the operating amplitude, rad.
         amp: (f32, f32),
-        /// Range of S₀, rad per body length.
+        /// Range of the operating spatial frequency, rad per body length.
         spf: (f32, f32),
     },
 }
 
 impl RestShape {
-    /// The default draw: A₀ ~ U[-0.6, 0.8] (with τ_DA = 3 the amplitude settles near
-    /// A₀ + 3/K_A), S₀ ~ U[1.5π, 4π].
-    pub const SPREAD: RestShape = RestShape::Uniform {
-        amp: (-0.6, 0.8),
+    /// The default draw: A ~ U[0.1, 2.0], S ~ U[1.5π, 4π].
+    pub const SPREAD: RestShape = RestShape::Operating {
+        amp: (0.1, 2.0),
         spf: (1.5 * core::f32::consts::PI, 4.0 * core::f32::consts::PI),
     };
 }
@@ -405,15 +406,17 @@ pub fn trial_setup(spec: &CollectSpec, i: usize) -> TrialSetup {
     }
     let authors = SnakeOptions::data_collection();
     let (mut beta_nom, mut beta_init) = (authors.beta_nom, authors.beta_init);
-    if let RestShape::Uniform { amp, spf } = spec.rest_shape {
+    if let RestShape::Operating { amp, spf } = spec.rest_shape {
         let a = rng.uniform(amp.0 as f64, amp.1 as f64) as f32;
         let s = rng.uniform(spf.0 as f64, spf.1 as f64) as f32;
-        let (na, ns) = beta_nom.split_at_mut(WINDOWS);
-        na.fill(a);
-        ns.fill(s);
-        let (ia, is) = beta_init.split_at_mut(WINDOWS);
-        ia.fill(a + (authors.beta_init[0] - authors.beta_nom[0]));
-        is.fill(s);
+        let tau_d = [authors.tau_d_amp, 0.0];
+        for w in 0..WINDOWS {
+            for (c, eq) in [a, s].into_iter().enumerate() {
+                let i = c * WINDOWS + w;
+                beta_init[i] = eq;
+                beta_nom[i] = eq - tau_d[c] / g.k[i];
+            }
+        }
     }
     TrialSetup {
         peg_seed,

@@ -220,7 +220,22 @@ pub fn deployment_torque_offset() -> f32 {
 impl TrainSpec {
     /// The `paper-snake` preset with our defaults (bugs fixed, our critic).
     pub fn paper(seed: u64) -> Result<TrainSpec> {
-        let preset = Preset::named("paper-snake")?;
+        TrainSpec::from_preset(Preset::named("paper-snake")?, seed)
+    }
+
+    /// `preset` (its weighting, standardisation and critic inputs included), the SPEC's bugs
+    /// fixed, cumulated shapes.
+    pub fn from_preset(preset: Preset, seed: u64) -> Result<TrainSpec> {
+        let weighting = match preset.snake.weighting.as_str() {
+            "advantage" => Weighting::Advantage,
+            "lookahead" => Weighting::Lookahead,
+            other => anyhow::bail!(
+                "preset {:?}: snake.weighting must be \"advantage\" or \"lookahead\", not {other:?}",
+                preset.name
+            ),
+        };
+        let (normalize, critic_sees_torques) =
+            (preset.snake.normalize, preset.snake.critic_sees_torques);
         Ok(TrainSpec {
             episodes: preset.snake.episodes_per_worker,
             preset,
@@ -232,12 +247,12 @@ impl TrainSpec {
             },
             shapes: ShapeSource::Cumulative,
             round: 500,
-            // Both off by default: on the simulated database neither helped (see the
-            // snake section of docs/figures/README.md).
+            // Off by default: on the simulated database it did not help (see the snake
+            // section of docs/figures/README.md).
             torque_offset: 0.0,
-            normalize: false,
-            weighting: Weighting::Advantage,
-            critic_sees_torques: true,
+            normalize,
+            weighting,
+            critic_sees_torques,
         })
     }
 }

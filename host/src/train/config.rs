@@ -1,8 +1,9 @@
 //! Training configuration, read from TOML presets (`host/presets/*.toml`).
 //!
 //! Every field has a default (`#[serde(default)]`), so a preset or a user file only names
-//! what it changes. The named presets (`paper-hexapod`, `stable-hexapod`, `paper-snake`) ship inside the binary ([`Preset::named`]); any
-//! other value of `--preset` is read as a path.
+//! what it changes. The named presets (`paper-hexapod`, `stable-hexapod`, `paper-snake`,
+//! `lookahead-snake`) ship inside the binary ([`Preset::named`]); any other value of
+//! `--preset` is read as a path.
 
 use serde::{Deserialize, Serialize};
 
@@ -147,6 +148,13 @@ pub struct SnakeConfig {
     pub workers: usize,
     /// Critic: `mlp` (ours, 7-64-64-1) or `paper` (the authors' 7→1→1→1→1 ReLU6 chain).
     pub critic: String,
+    /// Policy-gradient weighting: `advantage` (A3C, the paper) or `lookahead` (every action
+    /// scored by the critic; see `snake::train::Weighting`). AWR is a command-line option.
+    pub weighting: String,
+    /// Standardise the observations (folded into the blob at export).
+    pub normalize: bool,
+    /// The critic sees the projected torques (`false`: phase and shape only).
+    pub critic_sees_torques: bool,
 }
 
 impl Default for SnakeConfig {
@@ -156,6 +164,9 @@ impl Default for SnakeConfig {
             episode_len: 89,
             workers: 6,
             critic: "mlp".into(),
+            weighting: "advantage".into(),
+            normalize: false,
+            critic_sees_torques: true,
         }
     }
 }
@@ -182,6 +193,8 @@ pub const PAPER_HEXAPOD: &str = include_str!("../../presets/paper-hexapod.toml")
 pub const STABLE_HEXAPOD: &str = include_str!("../../presets/stable-hexapod.toml");
 /// The `paper-snake` preset's text.
 pub const PAPER_SNAKE: &str = include_str!("../../presets/paper-snake.toml");
+/// `lookahead-snake`: the snake recipe that learns in our simulator (see the file).
+pub const LOOKAHEAD_SNAKE: &str = include_str!("../../presets/lookahead-snake.toml");
 
 impl Preset {
     /// Parses a preset from TOML text.
@@ -189,12 +202,14 @@ impl Preset {
         Ok(toml::from_str(text)?)
     }
 
-    /// A named built-in preset (`paper-hexapod`, `paper-snake`), or else a TOML file path.
+    /// A named built-in preset (`paper-hexapod`, `stable-hexapod`, `paper-snake`,
+    /// `lookahead-snake`), or else a TOML file path.
     pub fn named(name: &str) -> anyhow::Result<Self> {
         match name {
             "paper-hexapod" => Self::from_toml(PAPER_HEXAPOD),
             "stable-hexapod" => Self::from_toml(STABLE_HEXAPOD),
             "paper-snake" => Self::from_toml(PAPER_SNAKE),
+            "lookahead-snake" => Self::from_toml(LOOKAHEAD_SNAKE),
             path => {
                 let text = std::fs::read_to_string(path).map_err(|e| {
                     anyhow::anyhow!("preset {path:?}: not a built-in name and not readable: {e}")
@@ -240,6 +255,25 @@ mod tests {
         assert_eq!(
             (s.snake.episode_len, s.snake.episodes_per_worker),
             (89, 50_000)
+        );
+        assert_eq!(
+            (
+                s.snake.weighting.as_str(),
+                s.snake.normalize,
+                s.snake.critic_sees_torques
+            ),
+            ("advantage", false, true)
+        );
+        let l = Preset::named("lookahead-snake").unwrap();
+        assert_eq!((l.loss.gamma, l.optimizer.lr), (0.9, 1e-4));
+        assert_eq!(
+            (
+                l.snake.episode_len,
+                l.snake.weighting.as_str(),
+                l.snake.normalize,
+                l.snake.critic_sees_torques
+            ),
+            (177, "lookahead", true, false)
         );
         // Round trip.
         assert_eq!(Preset::from_toml(&h.to_toml().unwrap()).unwrap(), h);

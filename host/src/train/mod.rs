@@ -9,7 +9,8 @@
 //!   greedy evaluation, checkpoint save/resume.
 //! - [`checkpoint`]: safetensors weights + optimizer + state + JSON metadata, atomic.
 //! - [`metrics`]: per-episode CSV.
-//! - [`config`]: TOML presets (`paper-hexapod`, `paper-snake`).
+//! - [`config`]: TOML presets (`paper-hexapod`, `stable-hexapod`, `paper-snake`,
+//!   `lookahead-snake`).
 //! - [`plot`]: SVG curves from one or several run directories.
 
 pub mod a3c;
