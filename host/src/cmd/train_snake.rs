@@ -28,7 +28,7 @@ pub struct Args {
     #[arg(long)]
     pub resume: bool,
     /// Preset name or TOML file: `lookahead-snake` (default: whole-cycle episodes, γ 0.9,
-    /// all-action lookahead, shape-only critic, standardised inputs: what learns in our
+    /// entropy 0.1, all-action lookahead, standardised inputs: what learns in our
     /// simulator) or `paper-snake` (the paper's A3C).
     #[arg(long, default_value = "lookahead-snake")]
     pub preset: String,

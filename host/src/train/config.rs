@@ -273,7 +273,7 @@ mod tests {
                 l.snake.normalize,
                 l.snake.critic_sees_torques
             ),
-            (177, "lookahead", true, false)
+            (177, "lookahead", true, true)
         );
         // Round trip.
         assert_eq!(Preset::from_toml(&h.to_toml().unwrap()).unwrap(), h);
