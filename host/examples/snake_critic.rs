@@ -9,6 +9,12 @@ fn main() -> anyhow::Result<()> {
     let (nets, meta) = load_nets(std::path::Path::new(&dir))?;
     let _ = meta;
     let pi = std::f32::consts::PI;
+    // 20 phases of one shape at the database's mean torques.
+    let rows = |a: f32, s: f32| -> Vec<f32> {
+        (0..20)
+            .flat_map(|k| [k as f32 / 20.0, a, s * pi, 2.85, 0.33, pi / 4.0, 3.0 * pi])
+            .collect()
+    };
     let mut ws = nets.critic.workspace(20);
     print!("A\\S/pi");
     let spfs = [1.5f32, 2.0, 2.5, 3.0, 3.5, 4.0];
@@ -20,10 +26,7 @@ fn main() -> anyhow::Result<()> {
         let a = 0.2 * ia as f32;
         print!("{a:6.1}");
         for s in spfs {
-            let mut xs = Vec::new();
-            for k in 0..20 {
-                xs.extend_from_slice(&[k as f32 / 20.0, a, s * pi, 2.85, 0.33, pi / 4.0, 3.0 * pi]);
-            }
+            let xs = rows(a, s);
             let v = nets.critic.forward(&xs, 20, &mut ws);
             print!(" {:6.3}", v.iter().sum::<f32>() / 20.0);
         }
@@ -36,10 +39,7 @@ fn main() -> anyhow::Result<()> {
         let a = 0.2 * ia as f32;
         print!("{a:6.1}");
         for s in spfs {
-            let mut xs = Vec::new();
-            for k in 0..20 {
-                xs.extend_from_slice(&[k as f32 / 20.0, a, s * pi, 2.85, 0.33, pi / 4.0, 3.0 * pi]);
-            }
+            let xs = rows(a, s);
             let z = nets.actor.forward(&xs, 20, &mut aws).to_vec();
             let mut drift = 0.0;
             for row in z.chunks_exact(9) {
