@@ -6,7 +6,10 @@ use ganglion_host::logs::cycles_per_metre;
 use ganglion_host::snake::eval::array_seed;
 use ganglion_host::snake::sim::{self, SimSetting};
 
-fn track(a_t: f32, s_t: f32) -> impl FnMut(&[[f32; 7]; WINDOWS]) -> [u8; WINDOWS] {
+fn track(
+    a_t: f32,
+    s_t: f32,
+) -> impl FnMut(&[[f32; 7]; WINDOWS]) -> Result<[u8; WINDOWS], std::convert::Infallible> {
     move |obs| {
         let mut act = [4u8; WINDOWS];
         for (a, o) in act.iter_mut().zip(obs) {
@@ -26,7 +29,7 @@ fn track(a_t: f32, s_t: f32) -> impl FnMut(&[[f32; 7]; WINDOWS]) -> [u8; WINDOWS
             };
             *a = 3 * ia + is;
         }
-        act
+        Ok(act)
     }
 }
 
@@ -147,7 +150,7 @@ fn main() {
                 for &(a, s) in part {
                     let v: Vec<f64> = (0..n)
                         .map(|i| {
-                            let (st, log) =
+                            let Ok((st, log)) =
                                 sim::run_actions(setting, array_seed(seed, i), ticks, track(a, s));
                             cycles_per_metre(&sim::positions(st, &log)).unwrap_or(f64::NAN)
                         })

@@ -46,9 +46,11 @@ pub enum CollectCommand {
         /// Worker threads (results do not depend on it).
         #[arg(long, default_value_t = 2)]
         threads: usize,
-        /// Start shape of every trial: `spread` (A ~ U[0.3, 2], S ~ U[1.5π, 4π] per trial,
-        /// so the database covers the shape space; see `snake::db::RestShape`) or `authors`
-        /// (A = π/2, S = 3π, which in our simulator keeps S within 3.00-3.05 π).
+        /// Where each trial's admittance operates: `spread` (the shape it settles at drawn
+        /// per trial, A ~ U[0.1, 2], S ~ U[1.5π, 4π], and the trial starts there, so the
+        /// database covers the shape space; see `snake::db::RestShape`) or `authors`
+        /// (rest (π/4, 3π), start (π/2, 3π), which in our simulator keeps S within
+        /// 3.00-3.05 π).
         #[arg(long, default_value = "spread")]
         rest_shape: String,
         /// No progress bar.

@@ -213,38 +213,32 @@ pub fn run_learned(
         ActionChoice::Sample(s) => s,
         ActionChoice::Greedy => 0,
     });
-    let mut err = None;
-    let r = run_actions(setting, peg_seed, ticks, |obs| {
+    run_actions(setting, peg_seed, ticks, |obs| {
         let mut actions = [4u8; WINDOWS];
         for ((a, o), st) in actions.iter_mut().zip(obs).zip(states.iter_mut()) {
-            if let Err(e) = policy.run(&mut ws, st, o, &mut out) {
-                err.get_or_insert(e);
-                continue;
-            }
+            policy
+                .run(&mut ws, st, o, &mut out)
+                .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
             let k = match choice {
                 ActionChoice::Sample(_) => sample(&out, &mut rng),
                 ActionChoice::Greedy => out.argmax,
             };
             *a = k as u8;
         }
-        actions
-    });
-    match err {
-        Some(e) => Err(anyhow::anyhow!("policy: {e}")),
-        None => Ok(r),
-    }
+        Ok(actions)
+    })
 }
 
 /// Runs the learned loop (`setting.learned_gait`) with actions from `choose`, which sees the
 /// six window observations of every tick (any controller that acts through the 9 actions:
 /// a policy, or a hand-written rule for diagnosis). Returns the start position and one
-/// record per tick.
-pub fn run_actions(
+/// record per tick, or the first error of `choose` (the run stops there).
+pub fn run_actions<E>(
     setting: &SimSetting,
     peg_seed: u64,
     ticks: usize,
-    mut choose: impl FnMut(&[[f32; 7]; WINDOWS]) -> [u8; WINDOWS],
-) -> ([f64; 3], Vec<RunTick>) {
+    mut choose: impl FnMut(&[[f32; 7]; WINDOWS]) -> Result<[u8; WINDOWS], E>,
+) -> Result<([f64; 3], Vec<RunTick>), E> {
     let mut gait = SnakeGait::new(setting.learned_gait);
     let mut w = world(setting, &gait, peg_seed);
     let start = w.mocap();
@@ -252,7 +246,7 @@ pub fn run_actions(
     for _ in 0..ticks {
         let tau = sensed_torques(&w);
         let obs = gait.observe(&tau);
-        let actions = choose(&obs);
+        let actions = choose(&obs)?;
         let theta = gait.apply_actions(&actions);
         step_world(&mut w, setting, &theta);
         log.push(RunTick {
@@ -261,7 +255,7 @@ pub fn run_actions(
             actions: gait.applied_actions(),
         });
     }
-    (start, log)
+    Ok((start, log))
 }
 
 /// Runs the compliant loop with `gains` and returns the same records as [`run_learned`].

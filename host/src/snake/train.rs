@@ -70,9 +70,9 @@ pub struct TrainSpec {
     /// How the logged actions are weighted in the policy-gradient term.
     pub weighting: Weighting,
     /// The critic sees the projected torques (the paper). `false` zeroes them in the
-    /// critic's input, so V is a function of the phase and the shape only: the torques
-    /// follow from the shape and the pegs, and a critic that reads them rates the shape
-    /// through them, which misleads [`Weighting::Lookahead`] when it moves the shape alone.
+    /// critic's input, so V is a function of the phase and the shape only (the lookahead
+    /// moves the shape alone and keeps the logged torques). Measured with the lookahead on
+    /// three databases, neither is clearly better (docs/figures/README.md).
     pub critic_sees_torques: bool,
 }
 
@@ -516,28 +516,31 @@ impl SnakeWorker<'_> {
             .forward(&cand, n * 9, &mut self.lws)
             .to_vec();
         let gamma = self.gamma as f32;
+        let mut probs = vec![0f32; n * 9];
+        crate::nn::layers::softmax_rows(logits, &mut probs, 9);
         let mut adv = vec![0f32; n * 9];
-        let mut p = [0f32; 9];
         let mut sq = 0f64;
         let mut objective = 0f64;
-        for i in 0..n {
-            crate::nn::layers::softmax(&logits[i * 9..(i + 1) * 9], &mut p);
-            let qi: Vec<f32> = (0..9).map(|a| self.rew[i] + gamma * q[i * 9 + a]).collect();
+        for (i, (p, ad)) in probs
+            .chunks_exact(9)
+            .zip(adv.chunks_exact_mut(9))
+            .enumerate()
+        {
+            let mut qi = [0f32; 9];
+            for (a, v) in qi.iter_mut().enumerate() {
+                *v = self.rew[i] + gamma * q[i * 9 + a];
+            }
             let j: f32 = p.iter().zip(&qi).map(|(p, q)| p * q).sum();
             objective += j as f64;
-            for a in 0..9 {
-                let v = qi[a] - j;
-                adv[i * 9 + a] = v;
-                sq += (p[a] * v * v) as f64;
+            for ((v, &qa), &pa) in ad.iter_mut().zip(&qi).zip(p) {
+                *v = qa - j;
+                sq += (pa * *v * *v) as f64;
             }
         }
         let rms = ((sq / n as f64).sqrt() as f32).max(1e-6);
-        for i in 0..n {
-            crate::nn::layers::softmax(&logits[i * 9..(i + 1) * 9], &mut p);
-            for a in 0..9 {
-                // d(−Σ π Â)/dz_a = −π_a (Â_a − Σ π Â) = −π_a Â_a (Σ π Â = 0 by construction).
-                d[i * 9 + a] -= p[a] * adv[i * 9 + a] / rms;
-            }
+        // d(−Σ π Â)/dz_a = −π_a (Â_a − Σ π Â) = −π_a Â_a (Σ π Â = 0 by construction).
+        for ((dz, &pa), &ad) in d.iter_mut().zip(&probs).zip(&adv) {
+            *dz -= pa * ad / rms;
         }
         // The entropy bonus (policy_loss with zero advantages adds only its gradient).
         let zeros = vec![0f32; n];
