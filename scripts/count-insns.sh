@@ -3,14 +3,14 @@
 #
 # Builds firmware/boards/qemu-mps2 in release once per measured kernel (GANGLION_MEASURE picks
 # it, GANGLION_REPS calls of it) plus a baseline image that does only the common set-up, runs
-# each under ../shared/tools/qemu-insn/count-insns.sh, and prints
+# each under scripts/qemu-insn/count-insns.sh (a QEMU TCG plugin, built on first use), and prints
 #   - inclusive instructions per call = (whole run - baseline run) / REPS (callees included),
 #   - instructions per MAC for the kernels with a known MAC count,
 #   - the self count inside the measured symbol (what count-insns.sh reports for the range).
 # Needs: qemu-system-arm, gcc, binutils-arm-none-eabi, the thumbv7em-none-eabihf rustup target.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
-TOOL=${QEMU_INSN_TOOL:-$ROOT/../shared/tools/qemu-insn/count-insns.sh}
+TOOL=${QEMU_INSN_TOOL:-$ROOT/scripts/qemu-insn/count-insns.sh}
 BOARD=$ROOT/firmware/boards/qemu-mps2
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$BOARD/target}
 REPS=${GANGLION_REPS:-10}

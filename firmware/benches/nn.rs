@@ -90,11 +90,8 @@ fn benches(c: &mut Criterion) {
             out.argmax
         })
     });
-    let json = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/data/deep-sea-snake/converted/model-50000.weights.json"
-    ))
-    .expect("snake weights");
+    let json = ganglion_data::read_to_string("deep-sea-snake/converted/model-50000.weights.json")
+        .unwrap_or_else(|e| panic!("{e}"));
     let snake = FloatNet::from_paper_snake_json(&json).expect("actor");
     let sx: Vec<Vec<f32>> = (0..6)
         .map(|w| {

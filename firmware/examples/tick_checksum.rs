@@ -12,11 +12,7 @@ use ganglion_protocol::robot::RobotKind;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let ticks: u32 = std::env::args().nth(1).map_or(Ok(500), |s| s.parse())?;
-    let json_path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/data/deep-sea-snake/converted/model-50000.weights.json"
-    );
-    let json = std::fs::read_to_string(json_path)?;
+    let json = ganglion_data::read_to_string("deep-sea-snake/converted/model-50000.weights.json")?;
     let (hex, snake) = reference_blobs(&json).map_err(|e| e.0)?;
     let mut line = String::new();
     for (kind, name, blob) in [

@@ -444,19 +444,8 @@ fn compliant_loop_replay() {
 
 #[test]
 fn compliant_loop_replays_robot_logs() {
-    let mut files: Vec<_> = std::fs::read_dir(gait_common::snake_log_dir())
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            p.file_name()
-                .unwrap()
-                .to_str()
-                .unwrap()
-                .starts_with("Compliance_Forward_")
-                && p.extension().is_some_and(|x| x == "csv")
-        })
-        .collect();
-    files.sort();
+    let files = ganglion_data::files(gait_common::SNAKE_LOG_DIR, "Compliance_Forward_", ".csv")
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(files.len(), 5);
     let (mut ang, mut tau) = (MaxErr::default(), MaxErr::default());
     let mut steps = 0;

@@ -4,23 +4,14 @@
 use ganglion_firmware::nn::{
     quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Rng, Workspace,
 };
-use std::path::PathBuf;
 
-fn data_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/deep-sea-snake/converted")
-}
+/// The converted robot logs and the actor's weights, inside the shipped data.
+const DATA_DIR: &str = "deep-sea-snake/converted";
 
 /// Every (row, window) state of the ExperienceReplay logs: 7 values each.
 fn snake_states() -> Vec<Vec<f32>> {
-    let mut files: Vec<_> = std::fs::read_dir(data_dir())
-        .expect("data dir")
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            let n = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            n.starts_with("ExperienceReplay_") && n.ends_with(".csv")
-        })
-        .collect();
-    files.sort();
+    let files = ganglion_data::files(DATA_DIR, "ExperienceReplay_", ".csv")
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(
         files.len(),
         5,
@@ -31,7 +22,7 @@ fn snake_states() -> Vec<Vec<f32>> {
     ];
     let mut out = Vec::new();
     for f in files {
-        let text = std::fs::read_to_string(&f).expect("read csv");
+        let text = ganglion_data::read_text(&f).unwrap_or_else(|e| panic!("{e}"));
         let mut lines = text.lines();
         let head: Vec<&str> = lines.next().expect("header").split(',').collect();
         let cols: Vec<Vec<usize>> = (0..6)
@@ -62,8 +53,8 @@ fn snake_states() -> Vec<Vec<f32>> {
 
 #[test]
 fn snake_actor_parity_on_real_logs() {
-    let json =
-        std::fs::read_to_string(data_dir().join("model-50000.weights.json")).expect("weights json");
+    let json = ganglion_data::read_to_string(&format!("{DATA_DIR}/model-50000.weights.json"))
+        .unwrap_or_else(|e| panic!("{e}"));
     let net = FloatNet::from_paper_snake_json(&json).expect("actor");
     let states = snake_states();
     let (blob, report) = quantize(

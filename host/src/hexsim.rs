@@ -118,7 +118,7 @@ pub struct HexapodSimConfig {
     pub timeout_ns: u64,
     /// Shortest tick, ns (never faster than the robot's real period).
     pub min_period_ns: u64,
-    /// Yaw added at every episode start, rad (DESIGN.md §3: π/4).
+    /// Yaw added at every episode start, rad (docs/ARCHITECTURE.md §3: π/4).
     pub yaw_step: f32,
 }
 

@@ -24,8 +24,7 @@ pub const POSITION_COLUMNS: [&str; 3] = ["currentpos_x", "currentpos_y", "curren
 
 /// Reads the `currentpos_x/y/z` columns of a CSV log; missing values (`nan`, empty) are NaN.
 pub fn read_positions(path: &Path) -> Result<Vec<[f64; 3]>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = ganglion_data::read_text(path)?; // plain or .csv.gz (the authors' logs ship compressed)
     parse_positions(&text).with_context(|| format!("in {}", path.display()))
 }
 

@@ -1,23 +1,16 @@
-//! The paper's metric on the authors' real forward logs (DESIGN §6, issue 5 "Must show").
+//! The paper's metric on the authors' real forward logs (docs/ARCHITECTURE.md §6, issue 5 "Must show").
 
 use ganglion_host::logs;
 use std::path::PathBuf;
 
-fn data_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/deep-sea-snake/converted")
-}
-
+/// The authors' converted forward logs of one condition, shipped in data/ (as .csv.gz).
 fn logs_of(condition: &str) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(data_dir())
-        .expect("shared/data/deep-sea-snake/converted is present")
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            let n = p.file_name().unwrap().to_string_lossy();
-            n.starts_with(&format!("{condition}_Forward_")) && n.ends_with(".csv")
-        })
-        .collect();
-    v.sort();
-    v
+    ganglion_data::files(
+        "deep-sea-snake/converted",
+        &format!("{condition}_Forward_"),
+        ".csv",
+    )
+    .unwrap_or_else(|e| panic!("{e}"))
 }
 
 #[test]

@@ -5,8 +5,10 @@
 use ganglion_host::snake::policy::{experience_replay_states, import_paper, probs, OBS_HEADER};
 use std::path::PathBuf;
 
-fn data() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/deep-sea-snake/converted")
+/// The authors' trained actor, shipped in data/.
+fn weights() -> PathBuf {
+    ganglion_data::path("deep-sea-snake/converted/model-50000.weights.json")
+        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -18,25 +20,12 @@ fn tmp(name: &str) -> PathBuf {
 #[test]
 fn paper_actor_fixed_point_matches_float_on_experience_replay_states() {
     let blob = tmp("paper.gnw");
-    import_paper(
-        &data().join("model-50000.weights.json"),
-        &blob,
-        &[],
-        None,
-        false,
-    )
-    .unwrap();
+    import_paper(&weights(), &blob, &[], None, false).unwrap();
     assert!(blob.exists() && tmp("paper.gnw.float.json").exists());
     // Every window state of the 5 ExperienceReplay logs into one observation CSV.
-    let mut files: Vec<_> = std::fs::read_dir(data())
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            let n = p.file_name().unwrap().to_str().unwrap();
-            n.starts_with("ExperienceReplay_") && n.ends_with(".csv")
-        })
-        .collect();
-    files.sort();
+    let files = ganglion_data::files("deep-sea-snake/converted", "ExperienceReplay_", ".csv")
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(files.len(), 5, "{files:?}");
     let mut csv = OBS_HEADER.join(",");
     csv.push('\n');
     let mut n = 0;
@@ -90,14 +79,7 @@ fn paper_actor_fixed_point_matches_float_on_experience_replay_states() {
 #[test]
 fn wrong_header_is_a_clear_error() {
     let blob = tmp("paper2.gnw");
-    import_paper(
-        &data().join("model-50000.weights.json"),
-        &blob,
-        &[],
-        None,
-        true,
-    )
-    .unwrap();
+    import_paper(&weights(), &blob, &[], None, true).unwrap();
     let bad = tmp("bad.csv");
     std::fs::write(
         &bad,

@@ -1,4 +1,4 @@
-//! The weight-streaming session (DESIGN.md §2 "Weight streaming") as two sans-IO state
+//! The weight-streaming session (docs/ARCHITECTURE.md §2 "Weight streaming") as two sans-IO state
 //! machines.
 //!
 //! ```text

@@ -30,10 +30,12 @@ fn main() {
     println!("cargo:rustc-link-search={}", out.display());
 
     // The reference blobs (the host's tick_checksum example makes the very same bytes).
-    let json_path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../../shared/data/deep-sea-snake/converted/model-50000.weights.json");
+    // The authors' trained snake actor, shipped in the repository's data/ folder.
+    let json_path = ganglion_data::path("deep-sea-snake/converted/model-50000.weights.json")
+        .unwrap_or_else(|e| panic!("{e}"));
     println!("cargo:rerun-if-changed={}", json_path.display());
-    let json = std::fs::read_to_string(&json_path).expect("snake actor weights (shared/data)");
+    println!("cargo:rerun-if-env-changed={}", ganglion_data::ENV);
+    let json = ganglion_data::read_text(&json_path).unwrap_or_else(|e| panic!("{e}"));
     let (hex, sb) = reference_blobs(&json).expect("reference blobs");
     std::fs::write(out.join("hexapod.blob"), hex).expect("write hexapod blob");
     std::fs::write(out.join("snake.blob"), sb).expect("write snake blob");

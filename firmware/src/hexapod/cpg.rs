@@ -44,7 +44,7 @@ pub fn coupling_matrix() -> [[f32; LEGS]; LEGS] {
 pub enum CpgForm {
     /// The authors' n = 2 form: H = b x² + a ỹ², limit cycle H = μ_i² (SPEC B2).
     Authors(AuthorsCpg),
-    /// The paper's superellipse form (DESIGN.md §3).
+    /// The paper's superellipse form (docs/ARCHITECTURE.md §3).
     Superellipse(SuperellipseCpg),
 }
 

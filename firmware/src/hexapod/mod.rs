@@ -1,6 +1,6 @@
 //! Hexapod gait: the CPG, joint mapping with closed-form IK, the body-leveling estimator and
 //! the per-leg agent interface, as the authors' code computes them
-//! (`../shared/data/reference-vectors/SPEC.md` §B; DESIGN.md §3).
+//! (`data/reference-vectors/SPEC.md` §B; docs/ARCHITECTURE.md §3).
 //!
 //! # CPG ([`cpg`], SPEC B2)
 //! Per leg i an oscillator (x_i, y_i) around the offset θ2_i that the agent moves with its

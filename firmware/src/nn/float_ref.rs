@@ -423,7 +423,7 @@ impl FloatNet {
         Ok(net)
     }
 
-    /// The hexapod network of DESIGN.md §3 with seeded Glorot-uniform weights and zero biases
+    /// The hexapod network of docs/ARCHITECTURE.md §3 with seeded Glorot-uniform weights and zero biases
     /// (LSTM forget-gate bias 1): 7 -> dense 128 -> 3 x (dense 128, ReLU) -> dense 128 -> add
     /// the first layer's output, ReLU -> dense 128 ReLU -> LSTM 128 -> heads policy (3,
     /// softmax), value (1, linear, int16 weights), auxiliary (2, sigmoid).

@@ -1,6 +1,6 @@
 //! Snake gait: the windowed serpenoid of the SEA snake, its shape Jacobian, the compliant
 //! (admittance) baseline and the per-window agent interface, exactly as the authors' code
-//! computes them (`../shared/data/reference-vectors/SPEC.md` §A; DESIGN.md §3).
+//! computes them (`data/reference-vectors/SPEC.md` §A; docs/ARCHITECTURE.md §3).
 //!
 //! # Model
 //! The body coordinate of module m (1..16, unified order, head = 1) is u = m/16. Up to six

@@ -9,15 +9,11 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-/// The reference-vector folder, relative to this crate.
-pub fn ref_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/reference-vectors")
-}
+/// The reference vectors' folder inside the shipped data (`data/reference-vectors`).
+pub const REF_DIR: &str = "reference-vectors";
 
-/// The converted robot logs.
-pub fn snake_log_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/deep-sea-snake/converted")
-}
+/// The converted robot logs' folder inside the shipped data.
+pub const SNAKE_LOG_DIR: &str = "deep-sea-snake/converted";
 
 /// A CSV table: header and string cells.
 pub struct Table {
@@ -32,8 +28,17 @@ pub struct Row<'a> {
 }
 
 impl Table {
+    /// A CSV file anywhere (plain or gzip).
     pub fn load(path: PathBuf) -> Table {
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+        Table::parse(&ganglion_data::read_text(&path).unwrap_or_else(|e| panic!("{e}")))
+    }
+
+    /// A file of the shipped data, by its path inside `data/` (e.g. `deep-sea-snake/converted/x.csv`).
+    pub fn data(name: &str) -> Table {
+        Table::parse(&ganglion_data::read_to_string(name).unwrap_or_else(|e| panic!("{e}")))
+    }
+
+    fn parse(text: &str) -> Table {
         let mut lines = text.lines();
         let header = lines.next().expect("header");
         let cols = header
@@ -48,8 +53,9 @@ impl Table {
         Table { cols, rows }
     }
 
+    /// A reference-vector table by its file name (e.g. `hexapod_cpg.csv`).
     pub fn reference(name: &str) -> Table {
-        Table::load(ref_dir().join(name))
+        Table::data(&format!("{REF_DIR}/{name}"))
     }
 
     pub fn iter(&self) -> impl Iterator<Item = Row<'_>> {

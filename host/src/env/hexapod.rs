@@ -3,7 +3,7 @@
 //! firmware's own gait code ([`ganglion_firmware::hexapod::HexapodGait`]: CPG, IK, leveling
 //! estimator, 7-value observations), so what is trained is what the controller runs.
 //!
-//! Episode protocol (DESIGN.md §3, SPEC B6/B7):
+//! Episode protocol (docs/ARCHITECTURE.md §3, SPEC B6/B7):
 //! - start: the B7 random stance (rejection-sampled by the firmware's
 //!   `random_initial_pose`), redrawn until at least 3 fitted feet lie within 1 cm of the
 //!   lowest one (the B7 sampler does not check it); the robot is yawed by

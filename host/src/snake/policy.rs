@@ -276,8 +276,7 @@ pub fn compare(net: &FloatNet, blob: &[u8], states: &[Vec<f32>]) -> Result<Parit
 
 /// Reads a CSV of snake observations with the header [`OBS_HEADER`] (exactly, in order).
 pub fn read_states_csv(path: &Path) -> Result<Vec<Vec<f32>>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = ganglion_data::read_text(path)?; // plain or gzip
     parse_states_csv(&text).with_context(|| format!("in {}", path.display()))
 }
 
@@ -334,8 +333,7 @@ pub fn write_probs_csv(path: &Path, rows: &[Vec<f64>]) -> Result<()> {
 
 /// Every window state (columns `state_w{0..5}_{tau,...}`) of an ExperienceReplay CSV.
 pub fn experience_replay_states(path: &Path) -> Result<Vec<Vec<f32>>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = ganglion_data::read_text(path)?; // plain or .csv.gz (as shipped in data/)
     let mut lines = text.lines();
     let head: Vec<&str> = lines.next().context("no header")?.split(',').collect();
     let cols: Vec<Vec<usize>> = (0..6)
@@ -425,19 +423,13 @@ fn calib_states(
     }
     let mut files = files.to_vec();
     if files.is_empty() {
+        // The authors' logs beside their weights (data/deep-sea-snake/converted), plain or gzip.
         let dir = weights.parent().unwrap_or(Path::new("."));
-        for e in std::fs::read_dir(dir)? {
-            let p = e?.path();
-            let n = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            if n.starts_with("ExperienceReplay_") && n.ends_with(".csv") {
-                files.push(p);
-            }
-        }
-        files.sort();
+        files = ganglion_data::list(dir, "ExperienceReplay_", ".csv")?;
     }
     let mut out = Vec::new();
     for f in &files {
-        let head = std::fs::read_to_string(f)?
+        let head = ganglion_data::read_text(f)?
             .lines()
             .next()
             .unwrap_or("")
@@ -463,8 +455,7 @@ pub fn import_paper(
     db: Option<&Path>,
     int16: bool,
 ) -> anyhow::Result<Parity> {
-    let text = std::fs::read_to_string(weights)
-        .with_context(|| format!("reading {}", weights.display()))?;
+    let text = ganglion_data::read_text(weights)?;
     let mut net = FloatNet::from_paper_snake_json(&text).map_err(|e| anyhow::anyhow!("{e}"))?;
     if int16 {
         set_weight_type(&mut net, WeightType::I16);

@@ -1,7 +1,7 @@
 //! Ganglion's fixed-point kernels on an emulated Cortex-M7 (QEMU mps2-an500).
 //!
 //! Every measured function is `#[inline(never)]` and named `measure_*`, so
-//! `../shared/tools/qemu-insn/count-insns.sh ELF measure_dense128` finds it. Which one runs
+//! `scripts/qemu-insn/count-insns.sh ELF measure_dense128` finds it. Which one runs
 //! (and how often) is chosen at build time (`GANGLION_MEASURE`, `GANGLION_REPS`, see build.rs);
 //! the image always does the same set-up, so the difference of two runs' totals is the
 //! inclusive cost of the measured calls. To add a measured function: write a `measure_*` fn,
