@@ -199,11 +199,58 @@ fn random_starts_have_three_feet_down() {
     }
 }
 
-/// Walk-like leg motion (tripods lifting and swinging at 1 Hz) for 5 s at the default
-/// `substeps`: the explicit module torques must stay stable with feet leaving and hitting the
-/// ground, and the body's path must agree with twice as many physics steps.
+/// Physics steps per tick that the host runs the hexapod at: the training environment
+/// (`host/src/env/hexapod.rs`, `HexapodEnvConfig::default().substeps`) and the bus simulator
+/// (`host/src/hexsim.rs`, `HexapodSim::new`) both set 8, not this crate's default (9, which
+/// `ganglion sim hexapod` and `run::run_hexapod_mem` use). hil-sim cannot depend on the host,
+/// so `host_substeps_are_the_tested_ones` reads those two sources to keep this in step.
+const HOST_SUBSTEPS: u32 = 8;
+
+/// Every `substeps: N` literal in the host's two hexapod set-ups (field declarations and
+/// `substeps: self.cfg.substeps` carry no number and are skipped).
+#[test]
+fn host_substeps_are_the_tested_ones() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for file in ["host/src/env/hexapod.rs", "host/src/hexsim.rs"] {
+        let text =
+            std::fs::read_to_string(root.join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+        let found: Vec<u32> = text
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("substeps:"))
+            .filter_map(|v| v.trim().trim_end_matches(',').parse().ok())
+            .collect();
+        println!("{file}: substeps {found:?}");
+        assert!(!found.is_empty(), "{file}: no `substeps: N` found");
+        for n in found {
+            assert_eq!(
+                n, HOST_SUBSTEPS,
+                "{file} runs the hexapod at {n} substeps; the stability and convergence test covers {HOST_SUBSTEPS}"
+            );
+        }
+    }
+}
+
+/// Walk-like leg motion at this crate's default physics steps (what `ganglion sim hexapod`
+/// and `run::run_hexapod_mem` use): see [`moving_legs_at`].
 #[test]
 fn moving_legs_stay_stable_and_converged_in_step_size() {
+    moving_legs_at(HexapodParams::default().substeps);
+}
+
+/// The same check at the physics steps the host trains on and runs the bus simulator at.
+/// It fails there: the worst touchdown kick is 31.35 rad/s against the 30 rad/s bound (body
+/// path 1.35 cm from the doubled-step run, within its 2 cm; 9 steps: 17.9 rad/s). The bound
+/// is not widened to make it pass: the host should run the crate's default instead.
+#[test]
+#[ignore = "fails at the host's 8 substeps (31.35 rad/s > 30 rad/s); issue #21 item 12"]
+fn moving_legs_stay_stable_at_the_host_substeps() {
+    moving_legs_at(HOST_SUBSTEPS);
+}
+
+/// Walk-like leg motion (tripods lifting and swinging at 1 Hz) for 5 s at `substeps`: the
+/// explicit module torques must stay stable with feet leaving and hitting the ground, and the
+/// body's path must agree with twice as many physics steps.
+fn moving_legs_at(substeps: u32) {
     use ganglion_protocol::actuator::Command;
     let run = |substeps: u32| {
         let desc = HexapodDescription::PAPER;
@@ -257,19 +304,20 @@ fn moving_legs_stay_stable_and_converged_in_step_size() {
         }
         (vmax, att, zmin, path)
     };
-    let (vmax, att, zmin, a) = run(HexapodParams::default().substeps);
-    let (vmax2, _, _, b) = run(2 * HexapodParams::default().substeps);
+    let (vmax, att, zmin, a) = run(substeps);
+    let (vmax2, _, _, b) = run(2 * substeps);
     let gap = a
         .iter()
         .zip(&b)
         .map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0f32, f32::max))
         .fold(0.0f32, f32::max);
     println!(
-        "moving legs 5 s: max |joint rate| {vmax:.2} rad/s (doubled steps {vmax2:.2}), max |roll|,|pitch| {:.2} deg, lowest body {zmin:.4} m, body path vs doubled steps: worst {gap:.4} m",
+        "moving legs 5 s at {substeps} steps: max |joint rate| {vmax:.2} rad/s (doubled steps {vmax2:.2}), max |roll|,|pitch| {:.2} deg, lowest body {zmin:.4} m, body path vs doubled steps: worst {gap:.4} m",
         att.to_degrees()
     );
-    // Commanded rates peak at 0.3 * 2 pi = 1.9 rad/s; touchdowns kick a joint to ~15 rad/s
-    // for a tick at 8 steps (~8 at 16); at 6 steps the explicit torques ring up to ~60.
+    // Commanded rates peak at 0.3 * 2 pi = 1.9 rad/s; touchdowns kick a joint for a tick to
+    // 17.9 rad/s at 9 steps (7.9 at 18) and 31.4 at 8 (8.1 at 16); at 6 steps the explicit
+    // torques ring (48 rad/s, 32 of 250 ticks above 15 rad/s).
     assert!(vmax < 30.0, "joint rates stay bounded: {vmax}");
     assert!(zmin > 0.1, "the body stays up");
     assert!(att.to_degrees() < 15.0);
