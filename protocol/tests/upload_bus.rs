@@ -40,8 +40,9 @@ fn check_clean(sc: &Scenario, name: &str, min_fraction: f64) {
             version: 2
         })
     );
-    assert!(o.bank_ok, "bank does not hold the blob");
-    assert!(o.live_intact);
+    assert!(o.live_intact, "the live bank changed before the swap");
+    assert!(o.swapped, "the banks were not swapped");
+    assert!(o.bank_ok, "the new live bank does not hold the blob");
     assert_eq!(o.progress.chunks_resent, 0);
     assert!(o.ticks > 10);
     assert_eq!(
@@ -85,7 +86,11 @@ fn lossy_transfer_completes_classic_and_fd() {
             "{name}: not committed: {:?}",
             o.progress
         );
-        assert!(o.bank_ok);
+        assert!(
+            o.live_intact,
+            "{name}: the live bank changed before the swap"
+        );
+        assert!(o.swapped && o.bank_ok, "{name}: the blob is not live");
         assert!(o.progress.chunks_resent > 0);
         assert!(o.fault_frames_dropped > 100 && o.fault_frames_flipped > 10);
     }
@@ -96,8 +101,8 @@ fn cut_transfer_leaves_live_bank_and_commits_nothing() {
     let mut sc = Scenario::classic();
     sc.cut_at_ns = Some(1_000_000_000);
     let o = run(&sc);
-    assert!(o.committed.is_none());
-    assert!(o.live_intact);
+    assert!(o.committed.is_none() && !o.swapped);
+    assert!(o.live_intact, "a cut transfer changed the live bank");
     assert!(!o.bank_ok);
     assert!(o.progress.chunks_sent > 10);
 }

@@ -89,9 +89,12 @@ impl Scenario {
 #[derive(Debug)]
 pub struct Outcome {
     pub committed: Option<UploadEvent>,
-    /// The controller's inactive bank holds the blob.
+    /// The banks were swapped after the commit.
+    pub swapped: bool,
+    /// The bank the transfer wrote (the inactive one, live after a swap) holds the blob.
     pub bank_ok: bool,
-    /// The live bank still holds the old policy.
+    /// The bank that was live while the transfer ran held the old policy at every tick
+    /// boundary until the swap (or the end, without one).
     pub live_intact: bool,
     pub elapsed_ns: u64,
     pub load: LoadReport,
@@ -142,6 +145,14 @@ fn control_frames(tick: u64) -> (Vec<Frame>, Vec<Frame>) {
     (cmds, fbs)
 }
 
+/// Bytes of one weight bank (the firmware's `MAX_BLOB_LEN`).
+pub const BANK_LEN: usize = 256 * 1024;
+
+/// The bank that is not live: the only one a transfer may write.
+fn inactive_index(live: usize) -> usize {
+    1 - live
+}
+
 /// Worst-case time of an 8-byte classic frame at 1 Mbit/s-class rates: 135 bits.
 fn worst_classic_ns(cfg: &BusConfig) -> u64 {
     (135u64 * 1_000_000_000).div_ceil(cfg.nominal_bps as u64)
@@ -165,8 +176,15 @@ pub fn run(sc: &Scenario) -> Outcome {
 
     let data = blob(sc.blob_len, 42);
     let old = blob(sc.blob_len.min(50_000), 7);
-    let live_bank = old.clone();
-    let mut inactive = vec![0u8; 256 * 1024];
+    // The controller's two weight banks as the node keeps them: the old policy is live in
+    // bank 0, every received frame is handed the other one, a commit swaps them at the next
+    // tick boundary. The live one is checked where the node would run it from.
+    let mut banks = [vec![0u8; BANK_LEN], vec![0u8; BANK_LEN]];
+    banks[0][..old.len()].copy_from_slice(&old);
+    let mut live = 0usize;
+    let mut live_intact = true;
+    let mut swap_pending = false;
+    let mut swapped = false;
 
     // Pacing: no bulk frame may still be on the wire at a tick start; the host holds up to
     // HOST_DEPTH frames in its queue behind the one on the wire, so stop handing out frames
@@ -204,11 +222,29 @@ pub fn run(sc: &Scenario) -> Outcome {
     let mut now;
     loop {
         now = bus.now_ns();
-        if committed.is_some() && sender.is_done() {
+        if swapped && sender.is_done() {
             break;
         }
         if now >= sc.limit_ns || sc.cut_at_ns.is_some_and(|c| now >= c) {
             break;
+        }
+        // Tick boundary; without control traffic, the loop pass after the commit.
+        let boundary = if sc.control {
+            now >= next_tick
+        } else {
+            swap_pending
+        };
+        if boundary {
+            // What the node runs this tick: the old policy until the swap.
+            if !swapped {
+                live_intact &= banks[live].get(..old.len()) == Some(&old[..]);
+            }
+            if swap_pending {
+                swap_pending = false;
+                swapped = true;
+                live = inactive_index(live);
+                receiver.bank_swapped();
+            }
         }
         if sc.control && now >= next_tick {
             let (c, f) = control_frames(ticks);
@@ -223,12 +259,12 @@ pub fn run(sc: &Scenario) -> Outcome {
         }
         // Controller side.
         while let Some(f) = ctrl.try_recv().unwrap() {
-            if let Ok(Received::Event(Some(ev))) = receiver.on_frame(&f, &mut inactive) {
+            let inactive = &mut banks[inactive_index(live)];
+            if let Ok(Received::Event(Some(ev))) = receiver.on_frame(&f, inactive) {
                 if let UploadEvent::Committed { .. } = ev {
                     committed = Some(ev);
                     committed_at = now;
-                    // The node swaps at its next tick boundary; here at once.
-                    receiver.bank_swapped();
+                    swap_pending = true;
                 }
             }
         }
@@ -271,6 +307,11 @@ pub fn run(sc: &Scenario) -> Outcome {
         t = t.min(now + 1_000_000);
         bus.run_until(t.max(now + 1));
     }
+    if !swapped {
+        live_intact &= banks[live].get(..old.len()) == Some(&old[..]);
+    }
+    // The transfer wrote the bank that was inactive while it ran: the live one after a swap.
+    let written = if swapped { live } else { inactive_index(live) };
     let elapsed = if committed.is_some() {
         committed_at
     } else {
@@ -331,8 +372,9 @@ pub fn run(sc: &Scenario) -> Outcome {
     let stats_host = bus.rx_fault_stats(&host).unwrap_or_default();
     Outcome {
         committed,
-        bank_ok: inactive.get(..sc.blob_len) == Some(&data[..]),
-        live_intact: live_bank == old,
+        swapped,
+        bank_ok: banks[written].get(..sc.blob_len) == Some(&data[..]),
+        live_intact,
         elapsed_ns: elapsed,
         load,
         progress: sender.progress(),
