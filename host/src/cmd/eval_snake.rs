@@ -1,8 +1,9 @@
 //! `ganglion eval snake`: a learned policy (the firmware's fixed-point engine in SnakeGait's
 //! learned loop, deployment options) against the compliant controller on the same seeded
-//! peg arrays from identical starts; mean and variance of gait cycles per metre.
+//! peg arrays from identical starts; mean and variance of gait cycles per metre, the arrays
+//! evaluated and stalled (a stall fails the comparison), and forward progress.
 
-use crate::snake::eval::{evaluate, plot, table, Controller, Scores};
+use crate::snake::eval::{evaluate, per_array_lines, plot, table, Controller, Scores};
 use crate::snake::sim::{ActionChoice, SimSetting};
 use anyhow::Context;
 use clap::Args as ClapArgs;
@@ -120,22 +121,17 @@ pub fn evaluate_all(a: &Args) -> anyhow::Result<Vec<Scores>> {
     Ok(scores)
 }
 
+/// What `ganglion eval snake` prints and writes to `table.md`: the table (arrays evaluated /
+/// stalled, forward progress, the learned / compliant ratio or why the comparison fails),
+/// then the per-array figures.
+pub fn report(scores: &[Scores]) -> String {
+    format!("{}\n{}", table(scores), per_array_lines(scores))
+}
+
 /// Runs `ganglion eval snake`.
 pub fn run(a: Args) -> anyhow::Result<()> {
     let scores = evaluate_all(&a)?;
-    let mut t = table(&scores);
-    t.push_str("\nper array:\n");
-    for s in &scores {
-        t.push_str(&format!(
-            "{}: {}\n",
-            s.name,
-            s.per_array
-                .iter()
-                .map(|v| format!("{v:.3}"))
-                .collect::<Vec<_>>()
-                .join(" ")
-        ));
-    }
+    let t = report(&scores);
     print!("{t}");
     std::fs::write(a.out.join("table.md"), &t)?;
     plot(&a.out.join("cycles.svg"), &scores)?;
@@ -148,4 +144,45 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     println!("logs, table.md and cycles.svg in {}", a.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_report_shows_stalls_and_forward_progress_of_every_controller() {
+        let c = Scores {
+            name: "compliant".into(),
+            per_array: vec![3.0, 3.5],
+            forward: vec![1.5, 1.2],
+            cycles: 8.0,
+        };
+        let l = Scores {
+            name: "learned".into(),
+            per_array: vec![2.0, f64::INFINITY],
+            forward: vec![2.0, 0.0],
+            cycles: 8.0,
+        };
+        let r = report(&[c.clone(), l]);
+        assert!(
+            r.contains("| compliant | 3.250 | 0.062 | 2 / 0 | 1.350 |"),
+            "{r}"
+        );
+        assert!(r.contains("| learned | inf | - | 2 / 1 | 1.000 |"), "{r}");
+        assert!(
+            r.contains("the comparison fails (stalled: learned 1 of 2"),
+            "{r}"
+        );
+        assert!(r.contains("learned: 2.000 stall(inf)\n"), "{r}");
+        assert!(r.contains("learned: 2.000 0.000\n"), "{r}");
+        let ok = Scores {
+            name: "learned".into(),
+            per_array: vec![2.0, 2.5],
+            forward: vec![2.0, 1.8],
+            cycles: 8.0,
+        };
+        let r = report(&[c, ok]);
+        assert!(r.contains("learned / compliant = 0.692"), "{r}");
+    }
 }

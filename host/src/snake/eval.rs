@@ -3,10 +3,11 @@
 //! ([`crate::logs::cycles_per_metre`] on the simulated motion capture; lower is better).
 
 use super::sim::{self, ActionChoice, SimSetting};
-use crate::logs::cycles_per_metre;
+use crate::logs::{cycles_per_metre, GAIT_CYCLE_TICKS};
 use anyhow::{anyhow, Context, Result};
 use ganglion_firmware::nn::PolicyBank;
-use ganglion_firmware::snake::AdmittanceGains;
+use ganglion_firmware::snake::{AdmittanceGains, SnakeGait, SnakeOptions};
+use ganglion_hil_sim::snake::{SnakeWorld, MODULES};
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -18,37 +19,118 @@ pub fn array_seed(seed: u64, i: usize) -> u64 {
     r.next_u64()
 }
 
+/// Forward progress per gait cycle below which a run counts as stalled, m (0.02 m, about a
+/// fifteenth of the compliant controller's ~0.3 m per cycle in the simulated arrays). The
+/// cycles-per-metre metric is a 3-D displacement, so a snake that only sways or turns away
+/// still scores; a run that does not advance along its start direction is a failure.
+pub const STALL_FORWARD_PER_CYCLE: f64 = 0.02;
+
 /// One controller's scores.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scores {
     /// Name (`compliant`, `learned`, ...).
     pub name: String,
-    /// Cycles per metre per array (NaN if the run was too short or did not move).
+    /// Cycles per metre per array (infinite if the snake did not move over any gait cycle,
+    /// NaN if the run was shorter than one cycle).
     pub per_array: Vec<f64>,
+    /// Forward progress per array, m: the centroid's displacement from start to end along
+    /// the direction the snake faced at the start ([`travel_direction`]); negative if it
+    /// went backward.
+    pub forward: Vec<f64>,
+    /// Gait cycles each run lasted ([`crate::logs::GAIT_CYCLE_TICKS`] ticks each).
+    pub cycles: f64,
 }
 
 impl Scores {
-    /// Mean over finite values.
+    /// Arrays evaluated.
+    pub fn evaluated(&self) -> usize {
+        self.per_array.len()
+    }
+
+    /// Whether the run on array `i` stalled: no finite cycles per metre (it did not move
+    /// over a gait cycle, or was shorter than one), or less forward progress than
+    /// [`STALL_FORWARD_PER_CYCLE`] per gait cycle (it swayed in place, turned away or went
+    /// backward).
+    pub fn is_stalled(&self, i: usize) -> bool {
+        // A missing or NaN forward progress is a stall too.
+        let advanced = self
+            .forward
+            .get(i)
+            .is_some_and(|f| *f >= STALL_FORWARD_PER_CYCLE * self.cycles);
+        !self.per_array[i].is_finite() || !advanced
+    }
+
+    /// Arrays on which the run stalled.
+    pub fn stalled(&self) -> usize {
+        (0..self.evaluated())
+            .filter(|&i| self.is_stalled(i))
+            .count()
+    }
+
+    /// Mean cycles per metre over every array. A stalled array counts as infinitely many
+    /// cycles per metre (it covered no distance), so one stall makes the mean infinite:
+    /// a stall must not vanish from the mean. NaN if no array was evaluated.
     pub fn mean(&self) -> f64 {
-        let v: Vec<f64> = self
-            .per_array
-            .iter()
-            .copied()
-            .filter(|x| x.is_finite())
-            .collect();
-        v.iter().sum::<f64>() / v.len().max(1) as f64
+        if self.per_array.is_empty() {
+            return f64::NAN;
+        }
+        if self.stalled() > 0 {
+            return f64::INFINITY;
+        }
+        self.per_array.iter().sum::<f64>() / self.evaluated() as f64
     }
-    /// Population variance over finite values.
+
+    /// Population variance of the cycles per metre over every array (NaN if any stalled,
+    /// or if none was evaluated).
     pub fn variance(&self) -> f64 {
-        let v: Vec<f64> = self
-            .per_array
-            .iter()
-            .copied()
-            .filter(|x| x.is_finite())
-            .collect();
         let m = self.mean();
-        v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len().max(1) as f64
+        if !m.is_finite() {
+            return f64::NAN;
+        }
+        self.per_array
+            .iter()
+            .map(|x| (x - m) * (x - m))
+            .sum::<f64>()
+            / self.evaluated() as f64
     }
+
+    /// Mean forward progress over every array, m (stalls included as they are).
+    pub fn mean_forward(&self) -> f64 {
+        self.forward.iter().sum::<f64>() / self.forward.len().max(1) as f64
+    }
+
+    /// `self`'s mean over `baseline`'s, if the comparison stands: both evaluated on the same
+    /// number of arrays and neither stalled anywhere. None otherwise (a stall fails it).
+    pub fn ratio(&self, baseline: &Scores) -> Option<f64> {
+        (self.evaluated() > 0
+            && self.evaluated() == baseline.evaluated()
+            && self.stalled() == 0
+            && baseline.stalled() == 0)
+            .then(|| self.mean() / baseline.mean())
+    }
+
+    /// True if `self` takes fewer gait cycles per metre than `baseline` on the same arrays
+    /// without a stall (a stall of `self` fails; one of the baseline's is no win either,
+    /// the comparison does not stand).
+    pub fn beats(&self, baseline: &Scores) -> bool {
+        self.ratio(baseline).is_some_and(|r| r < 1.0)
+    }
+}
+
+/// The unit vector the snake faces in `w` (x, y): from the tail module's centre to the head
+/// module's, the axis of the serpenoid body. The peg arrays are isotropic (a randomly rotated
+/// lattice around the origin), so the start pose alone defines where forward is; every
+/// controller starts from the same pose (heading +x) and so has the same direction.
+pub fn travel_direction(w: &SnakeWorld) -> [f64; 2] {
+    let (h, t) = (w.module_position(0), w.module_position(MODULES - 1));
+    let (dx, dy) = (h[0] - t[0], h[1] - t[1]);
+    let n = (dx * dx + dy * dy).sqrt();
+    [dx / n, dy / n]
+}
+
+/// Displacement from `start` to `end` along `dir` (a unit vector), m.
+pub fn forward_progress(dir: [f64; 2], start: [f64; 3], end: [f64; 3]) -> f64 {
+    (end[0] - start[0]) * dir[0] + (end[1] - start[1]) * dir[1]
 }
 
 /// A controller to evaluate.
@@ -73,9 +155,16 @@ pub fn evaluate(
     progress: &dyn Fn(),
 ) -> Result<Scores> {
     let ticks = (seconds / setting.params.dt).round() as usize;
-    let mut per = Vec::new();
+    // The start pose is the gait's initial angles; the compliant loop runs the
+    // data-collection options, the learned loop `setting.learned_gait`.
+    let gait = SnakeGait::new(match ctrl {
+        Controller::Compliant(_) => SnakeOptions::data_collection(),
+        Controller::Learned(..) => setting.learned_gait,
+    });
+    let (mut per, mut forward) = (Vec::new(), Vec::new());
     for i in 0..arrays {
         let s = array_seed(seed, i);
+        let dir = travel_direction(&sim::world(setting, &gait, s));
         let (start, log) = match ctrl {
             Controller::Compliant(g) => sim::run_compliant_log(setting, s, ticks, g),
             Controller::Learned(bank, choice) => {
@@ -91,37 +180,87 @@ pub fn evaluate(
             sim::write_log(&d.join(format!("{name}_{i:02}.csv")), start, &log)?;
         }
         per.push(cycles_per_metre(&sim::positions(start, &log)).unwrap_or(f64::NAN));
+        let end = log.last().map_or(start, |t| t.pos);
+        forward.push(forward_progress(dir, start, end));
         progress();
     }
     Ok(Scores {
         name: name.into(),
         per_array: per,
+        forward,
+        cycles: ticks as f64 / GAIT_CYCLE_TICKS as f64,
     })
 }
 
-/// The results table (markdown).
+/// A figure of the table: fixed 3 decimals, or `inf` / `-` for what has no finite value.
+fn fig(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.3}")
+    } else if v == f64::INFINITY {
+        "inf".into()
+    } else {
+        "-".into()
+    }
+}
+
+/// The results table (markdown): mean and variance of cycles per metre (a stalled array
+/// makes them `inf` / `-`), arrays evaluated / stalled, mean forward progress; then the
+/// learned / compliant ratio, or why there is none.
 pub fn table(scores: &[Scores]) -> String {
-    let mut s =
-        String::from("| controller | mean cycles/m | variance | arrays |\n|---|---|---|---|\n");
+    let mut s = String::from(
+        "| controller | mean cycles/m | variance | arrays evaluated / stalled | mean forward m |\n|---|---|---|---|---|\n",
+    );
     for c in scores {
         s.push_str(&format!(
-            "| {} | {:.3} | {:.3} | {} |\n",
+            "| {} | {} | {} | {} / {} | {:.3} |\n",
             c.name,
-            c.mean(),
-            c.variance(),
-            c.per_array.iter().filter(|x| x.is_finite()).count()
+            fig(c.mean()),
+            fig(c.variance()),
+            c.evaluated(),
+            c.stalled(),
+            c.mean_forward()
         ));
     }
     if let (Some(c), Some(l)) = (
         scores.iter().find(|s| s.name == "compliant"),
         scores.iter().find(|s| s.name == "learned"),
     ) {
-        s.push_str(&format!(
-            "\nlearned / compliant = {:.3}\n",
-            l.mean() / c.mean()
-        ));
+        match l.ratio(c) {
+            Some(r) => s.push_str(&format!("\nlearned / compliant = {r:.3}\n")),
+            None => s.push_str(&format!(
+                "\nlearned / compliant: no ratio, the comparison fails (stalled: learned {} of {}, compliant {} of {})\n",
+                l.stalled(),
+                l.evaluated(),
+                c.stalled(),
+                c.evaluated()
+            )),
+        }
     }
     s
+}
+
+/// The per-array lines under the table: cycles per metre (`stall` where the run stalled)
+/// and forward progress of every controller.
+pub fn per_array_lines(scores: &[Scores]) -> String {
+    let mut t = String::from("per array (cycles/m; stall = no forward progress):\n");
+    for s in scores {
+        let v: Vec<String> = (0..s.evaluated())
+            .map(|i| {
+                if s.is_stalled(i) {
+                    format!("stall({})", fig(s.per_array[i]))
+                } else {
+                    fig(s.per_array[i])
+                }
+            })
+            .collect();
+        t.push_str(&format!("{}: {}\n", s.name, v.join(" ")));
+    }
+    t.push_str("forward progress per array, m:\n");
+    for s in scores {
+        let v: Vec<String> = s.forward.iter().map(|v| format!("{v:.3}")).collect();
+        t.push_str(&format!("{}: {}\n", s.name, v.join(" ")));
+    }
+    t
 }
 
 /// Per-array cycles per metre of every controller, as an SVG plot.
@@ -165,30 +304,42 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
         .map_err(|e| anyhow!("{e}"))?;
     for (k, s) in scores.iter().enumerate() {
         let c = Palette99::pick(k).to_rgba();
-        let pts: Vec<(f64, f64)> = s
-            .per_array
-            .iter()
-            .enumerate()
-            .filter(|(_, v)| v.is_finite())
-            .map(|(i, v)| (i as f64, v.ln()))
+        let pt = |i: usize| (i as f64, s.per_array[i].ln());
+        let finite = |i: &usize| s.per_array[*i].is_finite();
+        let moving: Vec<_> = (0..s.evaluated())
+            .filter(|i| !s.is_stalled(*i))
+            .map(pt)
+            .collect();
+        // A stalled array with a finite value (it moved, but not forward) is a cross; one
+        // without (it never moved a cycle) has no point, only the count in the legend.
+        let stalled: Vec<_> = (0..s.evaluated())
+            .filter(|i| s.is_stalled(*i) && finite(i))
+            .map(pt)
             .collect();
         let m = s.mean();
         chart
-            .draw_series(pts.iter().map(|&p| Circle::new(p, 4, c.filled())))
+            .draw_series(moving.iter().map(|&p| Circle::new(p, 4, c.filled())))
             .map_err(|e| anyhow!("{e}"))?
             .label(format!(
-                "{} (mean {:.2}, var {:.2})",
+                "{} (mean {}, var {}, stalled {}/{})",
                 s.name,
-                m,
-                s.variance()
+                fig(m),
+                fig(s.variance()),
+                s.stalled(),
+                s.evaluated()
             ))
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
         chart
-            .draw_series(LineSeries::new(
-                vec![(-0.5, m.ln()), (n as f64 - 0.5, m.ln())],
-                c.stroke_width(1),
-            ))
+            .draw_series(stalled.iter().map(|&p| Cross::new(p, 5, c.stroke_width(2))))
             .map_err(|e| anyhow!("{e}"))?;
+        if m.is_finite() {
+            chart
+                .draw_series(LineSeries::new(
+                    vec![(-0.5, m.ln()), (n as f64 - 0.5, m.ln())],
+                    c.stroke_width(1),
+                ))
+                .map_err(|e| anyhow!("{e}"))?;
+        }
     }
     chart
         .configure_series_labels()
@@ -205,30 +356,120 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
 mod tests {
     use super::*;
 
+    fn scores(name: &str, per_array: Vec<f64>, forward: Vec<f64>) -> Scores {
+        Scores {
+            name: name.into(),
+            per_array,
+            forward,
+            cycles: 5.0,
+        }
+    }
+
     #[test]
     fn table_and_plot_show_both_controllers() {
         let scores = vec![
-            Scores {
-                name: "compliant".into(),
-                per_array: vec![3.0, 4.0, 5.0],
-            },
-            Scores {
-                name: "learned".into(),
-                per_array: vec![2.0, 3.0, f64::NAN],
-            },
+            scores("compliant", vec![3.0, 4.0, 5.0], vec![1.0, 0.8, 0.9]),
+            scores("learned", vec![2.0, 3.0, 2.5], vec![1.4, 1.2, 1.3]),
         ];
         assert_eq!(scores[0].mean(), 4.0);
         assert!((scores[0].variance() - 2.0 / 3.0).abs() < 1e-12);
-        assert_eq!((scores[1].mean(), scores[1].variance()), (2.5, 0.25));
+        assert_eq!(scores[1].mean(), 2.5);
+        assert_eq!((scores[0].stalled(), scores[1].stalled()), (0, 0));
+        assert!(scores[1].beats(&scores[0]) && !scores[0].beats(&scores[1]));
         let t = table(&scores);
-        assert!(t.contains("| compliant | 4.000 | 0.667 | 3 |"), "{t}");
-        assert!(t.contains("| learned | 2.500 | 0.250 | 2 |"), "{t}");
+        assert!(
+            t.contains("| compliant | 4.000 | 0.667 | 3 / 0 | 0.900 |"),
+            "{t}"
+        );
+        assert!(
+            t.contains("| learned | 2.500 | 0.167 | 3 / 0 | 1.300 |"),
+            "{t}"
+        );
         assert!(t.contains("learned / compliant = 0.625"), "{t}");
+        let lines = per_array_lines(&scores);
+        assert!(lines.contains("learned: 2.000 3.000 2.500\n"), "{lines}");
+        assert!(lines.contains("compliant: 1.000 0.800 0.900\n"), "{lines}");
         let p = std::env::temp_dir().join(format!("ganglion-eval-plot-{}.svg", std::process::id()));
         plot(&p, &scores).unwrap();
         let svg = std::fs::read_to_string(&p).unwrap();
         assert!(svg.starts_with("<svg") || svg.contains("<svg"));
-        assert!(svg.contains("compliant (mean 4.00") && svg.contains("learned (mean 2.50"));
+        assert!(
+            svg.contains("compliant (mean 4.000") && svg.contains("learned (mean 2.500"),
+            "{svg}"
+        );
         let _ = std::fs::remove_file(&p);
+    }
+
+    #[test]
+    fn a_stall_counts_in_the_mean_shows_in_the_table_and_fails_the_comparison() {
+        let c = scores("compliant", vec![3.0, 4.0, 5.0], vec![1.0, 0.8, 0.9]);
+        // Array 2 never moved over a cycle (no finite score); the other two are better
+        // than compliant. Dropping the stall would give a mean of 2.0, "better".
+        let l = scores("learned", vec![2.0, 2.0, f64::NAN], vec![1.4, 1.4, 0.0]);
+        assert_eq!((l.evaluated(), l.stalled()), (3, 1));
+        assert_eq!(l.mean(), f64::INFINITY);
+        assert!(l.variance().is_nan());
+        assert_eq!(l.ratio(&c), None);
+        assert!(!l.beats(&c));
+        let t = table(&[c.clone(), l.clone()]);
+        assert!(t.contains("| learned | inf | - | 3 / 1 | 0.933 |"), "{t}");
+        assert!(
+            t.contains(
+                "no ratio, the comparison fails (stalled: learned 1 of 3, compliant 0 of 3)"
+            ),
+            "{t}"
+        );
+        assert!(per_array_lines(std::slice::from_ref(&l)).contains("learned: 2.000 2.000 stall(-)"));
+        // Sideways or backward: a finite, good-looking 3-D score, but under the minimum
+        // forward progress (0.02 m per cycle, 0.1 m over these 5 cycles).
+        for fwd in [0.05, -1.2] {
+            let side = scores("learned", vec![2.0, 2.0, 2.0], vec![1.4, 1.4, fwd]);
+            assert_eq!(side.stalled(), 1, "{fwd}");
+            assert!(!side.beats(&c), "{fwd}");
+        }
+        let p = std::env::temp_dir().join(format!(
+            "ganglion-eval-plot-stall-{}.svg",
+            std::process::id()
+        ));
+        plot(&p, &[c, l]).unwrap();
+        let svg = std::fs::read_to_string(&p).unwrap();
+        assert!(
+            svg.contains("learned (mean inf, var -, stalled 1/3)"),
+            "{svg}"
+        );
+        let _ = std::fs::remove_file(&p);
+    }
+
+    #[test]
+    fn forward_progress_is_along_the_start_direction_and_a_limp_snake_stalls() {
+        let set = SimSetting::default();
+        let gait = SnakeGait::new(SnakeOptions::data_collection());
+        let w = sim::world(&set, &gait, array_seed(0, 0));
+        let d = travel_direction(&w);
+        // The start pose heads +x (head module at heading 0, the body behind it).
+        assert!((d[0] * d[0] + d[1] * d[1] - 1.0).abs() < 1e-12);
+        assert!(d[0] > 0.95, "{d:?}");
+        let o = [0.0, 0.0, 0.05];
+        assert!((forward_progress(d, o, [d[0], d[1], 0.05]) - 1.0).abs() < 1e-12);
+        // Sideways and backward are no progress, whatever their length.
+        assert!(forward_progress(d, o, [-d[1], d[0], 0.05]).abs() < 1e-12);
+        assert!(forward_progress(d, o, [-d[0], -d[1], 0.05]) < 0.0);
+        // The compliant controller advances on every array; with the modules limp (no
+        // stiffness, no damping: the joints follow nothing) it goes nowhere, and every
+        // array is a stall rather than a missing value.
+        let g = Controller::Compliant(AdmittanceGains::CODE);
+        let ok = evaluate(&set, "compliant", &g, 1000, 2, 8.0, None, &|| {}).unwrap();
+        assert_eq!((ok.evaluated(), ok.stalled()), (2, 0), "{ok:?}");
+        assert!(ok.forward.iter().all(|f| *f > 0.5), "{ok:?}");
+        let limp = SimSetting {
+            kp: 0.0,
+            kd: 0.0,
+            ..set
+        };
+        let st = evaluate(&limp, "compliant", &g, 1000, 2, 8.0, None, &|| {}).unwrap();
+        println!("limp: {st:?}");
+        assert_eq!((st.evaluated(), st.stalled()), (2, 2), "{st:?}");
+        assert_eq!(st.mean(), f64::INFINITY);
+        assert!(!st.beats(&ok));
     }
 }
