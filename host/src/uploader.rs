@@ -1,6 +1,6 @@
 //! The upload driver: streams a policy blob to a controller over any [`CanBus`] with the
 //! protocol's [`UploadSender`], shows a progress bar, resumes after faults, and checks that
-//! the controller reports the blob's CRC-32 and version as its live policy at the end.
+//! the controller reports the blob's transfer checksum (CRC-32C) and version as its live policy at the end.
 //!
 //! ```text
 //!  Uploader::poll(now, bus)  ── frames ──> bus            (paced, chunk size by frame kind)
@@ -278,7 +278,7 @@ impl<'b> Uploader<'b> {
         self.attempts
     }
 
-    /// CRC-32 of the blob.
+    /// Transfer checksum of the blob: CRC-32C (`crc::transfer_crc`).
     pub fn crc32(&self) -> u32 {
         self.crc
     }

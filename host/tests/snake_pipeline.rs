@@ -85,25 +85,40 @@ fn collect_is_deterministic_and_round_trips_through_file_and_npz() {
         t1.change(5, 3)[0]
     );
     assert_eq!(RECORD, 70);
-    // Optional: NumPy itself, where installed.
+    // NumPy itself reads the file. CI installs numpy and sets GANGLION_REQUIRE_NUMPY=1, so
+    // there a missing numpy fails this test instead of skipping the check.
     let npz = tmp("tiny.npz");
     std::fs::write(&npz, &z).unwrap();
+    let required = std::env::var_os("GANGLION_REQUIRE_NUMPY").is_some_and(|v| v == "1");
     let py = std::process::Command::new("python3")
         .args(["-c", &format!("import numpy as np; d=np.load('{}'); print(d['obs'].shape, d['obs'][{row},3].tolist())", npz.display())])
         .output();
-    if let Ok(o) = py {
-        if o.status.success() {
+    match py {
+        Ok(o) if o.status.success() => {
             let s = String::from_utf8_lossy(&o.stdout);
             println!("numpy: {s}");
-            assert!(s.contains(&format!("({n}, 6, 7)")));
-        } else {
-            println!(
-                "numpy not available: {}",
-                String::from_utf8_lossy(&o.stderr)
+            assert!(s.contains(&format!("({n}, 6, 7)")), "numpy read {s}");
+            let want: Vec<f32> = t1.obs(5, 3).to_vec();
+            let got: Vec<f32> = s
+                .split_once(") ")
+                .map(|(_, l)| l.trim().trim_matches(['[', ']']))
+                .unwrap_or("")
+                .split(',')
+                .filter_map(|v| v.trim().parse().ok())
+                .collect();
+            assert_eq!(got, want, "numpy's row {row}, window 3 differs: {s}");
+        }
+        other => {
+            let why = match other {
+                Ok(o) => String::from_utf8_lossy(&o.stderr)
                     .lines()
                     .last()
                     .unwrap_or("")
-            );
+                    .to_string(),
+                Err(e) => e.to_string(),
+            };
+            assert!(!required, "GANGLION_REQUIRE_NUMPY=1 but numpy failed: {why}");
+            println!("numpy not available (check skipped; set GANGLION_REQUIRE_NUMPY=1 to require it): {why}");
         }
     }
 }

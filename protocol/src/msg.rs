@@ -82,7 +82,7 @@ pub enum HostMsg<'a> {
         version: u32,
         /// Blob length, bytes.
         length: u32,
-        /// CRC-32 of the whole blob.
+        /// Transfer checksum of the whole blob: CRC-32C (`crc::transfer_crc`).
         crc32: u32,
         /// Architecture of the network in the blob.
         arch: ArchDescriptor,
@@ -126,7 +126,7 @@ pub enum UploadState {
     Idle,
     /// Chunks are arriving.
     Receiving,
-    /// Every chunk arrived and length + CRC-32 match: ready to commit.
+    /// Every chunk arrived and length + CRC-32C match: ready to commit.
     Verified,
     /// Committed: waiting for (or done with) the bank swap.
     Committed,
@@ -141,7 +141,7 @@ pub struct PolicyInfo {
     pub version: u32,
     /// Blob length.
     pub length: u32,
-    /// CRC-32 of the blob.
+    /// Transfer checksum of the blob: CRC-32C (`crc::transfer_crc`).
     pub crc32: u32,
 }
 
@@ -173,7 +173,7 @@ pub enum ErrorCode {
     TooManyChunks,
     /// Chunk size 0 or chunk outside the blob / wrong length.
     BadChunk,
-    /// All chunks arrived but the CRC-32 did not match: every chunk is requested again.
+    /// All chunks arrived but the CRC-32C did not match: every chunk is requested again.
     CrcMismatch,
     /// Commit before the blob was verified.
     NotVerified,

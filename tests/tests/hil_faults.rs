@@ -33,10 +33,7 @@ fn upload_until_done(
 
 #[test]
 fn upload_completes_through_five_percent_frame_loss() {
-    if on_vcan() {
-        // Same code path over vcan; the long lossy transfer is kept to the in-memory run.
-        return;
-    }
+    // Runs over vcan too (CI's VM): a test that returned early there would pass unseen.
     let v1 = hexapod_blob(1, 7, 1);
     let v2 = hexapod_blob(2, 7, 2);
     let mut banks = Banks::with_policy(&v1).unwrap();
