@@ -770,6 +770,9 @@ mod tests {
         let mut clock = Clock::virtual_time(100_000);
         let mut next_tick = period;
         let start = sim.robot().mocap();
+        // Forward = along the body's tail-to-head axis at the start (the snake eval's
+        // definition): sideways sway or a turn-away is no progress.
+        let dir = crate::snake::eval::travel_direction(sim.robot());
         while sim.ticks() < 250 {
             let now = clock.now();
             sim.bus_mut().now_ns = now;
@@ -786,8 +789,13 @@ mod tests {
         assert_eq!((st.overruns, st.trips), (0, 0), "{st:?}");
         assert!(sim.stats().commands >= 8 * 240, "{:?}", sim.stats());
         let end = sim.robot().mocap();
-        let moved = ((end[0] - start[0]).powi(2) + (end[1] - start[1]).powi(2)).sqrt();
-        println!("snake moved {moved:.3} m in {} ticks; {st:?}", sim.ticks());
-        assert!(moved > 0.02, "the snake did not move: {moved}");
+        let forward = crate::snake::eval::forward_progress(dir, start, end);
+        println!(
+            "snake moved {forward:.3} m forward in {} ticks; {st:?}",
+            sim.ticks()
+        );
+        // About 0.26 m is expected in these 250 ticks (4.9 s) on open ground; 0.1 m is well
+        // clear of a snake that only sways in place.
+        assert!(forward >= 0.1, "the snake did not advance: {forward:.3} m");
     }
 }

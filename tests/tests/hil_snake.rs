@@ -1,8 +1,9 @@
 //! HIL: the soft controller drives hil-sim's snake (physics) over the bus: the simulator's
 //! 16 modules (8 simulated planar joints, 8 virtual ones) answer its commands. No deadline
-//! missed, no watchdog trip, the snake moves. On the in-memory bus the simulator keeps real
+//! missed, no watchdog trip, the snake advances (forward, along its start axis). On the in-memory bus the simulator keeps real
 //! time on its own clock; over an interface it is the SYNC master in gated lockstep.
 
+use ganglion_host::snake::eval::{forward_progress, travel_direction};
 use ganglion_host::softctl::{Banks, Robot, RobotParty};
 use ganglion_protocol::msg::Mode;
 use ganglion_tests::Hil;
@@ -11,8 +12,10 @@ use ganglion_tests::Hil;
 fn controller_drives_the_simulated_snake() {
     let mut banks = Banks::new();
     let mut hil = Hil::new(&mut banks, Robot::Snake, Mode::Baseline).unwrap();
-    let start = match &hil.rig.robot {
-        RobotParty::Snake { sim, .. } => sim.robot().mocap(),
+    // Forward = along the body's tail-to-head axis at the start (the snake eval's
+    // definition): sideways sway or a turn-away is no progress.
+    let (start, dir) = match &hil.rig.robot {
+        RobotParty::Snake { sim, .. } => (sim.robot().mocap(), travel_direction(sim.robot())),
         _ => unreachable!(),
     };
     let secs = 4;
@@ -30,13 +33,15 @@ fn controller_drives_the_simulated_snake() {
         _ => unreachable!(),
     };
     let st = hil.rig.ctl.stats();
-    let moved = ((end[0] - start[0]).powi(2) + (end[1] - start[1]).powi(2)).sqrt();
-    println!("snake: moved {moved:.3} m; controller {st:?}; sim {sim_stats:?}");
+    let forward = forward_progress(dir, start, end);
+    println!("snake: moved {forward:.3} m forward; controller {st:?}; sim {sim_stats:?}");
     assert!(st.ticks >= target, "{st:?}");
     assert_eq!((st.overruns, st.trips), (0, 0), "{st:?}");
     assert!(
         sim_stats.commands >= 8 * u64::from(st.ticks) - 16,
         "{sim_stats:?}"
     );
-    assert!(moved > 0.02, "the snake did not move: {moved}");
+    // About 0.26 m is expected in 4 s on open ground; 0.1 m is well clear of a snake that
+    // only sways in place.
+    assert!(forward >= 0.1, "the snake did not advance: {forward:.3} m");
 }
