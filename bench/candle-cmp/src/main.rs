@@ -1,5 +1,12 @@
 //! Update-step time: ganglion's hand-written networks against candle-core on the same
 //! networks, batches and losses. Prints the median per step and the ratio candle / ours.
+//!
+//! One thread on both sides: ours is single-threaded; candle's CPU matmul (gemm) runs on
+//! `candle_core::utils::get_num_threads()` rayon threads, which reads `RAYON_NUM_THREADS` and
+//! otherwise takes every core. `main` sets it to 1 before any candle call (gemm then runs on
+//! the calling thread), sets flush-to-zero on that thread (MXCSR is per thread), and after
+//! the runs checks from `/proc` that no other thread of the process used CPU; if one did, it
+//! prints why and exits with an error instead of printing figures.
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 use ganglion_host::nn::loss::{self, A3cCoefs, A3cTargets};
@@ -65,20 +72,20 @@ impl CAdam {
         self.t += 1;
         let (b1, b2) = (0.9f64, 0.999f64);
         let lr_t = self.lr * (1.0 - b2.powi(self.t)).sqrt() / (1.0 - b1.powi(self.t));
-        for i in 0..self.vars.len() {
-            let g = &grads[i];
-            let m = ((&self.m[i] * b1)? + (g * (1.0 - b1))?)?;
-            let v = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+        let state = self.m.iter_mut().zip(self.v.iter_mut());
+        for ((var, g), (m_i, v_i)) in self.vars.iter().zip(grads).zip(state) {
+            let m = ((&*m_i * b1)? + (g * (1.0 - b1))?)?;
+            let v = ((&*v_i * b2)? + (g.sqr()? * (1.0 - b2))?)?;
             let num = if self.nesterov {
                 ((&m * b1)? + (g * (1.0 - b1))?)?
             } else {
                 m.clone()
             };
             let upd = (num / (v.sqrt()? + 1e-8)?)?;
-            let new = (self.vars[i].as_tensor() - (upd * lr_t)?)?;
-            self.vars[i].set(&new)?;
-            self.m[i] = m;
-            self.v[i] = v;
+            let new = (var.as_tensor() - (upd * lr_t)?)?;
+            var.set(&new)?;
+            *m_i = m;
+            *v_i = v;
         }
         Ok(())
     }
@@ -374,20 +381,40 @@ fn ours_hex() -> impl FnMut() {
     }
 }
 
+/// First field of a Linux `schedstat` file: CPU time the thread has run, ns.
+fn schedstat_ns(path: &std::path::Path) -> Option<u64> {
+    let s = std::fs::read_to_string(path).ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
+/// CPU time of this thread and of all the process's threads, ns (`/proc`, Linux).
+fn cpu_ns() -> Option<(u64, u64)> {
+    let own = schedstat_ns("/proc/thread-self/schedstat".as_ref())?;
+    let mut all = 0;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        all += schedstat_ns(&task.ok()?.path().join("schedstat")).unwrap_or(0);
+    }
+    Some((own, all))
+}
+
 fn main() -> Result<()> {
-    enable_flush_to_zero();
+    // Before any candle call and while this is the only thread (setting the environment is
+    // only sound then): candle reads the variable on every matmul, rayon when its pool starts.
+    if std::env::var("RAYON_NUM_THREADS").as_deref() != Ok("1") {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    let threads = candle_core::utils::get_num_threads();
+    // Both sides run on this thread, so this is the thread whose denormals must flush.
+    let ftz = enable_flush_to_zero();
     let iters: usize = std::env::args()
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(200);
     println!(
-        "update step, median of {iters} (hexapod: {} ) iterations, 1 thread",
-        iters / 10
+        "update step, median of {iters} (hexapod: {}) iterations; candle threads {threads}, flush-to-zero {ftz}",
+        (iters / 10).max(5)
     );
-    println!(
-        "{:<52} {:>12} {:>12} {:>8}",
-        "network", "ours [us]", "candle [us]", "ratio"
-    );
+    let cpu0 = cpu_ns();
     let rows: Vec<(&str, f64, f64)> = vec![
         {
             let mut o = ours_snake(Mlp::snake_critic(&mut SplitMix64::new(3)));
@@ -418,6 +445,29 @@ fn main() -> Result<()> {
             ("hexapod residual + LSTM128, 128-step sequence", to, tc)
         },
     ];
+    // A figure is only "one thread against one thread" if no other thread did any of the work.
+    let (Some((own0, all0)), Some((own1, all1))) = (cpu0, cpu_ns()) else {
+        eprintln!("cannot read /proc/self/task/*/schedstat: cannot show the runs were one thread");
+        std::process::exit(2);
+    };
+    let (own, all) = (own1 - own0, all1 - all0);
+    let other = all.saturating_sub(own);
+    println!(
+        "CPU time: {:.1} ms on the measuring thread, {:.1} ms on other threads",
+        own as f64 * 1e-6,
+        other as f64 * 1e-6
+    );
+    if threads != 1 || !ftz || other * 100 > all {
+        eprintln!(
+            "not a one-thread comparison (candle threads {threads}, flush-to-zero {ftz}, {:.1} % of the CPU time on other threads): no figures",
+            100.0 * other as f64 / all.max(1) as f64
+        );
+        std::process::exit(1);
+    }
+    println!(
+        "{:<52} {:>12} {:>12} {:>8}",
+        "network", "ours [us]", "candle [us]", "ratio"
+    );
     for (name, to, tc) in rows {
         println!("{name:<52} {to:>12.1} {tc:>12.1} {:>7.1}x", tc / to);
     }
