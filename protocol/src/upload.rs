@@ -73,7 +73,8 @@ pub enum UploadEvent {
     /// Every chunk arrived and the blob's length and CRC-32 match.
     Verified,
     /// COMMIT of a verified blob: the inactive bank holds `len` valid bytes. Swap the banks
-    /// at the next tick boundary, then call [`UploadReceiver::bank_swapped`].
+    /// at the next tick boundary, then call [`UploadReceiver::bank_swapped`] with what the
+    /// bank holds.
     Committed {
         /// Blob length.
         len: u32,
@@ -230,19 +231,30 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
         self.swap_pending
     }
 
-    /// The node swapped banks after [`UploadEvent::Committed`]: the committed policy is live
-    /// and the old live bank is now the inactive one that later transfers write.
-    pub fn bank_swapped(&mut self) {
+    /// The committed policy waiting for the bank swap, as its BEGIN announced it (`None`
+    /// unless [`Self::swap_pending`]): what the node checks the inactive bank against before
+    /// it makes that bank live.
+    pub fn pending_commit(&self) -> Option<PolicyInfo> {
+        if !self.swap_pending {
+            return None;
+        }
+        self.session.map(|s| PolicyInfo {
+            policy_id: s.policy_id,
+            version: s.version,
+            length: s.length,
+            crc32: s.crc32,
+        })
+    }
+
+    /// The node swapped banks after [`UploadEvent::Committed`]: the old live bank is now the
+    /// inactive one that later transfers write. `live` is the policy now live as the node
+    /// found it in the bank it made live (length and CRC-32C computed over that bank's
+    /// bytes, not the BEGIN's figures): STATUS reports it as active from now on.
+    pub fn bank_swapped(&mut self, live: PolicyInfo) {
         if self.swap_pending {
             self.swap_pending = false;
-            if let Some(s) = self.session.take() {
-                self.active = Some(PolicyInfo {
-                    policy_id: s.policy_id,
-                    version: s.version,
-                    length: s.length,
-                    crc32: s.crc32,
-                });
-            }
+            self.session = None;
+            self.active = Some(live);
             self.queue_status();
         }
     }

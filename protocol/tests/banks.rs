@@ -71,8 +71,11 @@ impl Node {
     fn tick(&mut self) {
         if let Some(info) = self.pending_swap.take() {
             self.live ^= 1;
-            self.live_info = Some(info);
-            self.rx.bank_swapped();
+            // As the node does: the live policy's CRC over the bank it now runs.
+            let crc = crc32(&self.banks[self.live][..info.length as usize]);
+            let found = PolicyInfo { crc32: crc, ..info };
+            self.live_info = Some(found);
+            self.rx.bank_swapped(found);
         }
     }
 }

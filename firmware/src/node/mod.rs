@@ -21,6 +21,7 @@ pub mod script;
 pub mod ticker;
 
 use ganglion_protocol::actuator::Command;
+use ganglion_protocol::crc::transfer_crc;
 use ganglion_protocol::frame::Frame;
 use ganglion_protocol::ids;
 use ganglion_protocol::msg::{
@@ -117,6 +118,8 @@ pub struct NodeStats {
     pub swaps: u32,
     /// Tick at which the last swap happened.
     pub last_swap_tick: u32,
+    /// Committed policies not made live because the bank failed its check at the swap.
+    pub swaps_refused: u32,
     /// Frames dropped because the transmit queue was full.
     pub tx_dropped: u32,
     /// Link frames that failed to decode.
@@ -132,6 +135,10 @@ pub struct Node<'a> {
     cfg: NodeConfig,
     banks: [&'a mut PolicyBank; 2],
     live: usize,
+    /// Per bank, the policy found in it when it was last made live (at boot or at a swap),
+    /// length and CRC over that bank's own bytes; `None` once a transfer writes it. What
+    /// the node reports live is the entry of the bank it runs, so it cannot name another.
+    infos: [Option<PolicyInfo>; 2],
     rx: UploadReceiver,
     ticker: Ticker,
     joints: Joints,
@@ -164,6 +171,42 @@ fn blob_len(bytes: &[u8]) -> usize {
         Some([a, b, c, d]) => u32::from_le_bytes([*a, *b, *c, *d]) as usize,
         _ => 0,
     }
+}
+
+/// Check the bank about to go live against the policy committed to it, and say what it
+/// holds. This runs at the swap because only the bank as it is now counts, not as it was at
+/// END: the length in its header must be the committed one, the blob must parse (its own
+/// CRC-32 trailer, the op table) and fit `kind`, and the transfer CRC-32C over the bytes
+/// that will run must be the committed one. That CRC is computed here, once, and is what
+/// the node reports live; it is the one pass over the blob this adds to the swap tick.
+fn check_committed(
+    bank: &mut PolicyBank,
+    kind: RobotKind,
+    committed: PolicyInfo,
+) -> Result<PolicyInfo, ErrorCode> {
+    let len = blob_len(bank.buffer_mut());
+    // A bank that no longer holds what was verified: the host has to send it again.
+    if len != committed.length as usize {
+        return Err(ErrorCode::CrcMismatch);
+    }
+    let plan = bank.load(len).map_err(|_| ErrorCode::CrcMismatch)?;
+    if !body::accepts(kind, plan) {
+        bank.clear();
+        return Err(ErrorCode::UnsupportedArch);
+    }
+    let bytes = bank.blob_bytes();
+    let crc = transfer_crc(bytes);
+    let length = bytes.len() as u32;
+    if crc != committed.crc32 {
+        bank.clear();
+        return Err(ErrorCode::CrcMismatch);
+    }
+    Ok(PolicyInfo {
+        policy_id: committed.policy_id,
+        version: committed.version,
+        length,
+        crc32: crc,
+    })
 }
 
 /// Large status windows: on a lossy bus the host picks small chunks, thousands of them.
@@ -200,7 +243,7 @@ impl<'a> Node<'a> {
             policy_id: p.plan().header().policy_id,
             version: p.plan().header().policy_version,
             length: p.plan().blob_len() as u32,
-            crc32: ganglion_protocol::crc::transfer_crc(bank_a.blob_bytes()),
+            crc32: transfer_crc(bank_a.blob_bytes()),
         });
         rx.set_active(info);
         Node {
@@ -220,6 +263,7 @@ impl<'a> Node<'a> {
             last_telemetry: [None; body::MAX_AGENTS],
             banks: [bank_a, bank_b],
             live: 0,
+            infos: [info, None],
             rx,
             cfg,
         }
@@ -256,15 +300,16 @@ impl<'a> Node<'a> {
         self.watchdog.is_tripped().is_some()
     }
 
-    /// The live policy's identity, if a policy is loaded.
-    /// (CRC-32 over the whole blob, as the upload session reports it.)
+    /// The live policy's identity, if a policy is loaded: its length and transfer CRC-32C
+    /// as computed over the live bank's bytes when it went live (at boot or at the swap),
+    /// the same figures the upload STATUS reports.
     pub fn live_policy(&self) -> Option<PolicyInfo> {
         if self
             .banks
             .get(self.live)
             .is_some_and(|b| b.plan().is_some())
         {
-            self.rx.active()
+            self.infos.get(self.live).copied().flatten()
         } else {
             None
         }
@@ -336,6 +381,10 @@ impl<'a> Node<'a> {
         let Some(bank) = self.banks.get_mut(inactive) else {
             return;
         };
+        // The receiver may write the bank: what was found in it no longer holds.
+        if let Some(info) = self.infos.get_mut(inactive) {
+            *info = None;
+        }
         let mut other = None;
         let event = match self.rx.on_frame(frame, bank.buffer_mut()) {
             Ok(Received::Nothing) => None,
@@ -538,39 +587,51 @@ impl<'a> Node<'a> {
             .then(|| tick % n)
     }
 
-    fn run_tick(&mut self, tick: u32, overrun: bool) {
-        self.tick = tick;
-        let phase = self.episode_phase(tick);
-        // 1. Tick boundary: make a committed policy live before any agent runs. The bank is
-        //    validated again here (the receiver's writes unload it), so what goes live is
-        //    exactly a blob that parses, matches its CRC and fits this robot. With online
-        //    training episodes, only at an episode start: one episode, one policy.
-        if self.rx.swap_pending() && phase.is_none_or(|p| p == 0) {
-            let inactive = 1 - self.live.min(1);
-            let kind = self.body.kind();
-            let ok = match self.banks.get_mut(inactive) {
-                Some(bank) => {
-                    let len = blob_len(bank.buffer_mut());
-                    bank.load(len).is_ok_and(|plan| body::accepts(kind, plan))
+    /// Make the committed policy live if the inactive bank still holds it. The bank is
+    /// checked again here (see [`check_committed`]; the receiver's writes unload it), so what
+    /// goes live is exactly the blob that was verified, and what the node reports live is
+    /// measured on it.
+    fn swap_banks(&mut self, tick: u32) {
+        let inactive = 1 - self.live.min(1);
+        let kind = self.body.kind();
+        let committed = self.rx.pending_commit();
+        let checked = match (self.banks.get_mut(inactive), committed) {
+            (Some(bank), Some(c)) => check_committed(bank, kind, c),
+            _ => Err(ErrorCode::NoTransfer),
+        };
+        match checked {
+            Ok(info) => {
+                if let Some(slot) = self.infos.get_mut(inactive) {
+                    *slot = Some(info);
                 }
-                None => false,
-            };
-            if ok {
                 self.live = inactive;
                 self.body.reset_agents();
                 self.stats.swaps = self.stats.swaps.saturating_add(1);
                 self.stats.last_swap_tick = tick;
-                self.rx.bank_swapped();
-            } else {
-                // Cannot happen short of memory corruption: start the receiver over, keep
-                // the old policy.
-                let live = self.live_policy();
-                self.rx = UploadReceiver::new(self.rx_config());
-                self.rx.set_active(live);
-                self.send_msg(&CtrlMsg::Error {
-                    code: ErrorCode::UnsupportedArch,
-                });
+                // STATUS names the policy of the bank that now runs.
+                if let Some(live) = self.live_policy() {
+                    self.rx.bank_swapped(live);
+                }
             }
+            Err(code) => {
+                // The bank changed after END (memory corruption) or holds a blob the check at
+                // END let through: keep the old policy, start the receiver over (the host's
+                // next COMMIT finds no transfer and it begins again) and say why.
+                self.stats.swaps_refused = self.stats.swaps_refused.saturating_add(1);
+                self.rx = UploadReceiver::new(self.rx_config());
+                self.rx.set_active(self.live_policy());
+                self.send_msg(&CtrlMsg::Error { code });
+            }
+        }
+    }
+
+    fn run_tick(&mut self, tick: u32, overrun: bool) {
+        self.tick = tick;
+        let phase = self.episode_phase(tick);
+        // 1. Tick boundary: make a committed policy live before any agent runs. With online
+        //    training episodes, only at an episode start: one episode, one policy.
+        if self.rx.swap_pending() && phase.is_none_or(|p| p == 0) {
+            self.swap_banks(tick);
         }
         // 2. Watchdog on the feedback gathered since the last tick.
         let event = self.watchdog.check(&self.joints, tick, overrun);

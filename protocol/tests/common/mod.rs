@@ -3,11 +3,12 @@
 #![allow(dead_code)]
 
 use ganglion_protocol::actuator::{Command, Feedback, Limits};
+use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::fault::{FaultConfig, FaultInjector};
 use ganglion_protocol::frame::{CanBus, Frame, Id};
 use ganglion_protocol::ids::{self, Class};
 use ganglion_protocol::mem::{frame_time_ns, BusConfig, Delivered, LoadReport, MemBus};
-use ganglion_protocol::msg::ArchDescriptor;
+use ganglion_protocol::msg::{ArchDescriptor, PolicyInfo};
 use ganglion_protocol::transfer::FrameKind;
 use ganglion_protocol::upload::{
     Pacing, Progress, Received, ReceiverConfig, SenderConfig, UploadEvent, UploadReceiver,
@@ -239,11 +240,13 @@ pub fn run(sc: &Scenario) -> Outcome {
             if !swapped {
                 live_intact &= banks[live].get(..old.len()) == Some(&old[..]);
             }
-            if swap_pending {
+            if let (true, Some(c)) = (swap_pending, receiver.pending_commit()) {
                 swap_pending = false;
                 swapped = true;
                 live = inactive_index(live);
-                receiver.bank_swapped();
+                // As the node does: the live policy's CRC over the bank it now runs.
+                let crc = crc32(banks[live].get(..c.length as usize).unwrap_or(&[]));
+                receiver.bank_swapped(PolicyInfo { crc32: crc, ..c });
             }
         }
         if sc.control && now >= next_tick {
