@@ -102,8 +102,18 @@ impl Row<'_> {
 }
 
 /// Track the largest absolute error of a quantity.
-#[derive(Default, Debug, Clone, Copy)]
+///
+/// Starts at minus infinity (the maximum over no samples), not 0: a comparison that never ran
+/// must not pass as "error 0". Callers that merge per-file trackers with `a.0 = a.0.max(b.0)`
+/// keep that property, since `max` with minus infinity is the other operand.
+#[derive(Debug, Clone, Copy)]
 pub struct MaxErr(pub f64);
+
+impl Default for MaxErr {
+    fn default() -> Self {
+        MaxErr(f64::NEG_INFINITY)
+    }
+}
 
 impl MaxErr {
     pub fn add(&mut self, got: f32, want: f64) {
@@ -120,12 +130,32 @@ impl MaxErr {
     }
     pub fn check(&self, what: &str, tol: f64) {
         println!("max |err| {what}: {:.3e} (tolerance {tol:.1e})", self.0);
+        // Every `add` raises the maximum to >= 0; still minus infinity means nothing compared.
+        assert!(self.0 >= 0.0, "{what}: no samples compared");
         assert!(
             self.0 <= tol,
             "{what}: max error {:.3e} > {tol:.1e}",
             self.0
         );
     }
+}
+
+/// A tracker that never saw a sample must fail its check, including after a merge of empty
+/// trackers the way `compliant_loop_replays_robot_logs` merges its per-file ones.
+#[test]
+#[should_panic(expected = "no samples compared")]
+fn max_err_check_fails_on_zero_samples() {
+    let (mut all, one) = (MaxErr::default(), MaxErr::default());
+    all.0 = all.0.max(one.0);
+    all.check("nothing", 1.0);
+}
+
+/// One exact sample is error 0, within a tolerance of 0 (the -inf start does not leak out).
+#[test]
+fn max_err_check_passes_within_tolerance() {
+    let mut e = MaxErr::default();
+    e.add(1.0, 1.0);
+    e.check("exact", 0.0);
 }
 
 /// Angle difference wrapped to [-π, π].
