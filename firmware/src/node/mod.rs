@@ -20,6 +20,9 @@ pub mod joints;
 pub mod script;
 pub mod ticker;
 
+#[cfg(test)]
+mod tests;
+
 use ganglion_protocol::actuator::Command;
 use ganglion_protocol::crc::transfer_crc;
 use ganglion_protocol::frame::Frame;
@@ -175,21 +178,21 @@ fn blob_len(bytes: &[u8]) -> usize {
 
 /// Check the bank about to go live against the policy committed to it, and say what it
 /// holds. This runs at the swap because only the bank as it is now counts, not as it was at
-/// END: the length in its header must be the committed one, the blob must parse (its own
-/// CRC-32 trailer, the op table) and fit `kind`, and the transfer CRC-32C over the bytes
-/// that will run must be the committed one. That CRC is computed here, once, and is what
-/// the node reports live; it is the one pass over the blob this adds to the swap tick.
+/// END: its committed length must parse as a blob (its own CRC-32 trailer, the op table)
+/// that fits `kind`, and the transfer CRC-32C over the bytes that will run must be the
+/// committed one. That CRC is computed here, once, and is what the node reports live; it
+/// is the one pass over the blob this adds to the swap tick: a table lookup per byte, about
+/// 4 to 5 cycles on a Cortex-M7 by its inner loop (estimated, not measured on the board),
+/// ~2 ms for a 215 KB blob at 480 MHz, beside the parse's own CRC-32 pass of the same size.
 fn check_committed(
     bank: &mut PolicyBank,
     kind: RobotKind,
     committed: PolicyInfo,
 ) -> Result<PolicyInfo, ErrorCode> {
-    let len = blob_len(bank.buffer_mut());
     // A bank that no longer holds what was verified: the host has to send it again.
-    if len != committed.length as usize {
-        return Err(ErrorCode::CrcMismatch);
-    }
-    let plan = bank.load(len).map_err(|_| ErrorCode::CrcMismatch)?;
+    let plan = bank
+        .load(committed.length as usize)
+        .map_err(|_| ErrorCode::CrcMismatch)?;
     if !body::accepts(kind, plan) {
         bank.clear();
         return Err(ErrorCode::UnsupportedArch);

@@ -1,0 +1,231 @@
+//! The check at the swap (`check_committed`): a committed bank that no longer holds what was
+//! verified, or holds a blob for another robot, never goes live; the old policy keeps running
+//! and the node reports why. These reach into the node's banks, which no bus message can.
+
+use std::boxed::Box;
+use std::vec::Vec;
+
+use ganglion_protocol::blob::CRC_LEN;
+use ganglion_protocol::crc::{crc32, transfer_crc};
+use ganglion_protocol::frame::Frame;
+use ganglion_protocol::ids;
+use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, Mode, PolicyInfo, UploadState};
+use ganglion_protocol::transfer::Reassembler;
+use ganglion_protocol::upload::{SenderConfig, UploadSender};
+
+use super::body::{BodyConfig, HexapodConfig};
+use super::*;
+use crate::nn::{quantize, FloatNet, FloatOp, PolicyBank, QuantOptions, Rng};
+
+/// A hexapod-shaped network with seeded weights; `actions` replaces its 3-action head (9
+/// makes it snake-shaped: 7 inputs, 9 actions, which only the snake controller accepts).
+fn blob(seed: u64, version: u32, actions: usize) -> Vec<u8> {
+    let mut net = FloatNet::hexapod(seed);
+    if actions != 3 {
+        let mut rng = Rng::new(seed ^ 0x5EED);
+        for op in net.ops.iter_mut() {
+            if let FloatOp::Dense {
+                out_dim: out @ 3,
+                weights,
+                bias,
+                ..
+            } = op
+            {
+                let n_in = weights.len() / *out;
+                *out = actions;
+                *weights = (0..actions * n_in)
+                    .map(|_| (rng.uniform() as f32 - 0.5) * 0.4)
+                    .collect();
+                *bias = std::vec![0.0; actions];
+            }
+        }
+    }
+    let mut rng = Rng::new(seed ^ 0xABCD);
+    let calib: Vec<Vec<Vec<f32>>> = (0..2)
+        .map(|_| {
+            (0..20)
+                .map(|_| (0..7).map(|_| (rng.uniform() as f32 - 0.5) * 2.0).collect())
+                .collect()
+        })
+        .collect();
+    let opts = QuantOptions {
+        policy_id: 7,
+        policy_version: version,
+        ..Default::default()
+    };
+    quantize(&net, &calib, &opts).expect("quantize").0
+}
+
+fn arch(blob: &[u8], outputs: u16) -> ArchDescriptor {
+    let b = ganglion_protocol::blob::Blob::parse(blob).expect("blob");
+    let n = b.n_ops();
+    ArchDescriptor {
+        hash: crc32(blob.get(32..32 + 16 * n).unwrap_or(&[])),
+        layers: n as u8,
+        inputs: b.header().input_dim,
+        outputs,
+    }
+}
+
+/// A hexapod node in learned mode with `v1` live in bank A.
+fn node(v1: &[u8]) -> Node<'static> {
+    let a: &'static mut PolicyBank = Box::leak(Box::new(PolicyBank::new()));
+    let b: &'static mut PolicyBank = Box::leak(Box::new(PolicyBank::new()));
+    a.load_from(v1).expect("load bank A");
+    let mut cfg = NodeConfig::new(BodyConfig::Hexapod(HexapodConfig::default()));
+    cfg.mode = Mode::Learned;
+    cfg.greedy = true;
+    Node::new(cfg, a, b)
+}
+
+fn info(blob: &[u8], version: u32) -> PolicyInfo {
+    PolicyInfo {
+        policy_id: 7,
+        version,
+        length: blob.len() as u32,
+        crc32: transfer_crc(blob),
+    }
+}
+
+/// The node's own error reports (heartbeat stream), as the host would decode them.
+#[derive(Default)]
+struct Reports {
+    reasm: Reassembler<256, 2>,
+    errors: Vec<ErrorCode>,
+}
+
+impl Reports {
+    fn on_frame(&mut self, f: &Frame) {
+        if Some(f.id()) != ids::heartbeat(0) {
+            return;
+        }
+        if let Ok(Some(t)) = self.reasm.push(f) {
+            if let Ok(CtrlMsg::Error { code }) = CtrlMsg::decode(t.payload) {
+                self.errors.push(code);
+            }
+        }
+    }
+}
+
+/// Upload `blob` at a standstill (no tick runs, so nothing swaps) until the sender is done:
+/// the node holds it committed in the inactive bank. With `bypass`, frames go to the
+/// receiver directly, skipping the node's own check at END.
+fn commit(node: &mut Node<'_>, blob: &[u8], version: u32, bypass: bool, reports: &mut Reports) {
+    let mut tx: UploadSender<'_> =
+        UploadSender::new(blob, 7, version, arch(blob, 3), SenderConfig::classic(0))
+            .expect("sender");
+    for _ in 0..100_000 {
+        if tx.is_done() {
+            break;
+        }
+        while let Some(f) = tx.poll_transmit(0) {
+            if bypass {
+                let inactive = 1 - node.live;
+                let _ = node.rx.on_frame(&f, node.banks[inactive].buffer_mut());
+            } else {
+                node.on_frame(0, &f);
+            }
+        }
+        while let Some(f) = node.pop_tx() {
+            reports.on_frame(&f);
+            let _ = tx.on_frame(0, &f);
+        }
+    }
+    assert!(tx.is_done(), "upload did not finish: {:?}", tx.progress());
+    assert!(node.rx.swap_pending());
+}
+
+/// Run one tick at `now` and collect what the node sends.
+fn tick(node: &mut Node<'_>, now: u64, reports: &mut Reports) {
+    node.poll(now);
+    while let Some(f) = node.pop_tx() {
+        reports.on_frame(&f);
+    }
+}
+
+/// After a refused swap: v1 is still live and still runs, the receiver starts over and
+/// names v1, and the node said `code`.
+fn assert_refused(node: &Node<'_>, v1: &[u8], reports: &Reports, code: ErrorCode) {
+    let st = node.stats();
+    assert_eq!((st.swaps, st.swaps_refused), (0, 1), "{st:?}");
+    assert_eq!(node.live, 0, "the refused bank went live");
+    assert_eq!(node.live_policy(), Some(info(v1, 1)));
+    assert_eq!(node.banks[0].blob_bytes(), v1, "the live bank changed");
+    assert!(
+        node.banks[1].plan().is_none(),
+        "the refused bank stays loaded"
+    );
+    assert_eq!(node.rx.state(), UploadState::Idle);
+    assert!(!node.rx.swap_pending());
+    assert_eq!(node.rx.active(), Some(info(v1, 1)));
+    assert!(reports.errors.contains(&code), "{:?}", reports.errors);
+    // The agents ran v1 on the tick of the refusal and after it.
+    assert_eq!(node.stats().policy_errors, 0);
+    assert!(node.last_telemetry().iter().flatten().count() == 6);
+}
+
+#[test]
+fn a_bank_corrupted_between_verify_and_swap_never_goes_live() {
+    let (v1, v2) = (blob(1, 1, 3), blob(2, 2, 3));
+    // (a) One flipped weight byte: the blob's own CRC-32 no longer matches, so it does not
+    // parse. (b) The same flip with the trailer CRC-32 recomputed: the blob parses and fits
+    // the robot, and only the transfer CRC-32C of the committed bytes tells it apart.
+    for fix_trailer in [false, true] {
+        let mut node = node(&v1);
+        let mut reports = Reports::default();
+        tick(&mut node, 0, &mut reports);
+        commit(&mut node, &v2, 2, false, &mut reports);
+        let bank = node.banks[1].buffer_mut();
+        bank[v2.len() / 2] ^= 0x10;
+        if fix_trailer {
+            let body = v2.len() - CRC_LEN;
+            let c = crc32(&bank[..body]);
+            bank[body..v2.len()].copy_from_slice(&c.to_le_bytes());
+        }
+        let period = node.period_ns();
+        tick(&mut node, period, &mut reports);
+        assert_refused(&node, &v1, &reports, ErrorCode::CrcMismatch);
+        // The next transfer of the same blob goes through and is what the node reports.
+        commit(&mut node, &v2, 2, false, &mut reports);
+        tick(&mut node, 2 * period, &mut reports);
+        assert_eq!(node.stats().swaps, 1, "fix_trailer {fix_trailer}");
+        assert_eq!(node.live, 1);
+        assert_eq!(node.live_policy(), Some(info(&v2, 2)));
+        assert_eq!(node.rx.active(), Some(info(&v2, 2)));
+    }
+}
+
+#[test]
+fn a_snake_blob_never_goes_live_on_the_hexapod() {
+    let (v1, snake) = (blob(1, 1, 3), blob(3, 2, 9));
+    // Through the node, the check at END refuses it: nothing is committed.
+    let mut node = node(&v1);
+    let mut reports = Reports::default();
+    tick(&mut node, 0, &mut reports);
+    let mut tx: UploadSender<'_> =
+        UploadSender::new(&snake, 7, 2, arch(&snake, 9), SenderConfig::classic(0)).expect("sender");
+    for _ in 0..20_000 {
+        if reports.errors.contains(&ErrorCode::UnsupportedArch) || tx.is_done() {
+            break;
+        }
+        while let Some(f) = tx.poll_transmit(0) {
+            node.on_frame(0, &f);
+        }
+        while let Some(f) = node.pop_tx() {
+            reports.on_frame(&f);
+            let _ = tx.on_frame(0, &f);
+        }
+    }
+    assert!(reports.errors.contains(&ErrorCode::UnsupportedArch));
+    assert!(!tx.is_done() && !node.rx.swap_pending());
+    assert!(node.banks[1].plan().is_none());
+    // Had that check let it through, the swap refuses it: the check there is its own.
+    let mut node = self::node(&v1);
+    let mut reports = Reports::default();
+    tick(&mut node, 0, &mut reports);
+    commit(&mut node, &snake, 2, true, &mut reports);
+    assert!(reports.errors.is_empty(), "{:?}", reports.errors);
+    let period = node.period_ns();
+    tick(&mut node, period, &mut reports);
+    assert_refused(&node, &v1, &reports, ErrorCode::UnsupportedArch);
+}
