@@ -5,7 +5,7 @@
 use std::collections::VecDeque;
 
 use ganglion_firmware::nn::{
-    quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Workspace,
+    quantize, AgentState, FloatNet, FloatOp, Output, PolicyBank, QuantOptions, Workspace,
 };
 use ganglion_firmware::node::body::{BodyConfig, HexapodConfig};
 use ganglion_firmware::node::script::ScriptedModules;
@@ -22,7 +22,38 @@ use ganglion_protocol::upload::{SenderConfig, UploadSender};
 
 /// A hexapod-shaped policy blob with seeded weights.
 fn hexapod_blob(seed: u64, version: u32) -> Vec<u8> {
-    let net = FloatNet::hexapod(seed);
+    quantized(&FloatNet::hexapod(seed), seed, version)
+}
+
+/// The blob of `hexapod_blob(seed, _)` with its action head negated: every logit is the
+/// original's with the sign flipped. Everything before the head is the same, so for the
+/// same observations and recurrent state its greedy choice is the original's least likely
+/// action, the same one only if all three logits are within a rounding step of each other
+/// (a permuted head would tie whenever two logits are equal): a leg that ran the wrong one
+/// of the two shows.
+fn negated_head_blob(seed: u64, version: u32) -> Vec<u8> {
+    let mut net = FloatNet::hexapod(seed);
+    let (weights, bias) = net
+        .ops
+        .iter_mut()
+        .find_map(|op| match op {
+            FloatOp::Dense {
+                out_dim: 3,
+                weights,
+                bias,
+                ..
+            } => Some((weights, bias)),
+            _ => None,
+        })
+        .expect("the 3-action head");
+    weights.iter_mut().for_each(|w| *w = -*w);
+    bias.iter_mut().for_each(|b| *b = -*b);
+    quantized(&net, seed, version)
+}
+
+/// Quantize with calibration inputs drawn from `seed` (the same for a net and its negated
+/// head, so both get the same scales).
+fn quantized(net: &FloatNet, seed: u64, version: u32) -> Vec<u8> {
     let mut rng = ganglion_firmware::nn::Rng::new(seed ^ 0xABCD);
     let calib: Vec<Vec<Vec<f32>>> = (0..4)
         .map(|_| {
@@ -36,7 +67,7 @@ fn hexapod_blob(seed: u64, version: u32) -> Vec<u8> {
         policy_version: version,
         ..Default::default()
     };
-    quantize(&net, &calib, &opts).expect("quantize").0
+    quantize(net, &calib, &opts).expect("quantize").0
 }
 
 fn arch(blob: &[u8]) -> ArchDescriptor {
@@ -190,13 +221,29 @@ impl Rig {
 /// Replay the telemetry of ticks `from..to` through `blob` from a fresh LSTM state (greedy),
 /// and count the ticks whose 6 actions all match.
 fn replay_matches(blob: &[u8], tel: &[TelemetryRecord], from: u32, to: u32) -> (usize, usize) {
+    let r = replay(blob, tel, from, to);
+    (r.ticks_matching, r.ticks)
+}
+
+/// What a replay found.
+struct Replay {
+    /// Ticks with all 6 legs' records whose 6 actions all match.
+    ticks_matching: usize,
+    /// Ticks with all 6 legs' records.
+    ticks: usize,
+    /// Leg records whose action matches.
+    legs_matching: usize,
+}
+
+/// Replay the telemetry of ticks `from..to` through `blob` from a fresh LSTM state (greedy).
+fn replay(blob: &[u8], tel: &[TelemetryRecord], from: u32, to: u32) -> Replay {
     let mut bank = Box::new(PolicyBank::new());
     bank.load_from(blob).expect("load");
     let policy = bank.policy().expect("policy");
     let mut ws = Box::new(Workspace::new());
     let mut states: Vec<AgentState> = (0..6).map(|_| AgentState::new()).collect();
     let mut out = Output::new();
-    let (mut ok, mut n) = (0, 0);
+    let (mut ok, mut n, mut legs) = (0, 0, 0);
     let mut seen = false;
     let mut gap = false;
     for tick in from..to {
@@ -218,20 +265,28 @@ fn replay_matches(blob: &[u8], tel: &[TelemetryRecord], from: u32, to: u32) -> (
             policy
                 .run(&mut ws, &mut states[r.agent as usize], &r.obs, &mut out)
                 .expect("run");
-            all &= out.argmax as u8 == r.action;
+            let same = out.argmax as u8 == r.action;
+            legs += same as usize;
+            all &= same;
         }
         if !all && std::env::var("NODE_DEBUG").is_ok() {
             println!("mismatch at tick {tick}");
         }
         ok += all as usize;
     }
-    (ok, n)
+    Replay {
+        ticks_matching: ok,
+        ticks: n,
+        legs_matching: legs,
+    }
 }
 
 #[test]
 fn transfer_under_faults_goes_live_at_a_tick_boundary_never_mixed() {
+    // v2 does not choose what v1 would (see `negated_head_blob`): a leg that ran the other
+    // bank on any tick fails the replay.
     let v1 = hexapod_blob(1, 1);
-    let v2 = hexapod_blob(2, 2);
+    let v2 = negated_head_blob(1, 2);
     let mut rig = Rig::new(Some(&v1));
     // 5 % loss and 1 % bit flips on everything the controller receives.
     rig.bus.set_rx_fault(
@@ -299,6 +354,20 @@ fn transfer_under_faults_goes_live_at_a_tick_boundary_never_mixed() {
     assert!(st.trips <= 3, "{st:?}");
     assert!(!rig.node.is_safe_state());
     assert_eq!((ok1, ok2), (n1, n2));
+    // And the other policy disagrees on every leg of every tick on either side of the swap,
+    // so "every tick matched" above could not hold with a leg run from the wrong bank.
+    let v1_after = replay(&v1, &rig.node_telemetry, swap, st.last_tick);
+    let v2_before = replay(&v2, &rig.node_telemetry, 0, swap);
+    assert_eq!(
+        (v1_after.ticks, v2_before.ticks),
+        (n2, n1),
+        "the same ticks replayed"
+    );
+    assert_eq!(
+        (v1_after.legs_matching, v2_before.legs_matching),
+        (0, 0),
+        "v1 and v2 chose the same action for some leg"
+    );
 }
 
 #[test]
