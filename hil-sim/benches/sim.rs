@@ -1,8 +1,80 @@
 //! Steps per second and real-time factor of the snake and the hexapod, in process and over the in-memory bus.
+//!
+//! Every timed region steps a world that was built (and, for the hexapod, dropped and
+//! settled) before timing began, in process and over the bus alike, so the two figures
+//! differ by the bus only, not by world construction.
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use ganglion_hil_sim::hexapod::*;
-use ganglion_hil_sim::run::{run_hexapod_mem, run_snake_mem, HexapodRun, SnakeRun};
+use ganglion_hil_sim::node::{NodeConfig, SimNode};
+use ganglion_hil_sim::protocol::mem::{BusConfig, MemBus, MemEndpoint};
+use ganglion_hil_sim::run::{Driver, DriverNode, HexapodRun, Logged, SnakeRun};
 use ganglion_hil_sim::snake::*;
+
+/// Ticks every world (in process and on the bus) runs after it is built and before any
+/// timing, about 0.5 s simulated: the dropped hexapod lands (the training environment settles
+/// for the same 25 ticks), and in process and on the bus alike no timed tick is a world's
+/// first.
+const WARM_UP: u64 = 25;
+
+/// A lockstep run on the in-memory bus, built once, stepped tick by tick: the per-tick loop
+/// of `run::run_lockstep_on` (driver frames, replies after the node's latency, tick, the CSV
+/// row written to a sink as `ganglion sim` writes it to its log), without the construction
+/// that `run_snake_mem` / `run_hexapod_mem` do on every call.
+struct BusRun<R: Logged> {
+    bus: MemBus,
+    node: SimNode<MemEndpoint, R>,
+    driver: DriverNode<MemEndpoint>,
+    latency_ns: u64,
+    k: u64,
+}
+
+impl<R: Logged> BusRun<R> {
+    fn new(world: R, driver: Driver, seed: u64) -> Self {
+        let cfg = NodeConfig {
+            seed,
+            ..NodeConfig::default()
+        };
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let dt = world.dt();
+        let node = SimNode::new(bus.endpoint("sim"), world, cfg);
+        let driver = DriverNode::new(bus.endpoint("driver"), driver, dt);
+        BusRun {
+            bus,
+            node,
+            driver,
+            latency_ns: cfg.latency_ns,
+            k: 0,
+        }
+    }
+
+    /// The timed over-bus region ran `ticks` ticks of this run, which had been stepped
+    /// before (`warm` ticks): not a freshly built world, and as many ticks as divided by.
+    fn assert_warm_ticks(&self, warm: u32, ticks: u64) {
+        assert!(warm > 0, "the over-bus world was not stepped before timing");
+        assert_eq!(
+            i64::from(self.node.ticks()) - i64::from(warm),
+            ticks as i64,
+            "the timed over-bus region did not step the warm world {ticks} times"
+        );
+    }
+
+    fn tick(&mut self) {
+        let bus = &self.bus;
+        self.driver.poll().unwrap();
+        bus.run_until_idle();
+        self.node.poll(bus.now_ns()).unwrap();
+        bus.run_until(bus.now_ns() + self.latency_ns);
+        self.node.poll(bus.now_ns()).unwrap();
+        bus.run_until_idle();
+        self.node.tick(bus.now_ns()).unwrap();
+        bus.run_until_idle();
+        self.k += 1;
+        self.node
+            .robot()
+            .log_row(self.k, &mut std::io::sink())
+            .unwrap();
+    }
+}
 
 fn snake(c: &mut Criterion) {
     let params = SnakeParams::default();
@@ -14,32 +86,28 @@ fn snake(c: &mut Criterion) {
     let cmds: Vec<_> = (0..178)
         .map(|k| gait.commands((k + 1) as f64 * params.dt))
         .collect();
+    let spec = SnakeRun::default();
+    let mut bus_run = BusRun::new(spec.world(), spec.driver(), spec.seed);
     let mut k = 0;
+    for _ in 0..WARM_UP {
+        w.step_with(&cmds[k % 178]);
+        k += 1;
+        bus_run.tick();
+    }
     g.bench_function("in_process_tick", |b| {
         b.iter(|| {
             w.step_with(&cmds[k % 178]);
             k += 1;
         })
     });
-    let spec = SnakeRun {
-        seconds: 100.0 * params.dt,
-        ..SnakeRun::default()
-    };
-    g.throughput(Throughput::Elements(100));
-    g.bench_function("mem_bus_100_ticks", |b| {
-        b.iter(|| run_snake_mem(&spec, &mut std::io::sink()).unwrap())
-    });
+    g.bench_function("mem_bus_tick", |b| b.iter(|| bus_run.tick()));
     g.finish();
     println!(
         "control tick = {:.4} s: real-time factor = {:.4} s / (time per tick)",
         params.dt, params.dt
     );
     let ticks = 2000u64;
-    let spec = SnakeRun {
-        seconds: ticks as f64 * params.dt,
-        ..SnakeRun::default()
-    };
-    let mut k = 0;
+    let warm = bus_run.node.ticks();
     cpu_figures(
         "snake",
         params.dt,
@@ -51,9 +119,12 @@ fn snake(c: &mut Criterion) {
             }
         },
         &mut || {
-            run_snake_mem(&spec, &mut std::io::sink()).unwrap();
+            for _ in 0..ticks {
+                bus_run.tick();
+            }
         },
     );
+    bus_run.assert_warm_ticks(warm, ticks);
 }
 
 /// CPU time per tick of `ticks` ticks in process and over the bus, and the real-time factor
@@ -97,25 +168,22 @@ fn hexapod(c: &mut Criterion) {
     let mut w = HexapodWorld::new(params, q, 0.5, 0.0, 1);
     w.drop_to(0.0);
     w.hold(&q, 30.0, 0.5);
+    // The same robot on the bus: `HexapodRun::world` drops it and holds the stance too.
+    let spec = HexapodRun::default();
+    let mut bus_run = BusRun::new(spec.world(), spec.driver(), spec.seed);
+    for _ in 0..WARM_UP {
+        w.step();
+        bus_run.tick();
+    }
     let mut g = c.benchmark_group("hexapod");
     g.sample_size(20);
     g.throughput(Throughput::Elements(1));
     g.bench_function("in_process_tick", |b| b.iter(|| w.step()));
-    let spec = HexapodRun {
-        seconds: 20.0 * params.dt as f64,
-        ..HexapodRun::default()
-    };
-    g.throughput(Throughput::Elements(20));
-    g.bench_function("mem_bus_20_ticks", |b| {
-        b.iter(|| run_hexapod_mem(&spec, &mut std::io::sink()).unwrap())
-    });
+    g.bench_function("mem_bus_tick", |b| b.iter(|| bus_run.tick()));
     g.finish();
     // Wall time above counts the other processes sharing the cores; CPU time does not.
     let ticks = 2000;
-    let spec = HexapodRun {
-        seconds: ticks as f64 * params.dt as f64,
-        ..HexapodRun::default()
-    };
+    let warm = bus_run.node.ticks();
     cpu_figures(
         "hexapod",
         params.dt as f64,
@@ -126,9 +194,12 @@ fn hexapod(c: &mut Criterion) {
             }
         },
         &mut || {
-            run_hexapod_mem(&spec, &mut std::io::sink()).unwrap();
+            for _ in 0..ticks {
+                bus_run.tick();
+            }
         },
     );
+    bus_run.assert_warm_ticks(warm, ticks);
 }
 
 criterion_group!(benches, snake, hexapod);
