@@ -5,11 +5,13 @@
 //! soft controller (the firmware core: random start stance every 275 ticks, 25 ticks to
 //! settle, then the policy samples the paper's training actions and streams telemetry up)
 //! and the trainer (per-leg pools from the telemetry, A3C rounds, a new policy exported and
-//! streamed down every 2 episodes, live at the next episode start).
+//! streamed down every 2 episodes, live at the next episode start). The control is the same
+//! run with learning off (learning rate 0), compared episode for episode.
 
 use ganglion_host::bus::OpenBus;
-use ganglion_host::bustrain::{train_with_simulated_robot, BusTrainOptions};
+use ganglion_host::bustrain::{train_with_simulated_robot, BusTrainOptions, SimRunResult};
 use ganglion_host::cmd::train::make_env;
+use ganglion_host::env::hexapod::HexapodEnv;
 use ganglion_host::hexsim::HexapodSimConfig;
 use ganglion_host::train::hexapod::{HexapodTrainer, Mode, TrainOptions};
 use ganglion_host::train::{Preset, Schedule};
@@ -19,18 +21,15 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
-#[test]
-fn online_training_over_the_bus_improves_the_episode_reward() {
-    let seed = 1;
-    // Over vcan the test binary runs inside an emulated VM, 10-30x slower at the float
-    // arithmetic of learning: there 6 episodes of a 32-wide network show the mechanics
-    // (telemetry up, weights down, swaps at episode starts, nothing missed); the improvement
-    // of the reward is asserted on the in-memory bus (the paper's 128-wide network), where
-    // the run is deterministic.
-    let episodes = if on_vcan() { 6 } else { 20 };
+/// One online run over the bus with the test's seeds; `lr` overrides the preset's learning
+/// rate (0: the same run, uploads and swaps included, with weights that never change).
+fn online_run(episodes: u64, seed: u64, lr: Option<f64>, label: &str) -> SimRunResult<HexapodEnv> {
     let mut preset = Preset::named("paper-hexapod").unwrap();
     preset.hexapod.episodes = 10_000;
     preset.hexapod.eval_starts = 0; // no in-process evaluation: only the bus counts here
+    if let Some(lr) = lr {
+        preset.optimizer.lr = lr;
+    }
     let mut topts = TrainOptions::new(preset.clone(), Mode::Distributed, seed);
     topts.schedule = Schedule::Deterministic;
     topts.progress = false;
@@ -48,9 +47,9 @@ fn online_training_over_the_bus_improves_the_episode_reward() {
         seed,
         ..HexapodSimConfig::default()
     };
-    let res = train_with_simulated_robot(&mut open, trainer, opts, sim, |s, st| {
+    train_with_simulated_robot(&mut open, trainer, opts, sim, |s, st| {
         println!(
-            "episode {:>2}: {:>3} ticks, reward {:>7.2}, stabilized {}, live v{}",
+            "{label} episode {:>2}: {:>3} ticks, reward {:>7.2}, stabilized {}, live v{}",
             s.episode,
             s.ticks,
             mean(&s.reward_per_agent),
@@ -58,7 +57,19 @@ fn online_training_over_the_bus_improves_the_episode_reward() {
             st.live_version
         );
     })
-    .unwrap();
+    .unwrap()
+}
+
+#[test]
+fn online_training_over_the_bus_improves_the_episode_reward() {
+    let seed = 1;
+    // Over vcan the test binary runs inside an emulated VM, 10-30x slower at the float
+    // arithmetic of learning: there 6 episodes of a 32-wide network show the mechanics
+    // (telemetry up, weights down, swaps at episode starts, nothing missed); the improvement
+    // of the reward is asserted on the in-memory bus (the paper's 128-wide network), where
+    // the run is deterministic.
+    let episodes = if on_vcan() { 6 } else { 20 };
+    let res = online_run(episodes, seed, None, "learned");
     let st = &res.stats;
     println!("{st:?}");
     println!("rig: {:?}", res.rig);
@@ -113,6 +124,42 @@ fn online_training_over_the_bus_improves_the_episode_reward() {
     if !on_vcan() {
         assert_eq!(st.records_lost, 0, "{st:?}");
     }
+    // The control: the same run with learning off (learning rate 0: the same uploads, swaps
+    // and episodes, the initial weights throughout). The reward is dominated by each
+    // episode's start stance, which the controller's seed draws, so the two runs are compared
+    // episode for episode on the same stances, not against the run's own first episodes.
+    let control = online_run(episodes, seed, Some(0.0), "no-learning");
+    let ctl_rewards: Vec<f64> = control
+        .summaries
+        .iter()
+        .map(|s| mean(&s.reward_per_agent))
+        .collect();
+    assert_eq!(ctl_rewards.len(), rewards.len());
+    assert_eq!(control.stats.uploads, st.uploads, "{:?}", control.stats);
+    // Until the first upload goes live both run the same initial policy on the same stances
+    // with the same action draws: the same episodes, to the bit.
+    assert_eq!(
+        rewards[..2].iter().map(|r| r.to_bits()).collect::<Vec<_>>(),
+        ctl_rewards[..2]
+            .iter()
+            .map(|r| r.to_bits())
+            .collect::<Vec<_>>(),
+        "the runs are not paired"
+    );
+    let ctl_later = mean(&ctl_rewards[half..]);
+    let ctl_ok_later = stabilized(&control.summaries[half..]);
+    println!(
+        "second half, same episodes: learned {later:.3} ({ok_later} stabilized), no learning {ctl_later:.3} ({ctl_ok_later} stabilized)"
+    );
+    assert!(
+        later > ctl_later,
+        "learning did not beat learning off on the same episodes: {later:.3} vs {ctl_later:.3}"
+    );
+    assert!(
+        ok_later > ctl_ok_later,
+        "stabilized in the second half: learned {ok_later}, no learning {ctl_ok_later}"
+    );
+    // And against the run's own start (the weaker check: the stances differ).
     assert!(
         later > first + 2.0,
         "the episode reward did not improve: first 5 {first:.3}, second half {later:.3}"

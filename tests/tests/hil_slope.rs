@@ -3,16 +3,23 @@
 //! Simulator (rapier physics, gated lockstep), controller and host are three parties on one
 //! bus: the in-memory bus, or the interface `GANGLION_VCAN` names.
 //!
+//! The policy is evaluated at the deployed action range (u in {-0.3, 0, 0.3} rad/s; the
+//! training range is {-1, 0, 1}) against the hold baseline on the same start stances: a
+//! policy that always chooses the no-change action (u = 0), run through the same upload,
+//! controller and simulator. The policy must stabilize more episodes than hold, so a
+//! stabilization rate that the slope and the stances give any controller cannot pass.
+//!
 //! The policy is `tests/fixtures/hexapod-slope10.gnw`, made by the repo's own commands
 //! (tests/fixtures/README.md): `ganglion train hexapod --terrain slope:10 --episodes 176
 //! --seed 1 --deterministic` then `ganglion export` (int8). Training it here would take
 //! minutes in the emulated vcan VM.
 
+use ganglion_firmware::nn::{quantize, FloatNet, FloatOp, QuantOptions, Rng};
 use ganglion_hil_sim::hexapod::Terrain;
 use ganglion_host::bus::OpenBus;
-use ganglion_host::bustrain::{run_with_simulated_robot, BusEvaluator};
+use ganglion_host::bustrain::{run_with_simulated_robot, BusEvaluator, BusOutcome, RigReport};
 use ganglion_host::hexsim::HexapodSimConfig;
-use ganglion_host::uploader::UploadOptions;
+use ganglion_host::uploader::{UploadOptions, UploadReport};
 use ganglion_protocol::transfer::FrameKind;
 use ganglion_tests::{bus_spec, on_vcan};
 
@@ -21,12 +28,49 @@ fn fixture() -> Vec<u8> {
     std::fs::read(p).unwrap_or_else(|e| panic!("{p}: {e} (see tests/fixtures/README.md)"))
 }
 
-#[test]
-fn uploaded_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
-    let blob = fixture();
+/// The hold baseline as a policy blob: the hexapod network with its action head's weights
+/// scaled by 0.01 and a bias of 10 on action 1 (u = 0). The LSTM output is within [-1, 1],
+/// so each other logit is within 128 * 0.01 * 0.21 = 0.27 of 0 (Glorot limit
+/// sqrt(6 / 131) = 0.21): the greedy choice is "no change" in every state.
+fn hold_blob() -> Vec<u8> {
+    let mut net = FloatNet::hexapod(5);
+    let head = net
+        .ops
+        .iter_mut()
+        .filter_map(|op| match op {
+            FloatOp::Dense {
+                out_dim: 3,
+                weights,
+                bias,
+                ..
+            } => Some((weights, bias)),
+            _ => None,
+        })
+        .next()
+        .expect("the 3-action head");
+    head.0.iter_mut().for_each(|w| *w *= 0.01);
+    head.1.copy_from_slice(&[0.0, 10.0, 0.0]);
+    let mut rng = Rng::new(5);
+    let calib: Vec<Vec<Vec<f32>>> = (0..4)
+        .map(|_| {
+            (0..40)
+                .map(|_| (0..7).map(|_| (rng.uniform() as f32 - 0.5) * 2.0).collect())
+                .collect()
+        })
+        .collect();
+    let opts = QuantOptions {
+        policy_id: 0x484F_4C44, // "HOLD"
+        policy_version: 1,
+        ..Default::default()
+    };
+    quantize(&net, &calib, &opts).expect("quantize").0
+}
+
+/// Uploads `blob` and scores `episodes` greedy episodes at the deployed action range on the
+/// 10° slope; the simulator's seed fixes the start stances, so two blobs see the same ones.
+fn evaluate(blob: &[u8], episodes: usize) -> (UploadReport, Vec<BusOutcome>, RigReport) {
     let mut open = OpenBus::open(&bus_spec(), None).unwrap();
-    let episodes = if on_vcan() { 4 } else { 10 };
-    let mut ev = BusEvaluator::new(&blob, UploadOptions::classic(0), episodes, 250, 25, true)
+    let mut ev = BusEvaluator::new(blob, UploadOptions::classic(0), episodes, 250, 25, false)
         .expect("evaluator");
     let sim = HexapodSimConfig {
         terrain: Terrain::Slope(10.0),
@@ -45,9 +89,20 @@ fn uploaded_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
         |_| {},
     )
     .expect("run");
-    let up = ev.upload.expect("upload report");
+    (ev.upload.expect("upload report"), ev.outcomes, rig)
+}
+
+fn rate(outcomes: &[BusOutcome]) -> f64 {
+    outcomes.iter().filter(|o| o.success).count() as f64 / outcomes.len().max(1) as f64
+}
+
+#[test]
+fn uploaded_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
+    let blob = fixture();
+    let episodes = if on_vcan() { 4 } else { 10 };
+    let (up, outcomes, rig) = evaluate(&blob, episodes);
     println!("upload: {up}");
-    for o in &ev.outcomes {
+    for o in &outcomes {
         println!("{o:?}");
     }
     println!("rig: {rig:?}");
@@ -65,12 +120,35 @@ fn uploaded_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
         "the robot was not placed for every episode: {:?}",
         rig.sim
     );
+    assert_eq!(outcomes.len(), episodes);
+    // The hold baseline on the same start stances.
+    let (hold_up, hold, hold_rig) = evaluate(&hold_blob(), episodes);
+    for o in &hold {
+        println!("hold: {o:?}");
+    }
+    assert_eq!(hold_up.live.version, 1);
+    assert_eq!(
+        (hold_rig.controller.overruns, hold_rig.controller.trips),
+        (0, 0)
+    );
+    assert_eq!(hold.len(), episodes);
     // Stabilized = every leg |VE| < 7.07 mm after >= 10 ticks, within 250 ticks.
-    let rate = ev.success_rate();
+    let (policy_rate, hold_rate) = (rate(&outcomes), rate(&hold));
+    println!(
+        "stabilized at the deployed action range: policy {:.0} %, hold {:.0} % of {episodes}",
+        100.0 * policy_rate,
+        100.0 * hold_rate
+    );
     assert!(
-        rate >= 0.75,
+        policy_rate > hold_rate,
+        "the policy ({:.0} %) does not beat holding still ({:.0} %)",
+        100.0 * policy_rate,
+        100.0 * hold_rate
+    );
+    assert!(
+        policy_rate >= 0.75,
         "stabilized in {:.0} % of {} episodes on the slope",
-        100.0 * rate,
-        ev.outcomes.len()
+        100.0 * policy_rate,
+        outcomes.len()
     );
 }
