@@ -117,7 +117,10 @@ fn collect_is_deterministic_and_round_trips_through_file_and_npz() {
                     .to_string(),
                 Err(e) => e.to_string(),
             };
-            assert!(!required, "GANGLION_REQUIRE_NUMPY=1 but numpy failed: {why}");
+            assert!(
+                !required,
+                "GANGLION_REQUIRE_NUMPY=1 but numpy failed: {why}"
+            );
             println!("numpy not available (check skipped; set GANGLION_REQUIRE_NUMPY=1 to require it): {why}");
         }
     }
@@ -162,9 +165,20 @@ fn training_resumes_bit_for_bit_exports_and_evaluates() {
             .map(|l| l.rsplit_once(',').unwrap().0.to_string())
             .collect::<Vec<_>>()
     );
-    // Training moved the weights.
+    // Training moved the weights: the checkpoint's raw tensors, as the optimizer wrote them
+    // (loading folds a run's input standardisation into layer 0, which alone would make
+    // them differ), against the initial ones of the same seed.
     let fresh = ganglion_host::snake::train::SnakeNets::new(3, "mlp").unwrap();
-    assert_ne!(fresh.flat(), a.flat());
+    let raw = {
+        use ganglion_host::train::checkpoint;
+        let (_, tensors) = checkpoint::load_weights(&checkpoint::locate(&one).unwrap()).unwrap();
+        let mut flat = vec![0.0; fresh.layout().len()];
+        checkpoint::fill_flat(&fresh.layout(), &tensors, "", &mut flat).unwrap();
+        flat
+    };
+    let na = fresh.actor.params.len();
+    assert_ne!(raw[..na], fresh.flat()[..na], "the actor did not learn");
+    assert_ne!(raw[na..], fresh.flat()[na..], "the critic did not learn");
     // Export with the calibration set from the database.
     let calib = calibration_states(&db, 2000);
     let net = mlp_to_floatnet(&a.actor, WeightType::I8).unwrap();
@@ -204,13 +218,20 @@ fn training_resumes_bit_for_bit_exports_and_evaluates() {
         &|| {},
     )
     .unwrap();
-    assert_eq!((c.per_array.len(), l.per_array.len()), (2, 2));
+    assert_eq!((c.evaluated(), l.evaluated()), (2, 2));
     assert!(
         c.per_array
             .iter()
             .chain(&l.per_array)
             .all(|v| v.is_finite() && *v > 0.0),
         "{c:?} {l:?}"
+    );
+    // The compliant controller advances on both arrays (12 episodes teach the policy
+    // nothing, so whether it stalls is not asserted; its count is in the table).
+    assert_eq!(c.stalled(), 0, "{c:?}");
+    println!(
+        "{}",
+        ganglion_host::snake::eval::table(&[c.clone(), l.clone()])
     );
     // The per-run logs are readable by `ganglion log cycles`.
     let v = ganglion_host::logs::file_cycles_per_metre(&logs.join("compliant_00.csv")).unwrap();

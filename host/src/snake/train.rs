@@ -871,6 +871,17 @@ mod tests {
     use crate::snake::sim::SimSetting;
     use std::f32::consts::{FRAC_PI_4, PI};
 
+    /// The raw tensors of a run's checkpoint (actor then critic), as the optimizer wrote
+    /// them: [`load_nets`] folds a run's input standardisation into layer 0, so its weights
+    /// differ from the initial ones even with no training at all.
+    fn raw_params(run: &Path) -> Vec<f32> {
+        let nets = SnakeNets::new(0, "mlp").unwrap();
+        let (_, tensors) = checkpoint::load_weights(&checkpoint::locate(run).unwrap()).unwrap();
+        let mut flat = vec![0.0; nets.layout().len()];
+        checkpoint::fill_flat(&nets.layout(), &tensors, "", &mut flat).unwrap();
+        flat
+    }
+
     #[test]
     fn folding_the_standardisation_gives_the_same_outputs_on_raw_observations() {
         let nets = SnakeNets::new(4, "mlp").unwrap();
@@ -966,8 +977,16 @@ mod tests {
             serde_json::json!({"Awr": {"beta": 0.1f32, "max": 20.0}})
         );
         assert!(w.flat().iter().all(|v| v.is_finite()));
+        // Trained, compared raw (the folded weights differ from the initial ones anyway).
         let fresh = SnakeNets::new(2, "mlp").unwrap();
-        assert_ne!(w.flat(), fresh.flat());
+        let raw = raw_params(&dir.join("awr"));
+        let na = fresh.actor.params.len();
+        assert_ne!(raw[..na], fresh.flat()[..na], "the actor learned");
+        assert_ne!(raw[na..], fresh.flat()[na..], "the critic learned");
+        // The same run at learning rate 0 leaves the checkpoint at the initial weights.
+        spec.preset.optimizer.lr = 0.0;
+        train(&db, &dbp, &spec, &dir.join("awr-off"), false, false).unwrap();
+        assert_eq!(raw_params(&dir.join("awr-off")), fresh.flat());
         let _ = std::fs::remove_dir_all(&dir);
     }
 
@@ -999,9 +1018,12 @@ mod tests {
         assert_eq!(a.flat(), b.flat());
         assert_eq!(meta["weighting"], serde_json::json!("Lookahead"));
         assert_eq!(meta["critic_sees_torques"], false);
+        // Compared raw, as the optimizer wrote them (no folding at load to tell apart).
         let fresh = SnakeNets::new(4, "mlp").unwrap();
-        assert_ne!(a.actor.params, fresh.actor.params, "the actor learned");
-        assert_ne!(a.critic.params, fresh.critic.params, "the critic learned");
+        let raw = raw_params(&dir.join("a"));
+        let na = fresh.actor.params.len();
+        assert_ne!(raw[..na], fresh.actor.params[..], "the actor learned");
+        assert_ne!(raw[na..], fresh.critic.params[..], "the critic learned");
         // The critic's first-layer weights from the two torque inputs never got a gradient.
         let (k, _) = a.critic.layer(0);
         let (k0, _) = fresh.critic.layer(0);
