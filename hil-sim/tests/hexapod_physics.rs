@@ -199,53 +199,17 @@ fn random_starts_have_three_feet_down() {
     }
 }
 
-/// Physics steps per tick that the host runs the hexapod at: the training environment
-/// (`host/src/env/hexapod.rs`, `HexapodEnvConfig::default().substeps`) and the bus simulator
-/// (`host/src/hexsim.rs`, `HexapodSim::new`) both set 8, not this crate's default (9, which
-/// `ganglion sim hexapod` and `run::run_hexapod_mem` use). hil-sim cannot depend on the host,
-/// so `host_substeps_are_the_tested_ones` reads those two sources to keep this in step.
-const HOST_SUBSTEPS: u32 = 8;
-
-/// Every `substeps: N` literal in the host's two hexapod set-ups (field declarations and
-/// `substeps: self.cfg.substeps` carry no number and are skipped).
-#[test]
-fn host_substeps_are_the_tested_ones() {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    for file in ["host/src/env/hexapod.rs", "host/src/hexsim.rs"] {
-        let text =
-            std::fs::read_to_string(root.join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
-        let found: Vec<u32> = text
-            .lines()
-            .filter_map(|l| l.trim().strip_prefix("substeps:"))
-            .filter_map(|v| v.trim().trim_end_matches(',').parse().ok())
-            .collect();
-        println!("{file}: substeps {found:?}");
-        assert!(!found.is_empty(), "{file}: no `substeps: N` found");
-        for n in found {
-            assert_eq!(
-                n, HOST_SUBSTEPS,
-                "{file} runs the hexapod at {n} substeps; the stability and convergence test covers {HOST_SUBSTEPS}"
-            );
-        }
-    }
-}
-
-/// Walk-like leg motion at this crate's default physics steps (what `ganglion sim hexapod`
-/// and `run::run_hexapod_mem` use): see [`moving_legs_at`].
+/// Walk-like leg motion at this crate's default physics steps, which every hexapod world runs
+/// at: `ganglion sim hexapod`, `run::run_hexapod_mem`, and the host's training environment and
+/// bus simulator, which take `HexapodParams::default().substeps` (the host's test
+/// `training_and_bus_run_the_tested_substeps` fails if they stop). See [`moving_legs_at`].
 #[test]
 fn moving_legs_stay_stable_and_converged_in_step_size() {
     moving_legs_at(HexapodParams::default().substeps);
 }
 
-/// The same check at the physics steps the host trains on and runs the bus simulator at.
-/// It fails there: the worst touchdown kick is 31.35 rad/s against the 30 rad/s bound (body
-/// path 1.35 cm from the doubled-step run, within its 2 cm; 9 steps: 17.9 rad/s). The bound
-/// is not widened to make it pass: the host should run the crate's default instead.
-#[test]
-#[ignore = "fails at the host's 8 substeps (31.35 rad/s > 30 rad/s); issue #21 item 12"]
-fn moving_legs_stay_stable_at_the_host_substeps() {
-    moving_legs_at(HOST_SUBSTEPS);
-}
+// Fewer steps are not stable enough: at 8 the worst touchdown kick is 31.35 rad/s against
+// the 30 rad/s bound (9 steps: 17.9 rad/s). The host trained at 8 until issue #21 item 12.
 
 /// Walk-like leg motion (tripods lifting and swinging at 1 Hz) for 5 s at `substeps`: the
 /// explicit module torques must stay stable with feet leaving and hitting the ground, and the

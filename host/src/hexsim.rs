@@ -174,8 +174,8 @@ impl<B: CanBus> HexapodSim<B> {
             desc,
             dt: 0.02,
             // As in the training environment (host/src/env/hexapod.rs), so a policy meets
-            // the same physics in process and on the bus.
-            substeps: 8,
+            // the same physics in process and on the bus: hil-sim's default, the tested one.
+            substeps: crate::env::hexapod::HexapodEnvConfig::default().substeps,
             terrain: cfg.terrain,
             ..HexapodParams::default()
         };

@@ -96,7 +96,9 @@ impl Default for HexapodEnvConfig {
             kp: 30.0,
             kd: 0.5,
             settle_ticks: 25,
-            substeps: 8,
+            // hil-sim's default (9): the step count its stability and step-size convergence
+            // test covers. 8 kicked joints to 31 rad/s at touchdown (issue #21 item 12).
+            substeps: HexapodParams::default().substeps,
         }
     }
 }
@@ -357,6 +359,24 @@ impl MultiAgentEnv for HexapodEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The training environment and the bus simulator run the physics at the step count that
+    /// hil-sim's stability and step-size convergence test covers (its default). They ran 8
+    /// until issue #21 item 12, which that test fails (touchdown kicks of 31 rad/s).
+    #[test]
+    fn training_and_bus_run_the_tested_substeps() {
+        let tested = HexapodParams::default().substeps;
+        let mut env = HexapodEnv::new(HexapodEnvConfig::default()).unwrap();
+        env.reset(0, &mut SplitMix64::new(1));
+        assert_eq!(
+            env.world().unwrap().params().substeps,
+            tested,
+            "training env"
+        );
+        let bus = ganglion_protocol::mem::MemBus::new(Default::default());
+        let sim = crate::hexsim::HexapodSim::new(bus.endpoint("robot"), Default::default());
+        assert_eq!(sim.world().params().substeps, tested, "bus simulator");
+    }
 
     #[test]
     fn episode_protocol_on_six_and_four_legs() {
