@@ -21,7 +21,13 @@ fuzz_target!(|data: &[u8]| {
     // Arbitrary floats (NaN, inf) through the encoder.
     if data.len() >= 20 {
         let f = |i: usize| f32::from_le_bytes([data[i], data[i + 1], data[i + 2], data[i + 3]]);
-        let c = Command { p_des: f(0), v_des: f(4), kp: f(8), kd: f(12), t_ff: f(16) };
+        let c = Command {
+            p_des: f(0),
+            v_des: f(4),
+            kp: f(8),
+            kd: f(12),
+            t_ff: f(16),
+        };
         let e = c.encode(&l);
         assert!(Command::decode(&e, &l).is_ok());
     }

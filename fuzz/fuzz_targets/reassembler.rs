@@ -9,7 +9,8 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     let mut r: Reassembler<512, 2> = Reassembler::new();
-    let mut rx: UploadReceiver<64> = UploadReceiver::new(ReceiverConfig::new(0, FrameKind::Classic));
+    let mut rx: UploadReceiver<64> =
+        UploadReceiver::new(ReceiverConfig::new(0, FrameKind::Classic));
     let mut bank = [0u8; 4096];
     // Each record: 1 byte header (bits 0-1 id choice, bit 2 fd, bits 3-7 length code), then data.
     let mut rest = data;
@@ -19,7 +20,12 @@ fuzz_target!(|data: &[u8]| {
         let n = want.min(tail.len()).min(if fd { 64 } else { 8 });
         let (body, next) = tail.split_at(n);
         rest = next;
-        let id = [Id::Standard(0x180), Id::Standard(0x700), Id::Standard(0x101), Id::Extended(0x700)][(h & 3) as usize];
+        let id = [
+            Id::Standard(0x180),
+            Id::Standard(0x700),
+            Id::Standard(0x101),
+            Id::Extended(0x700),
+        ][(h & 3) as usize];
         let f = if fd {
             let len = fd_round_up(body.len()).unwrap_or(64);
             let mut d = [0u8; 64];
