@@ -237,8 +237,13 @@ pub fn parse_line(line: &str) -> Result<LogLine, ParseError> {
         let data = hex_bytes(rest)?;
         Frame::new(id, &data).map_err(|_| ParseError::Data)?
     };
+    // A seconds field beyond u64 nanoseconds (year 2554) is a bad timestamp, not an overflow.
+    let ts_ns = sec
+        .checked_mul(1_000_000_000)
+        .and_then(|s| s.checked_add(usec * 1000))
+        .ok_or(ParseError::Timestamp)?;
     Ok(LogLine {
-        ts_ns: sec * 1_000_000_000 + usec * 1000,
+        ts_ns,
         iface,
         frame,
     })
@@ -249,6 +254,16 @@ mod tests {
     use super::*;
     use crate::mem::{BusConfig, MemBus};
     use std::sync::{Arc, Mutex};
+
+    /// Found by the `candump` fuzz target: seconds past u64 nanoseconds overflowed.
+    #[test]
+    fn a_timestamp_past_u64_nanoseconds_is_an_error() {
+        assert_eq!(
+            parse_line("(99999999999.000000) can0 123#00").unwrap_err(),
+            ParseError::Timestamp
+        );
+        assert!(parse_line("(1700000000.000001) can0 123#00").is_ok());
+    }
 
     #[test]
     fn formats_like_can_utils() {

@@ -205,7 +205,8 @@ impl Db {
         );
         let mut dt = [0f32; 1];
         r.f32s(&mut dt)?;
-        let mut trials = Vec::with_capacity(n);
+        // The count comes from the file: reserve no more than its bytes can hold.
+        let mut trials = Vec::with_capacity(n.min(b.len() / TRIAL_HEADER_LEN));
         for _ in 0..n {
             let index = r.u32()?;
             let ticks = r.u32()? as usize;
@@ -216,6 +217,12 @@ impl Db {
             r.f32s(&mut g.m)?;
             r.f32s(&mut g.b)?;
             r.f32s(&mut g.k)?;
+            // Check the tick count against the bytes left before allocating for it.
+            ensure!(
+                ticks.saturating_mul(4 * RECORD) <= b.len() - r.at,
+                "database truncated at byte {}: trial of {ticks} ticks",
+                r.at
+            );
             let mut records = vec![0f32; ticks * RECORD];
             r.f32s(&mut records)?;
             trials.push(Trial {

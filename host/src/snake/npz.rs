@@ -227,7 +227,8 @@ pub fn parse_npy(name: &str, b: &[u8]) -> Result<Array> {
         "{name}: Fortran order"
     );
     let sh = field("shape")?;
-    let sh = &sh[1..sh.find(')').context("shape")?];
+    let sh = sh.strip_prefix('(').context("shape")?;
+    let sh = &sh[..sh.find(')').context("shape")?];
     let shape: Vec<usize> = sh
         .split(',')
         .map(str::trim)
@@ -240,8 +241,12 @@ pub fn parse_npy(name: &str, b: &[u8]) -> Result<Array> {
         d => bail!("{name}: dtype {d}"),
     };
     let data = b[start + hlen..].to_vec();
+    let bytes = shape
+        .iter()
+        .try_fold(size, |n: usize, &d| n.checked_mul(d))
+        .with_context(|| format!("{name}: shape {shape:?} too large"))?;
     ensure!(
-        data.len() == size * shape.iter().product::<usize>(),
+        data.len() == bytes,
         "{name}: {} data bytes for shape {shape:?}",
         data.len()
     );
@@ -292,6 +297,27 @@ pub fn parse_npz(b: &[u8]) -> Result<Vec<Array>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the `npz` fuzz target: a shape without `(` panicked, a huge one overflowed.
+    /// The header is edited to the same length, so only the shape is wrong.
+    #[test]
+    fn a_bad_or_huge_shape_is_an_error() {
+        let good = npy_bytes(&Array::f32("obs", vec![2], vec![1.0, 2.0]));
+        assert!(parse_npy("obs", &good).is_ok());
+        let hlen = u16::from_le_bytes([good[8], good[9]]) as usize;
+        let header = std::str::from_utf8(&good[10..10 + hlen]).unwrap();
+        assert!(header.contains("'shape': (2,)"), "{header}");
+        for bad in ["'shape': x2,)", "'shape': (9999999999999999999,)"] {
+            let body = header.replace("'shape': (2,)", bad);
+            let padded = format!("{:<w$}\n", body.trim_end(), w = hlen - 1);
+            assert_eq!(padded.len(), hlen);
+            let mut b = good[..10].to_vec();
+            b.extend(padded.bytes());
+            b.extend(&good[10 + hlen..]);
+            let e = parse_npy("obs", &b).unwrap_err();
+            println!("{bad}: {e:#}");
+        }
+    }
 
     #[test]
     fn crc_of_check_string() {
