@@ -5,7 +5,7 @@
 use std::collections::VecDeque;
 
 use ganglion_firmware::nn::{
-    quantize, AgentState, FloatNet, FloatOp, Output, PolicyBank, QuantOptions, Workspace,
+    quantize, seeded_calibration, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Workspace,
 };
 use ganglion_firmware::node::body::{BodyConfig, HexapodConfig};
 use ganglion_firmware::node::script::ScriptedModules;
@@ -33,19 +33,7 @@ fn hexapod_blob(seed: u64, version: u32) -> Vec<u8> {
 /// of the two shows.
 fn negated_head_blob(seed: u64, version: u32) -> Vec<u8> {
     let mut net = FloatNet::hexapod(seed);
-    let (weights, bias) = net
-        .ops
-        .iter_mut()
-        .find_map(|op| match op {
-            FloatOp::Dense {
-                out_dim: 3,
-                weights,
-                bias,
-                ..
-            } => Some((weights, bias)),
-            _ => None,
-        })
-        .expect("the 3-action head");
+    let (weights, bias) = net.dense_mut(3).expect("the 3-action head");
     weights.iter_mut().for_each(|w| *w = -*w);
     bias.iter_mut().for_each(|b| *b = -*b);
     quantized(&net, seed, version)
@@ -54,14 +42,7 @@ fn negated_head_blob(seed: u64, version: u32) -> Vec<u8> {
 /// Quantize with calibration inputs drawn from `seed` (the same for a net and its negated
 /// head, so both get the same scales).
 fn quantized(net: &FloatNet, seed: u64, version: u32) -> Vec<u8> {
-    let mut rng = ganglion_firmware::nn::Rng::new(seed ^ 0xABCD);
-    let calib: Vec<Vec<Vec<f32>>> = (0..4)
-        .map(|_| {
-            (0..40)
-                .map(|_| (0..7).map(|_| (rng.uniform() as f32 - 0.5) * 2.0).collect())
-                .collect()
-        })
-        .collect();
+    let calib = seeded_calibration(seed ^ 0xABCD, 4, 40, 7);
     let opts = QuantOptions {
         policy_id: 7,
         policy_version: version,

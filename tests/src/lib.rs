@@ -7,7 +7,7 @@
 
 use std::sync::{Arc, Mutex};
 
-use ganglion_firmware::nn::{quantize, FloatNet, QuantOptions, Rng};
+use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
 use ganglion_host::bus::{AnyBus, BusSpec, OpenBus};
 use ganglion_host::softctl::{
     node_config, Banks, Clock, Rig, Robot, RobotParty, SoftController, SyncGate,
@@ -21,14 +21,7 @@ use ganglion_protocol::msg::Mode;
 /// a seeded calibration set.
 pub fn hexapod_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
     let net = FloatNet::hexapod(seed);
-    let mut rng = Rng::new(seed ^ 0xABCD);
-    let calib: Vec<Vec<Vec<f32>>> = (0..4)
-        .map(|_| {
-            (0..40)
-                .map(|_| (0..7).map(|_| (rng.uniform() as f32 - 0.5) * 2.0).collect())
-                .collect()
-        })
-        .collect();
+    let calib = seeded_calibration(seed ^ 0xABCD, 4, 40, 7);
     let opts = QuantOptions {
         policy_id,
         policy_version: version,

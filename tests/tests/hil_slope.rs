@@ -14,7 +14,7 @@
 //! --seed 1 --deterministic` then `ganglion export` (int8). Training it here would take
 //! minutes in the emulated vcan VM.
 
-use ganglion_firmware::nn::{quantize, FloatNet, FloatOp, QuantOptions, Rng};
+use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
 use ganglion_hil_sim::hexapod::Terrain;
 use ganglion_host::bus::OpenBus;
 use ganglion_host::bustrain::{run_with_simulated_robot, BusEvaluator, BusOutcome, RigReport};
@@ -34,30 +34,10 @@ fn fixture() -> Vec<u8> {
 /// sqrt(6 / 131) = 0.21): the greedy choice is "no change" in every state.
 fn hold_blob() -> Vec<u8> {
     let mut net = FloatNet::hexapod(5);
-    let head = net
-        .ops
-        .iter_mut()
-        .filter_map(|op| match op {
-            FloatOp::Dense {
-                out_dim: 3,
-                weights,
-                bias,
-                ..
-            } => Some((weights, bias)),
-            _ => None,
-        })
-        .next()
-        .expect("the 3-action head");
+    let head = net.dense_mut(3).expect("the 3-action head");
     head.0.iter_mut().for_each(|w| *w *= 0.01);
     head.1.copy_from_slice(&[0.0, 10.0, 0.0]);
-    let mut rng = Rng::new(5);
-    let calib: Vec<Vec<Vec<f32>>> = (0..4)
-        .map(|_| {
-            (0..40)
-                .map(|_| (0..7).map(|_| (rng.uniform() as f32 - 0.5) * 2.0).collect())
-                .collect()
-        })
-        .collect();
+    let calib = seeded_calibration(5, 4, 40, 7);
     let opts = QuantOptions {
         policy_id: 0x484F_4C44, // "HOLD"
         policy_version: 1,

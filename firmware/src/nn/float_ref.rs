@@ -162,6 +162,20 @@ impl FloatOp {
 }
 
 impl FloatNet {
+    /// Weights (row-major `[out_dim][in_dim]`) and bias of the first dense layer with
+    /// `out_dim` outputs, e.g. a policy's action head (3 for the hexapod), to edit it.
+    pub fn dense_mut(&mut self, out_dim: usize) -> Option<(&mut Vec<f32>, &mut Vec<f32>)> {
+        self.ops.iter_mut().find_map(|op| match op {
+            FloatOp::Dense {
+                out_dim: n,
+                weights,
+                bias,
+                ..
+            } if *n == out_dim => Some((weights, bias)),
+            _ => None,
+        })
+    }
+
     /// Tensor widths (input first), checking every shape and reference.
     pub fn dims(&self) -> Result<Vec<usize>, FloatNetError> {
         let mut d = vec![self.input_dim];

@@ -34,7 +34,7 @@ pub use engine::{AgentState, Output, Plan, Policy, PolicyBank, Workspace, MAX_BL
 pub use float_ref::{FloatNet, FloatNetError, FloatOp, FloatOutput, FloatState};
 pub use ganglion_protocol::blob::{pad4, Activation, BlobError, WeightType};
 #[cfg(any(test, feature = "std"))]
-pub use quant::{quantize, QuantOptions, QuantReport};
+pub use quant::{quantize, seeded_calibration, QuantOptions, QuantReport};
 pub use rng::{sample, Rng};
 
 /// Why a policy could not be loaded or run.

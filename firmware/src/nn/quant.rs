@@ -311,6 +311,30 @@ pub fn quantize(
     ))
 }
 
+/// A seeded calibration set: `sequences` roll-outs of `len` inputs of `dim` values, each
+/// uniform in [-1, 1) from [`super::Rng`] with `seed`. The tests' and fixtures' stand-in for
+/// recorded observations: the same seed gives the same set (and so the same scales) for a
+/// network and any edit of it.
+pub fn seeded_calibration(
+    seed: u64,
+    sequences: usize,
+    len: usize,
+    dim: usize,
+) -> Vec<Vec<Vec<f32>>> {
+    let mut rng = super::Rng::new(seed);
+    (0..sequences)
+        .map(|_| {
+            (0..len)
+                .map(|_| {
+                    (0..dim)
+                        .map(|_| (rng.uniform() as f32 - 0.5) * 2.0)
+                        .collect()
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// The reference blobs every build measures and checksums (the `qemu-mps2` image, the host's
 /// `tick_checksum` example, the benches): the hexapod network with seed 2019 calibrated on
 /// gait-like inputs (policy id 2), and the authors' snake actor from `snake_json` (policy

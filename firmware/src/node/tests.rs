@@ -40,14 +40,7 @@ fn blob(seed: u64, version: u32, actions: usize) -> Vec<u8> {
             }
         }
     }
-    let mut rng = Rng::new(seed ^ 0xABCD);
-    let calib: Vec<Vec<Vec<f32>>> = (0..2)
-        .map(|_| {
-            (0..20)
-                .map(|_| (0..7).map(|_| (rng.uniform() as f32 - 0.5) * 2.0).collect())
-                .collect()
-        })
-        .collect();
+    let calib = crate::nn::seeded_calibration(seed ^ 0xABCD, 2, 20, 7);
     let opts = QuantOptions {
         policy_id: 7,
         policy_version: version,
