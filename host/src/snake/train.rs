@@ -2,8 +2,14 @@
 //! paper and the authors' Deep-SEA-Snake code (SPEC A10), on the generic machinery of
 //! [`crate::train::a3c`].
 //!
-//! - 6 workers; worker j always learns window j. Each update is one episode of 89 steps
-//!   starting at a random tick of a random trial.
+//! Two presets set what follows (`host/presets/*.toml`): `lookahead-snake`, the default of
+//! `ganglion train snake` (177-step episodes, γ 0.9, entropy 0.1, every action scored by the
+//! critic's one-step lookahead, standardised inputs), and `paper-snake`, the paper's A3C on
+//! the logged actions (89-step episodes, γ 0.995, entropy 0.01), which the items below
+//! describe where the two differ.
+//!
+//! - 6 workers; worker j always learns window j. Each update is one episode (89 steps with
+//!   `paper-snake`, 177 with `lookahead-snake`) starting at a random tick of a random trial.
 //! - Logged actions (SPEC A10): the sign of the recorded shape change, quantised by
 //!   `label_actions` with a tracked state c. By default the shape fed to it is the start
 //!   shape plus the cumulated per-step changes of the database, so a window shift (the β
@@ -13,7 +19,8 @@
 //!   SPEC's two bugs are options, fixed by default: `reward_wraparound` (r₀ from P₋₁ := P₈₈)
 //!   and `reset_returns_last` (the first state of an episode is its last one). Fixed, r₀ is
 //!   the displacement of the first step itself (P measured from the position before it).
-//! - γ 0.995, Adam lr 1e-4, entropy 0.01 (preset `paper-snake`); value loss 0.5 Σ (R − V)²;
+//! - `paper-snake`: γ 0.995, Adam lr 1e-4, entropy 0.01 (`lookahead-snake`: γ 0.9, lr 1e-4,
+//!   entropy 0.1); value loss 0.5 Σ (R − V)²;
 //!   returns discounted over the episode, bootstrapped with V of the state after it.
 //! - Critic: ours (7-64-64-1, linear output) by default; `critic = "paper"` is the
 //!   authors' 7→1→1→1→1 ReLU6 chain, which cannot go negative and dies (outputs 0).
