@@ -4,6 +4,8 @@
 
 use std::collections::VecDeque;
 
+use ganglion_bus::fault::{FaultConfig, Faults};
+use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_firmware::nn::{
     quantize, seeded_calibration, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Workspace,
 };
@@ -12,10 +14,8 @@ use ganglion_firmware::node::script::ScriptedModules;
 use ganglion_firmware::node::{Node, NodeConfig, TickSource};
 use ganglion_protocol::blob::Blob;
 use ganglion_protocol::crc::crc32;
-use ganglion_protocol::fault::{FaultConfig, FaultInjector};
 use ganglion_protocol::frame::{CanBus, Frame, TxError};
 use ganglion_protocol::ids;
-use ganglion_protocol::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, Mode, TelemetryRecord};
 use ganglion_protocol::transfer::Reassembler;
 use ganglion_protocol::upload::{SenderConfig, UploadSender};
@@ -65,9 +65,9 @@ fn arch(blob: &[u8]) -> ArchDescriptor {
 struct Outbox(VecDeque<Frame>);
 
 impl Outbox {
-    fn flush(&mut self, ep: &mut impl CanBus) {
+    fn flush(&mut self, now: u64, ep: &mut impl CanBus) {
         while let Some(f) = self.0.front() {
-            match ep.try_send(f) {
+            match ep.try_send(now, f) {
                 Ok(()) => {
                     self.0.pop_front();
                 }
@@ -83,7 +83,8 @@ impl Outbox {
 
 struct Rig {
     bus: MemBus,
-    ctrl: MemEndpoint,
+    /// The controller's endpoint, behind ganglion-bus's fault injector.
+    ctrl: Faults<MemEndpoint>,
     mods: MemEndpoint,
     host: MemEndpoint,
     node: Node<'static>,
@@ -106,7 +107,7 @@ impl Rig {
 
     fn with(bank_a_blob: Option<&[u8]>, tweak: impl FnOnce(&mut NodeConfig)) -> Rig {
         let bus = MemBus::new(BusConfig::CLASSIC_1M);
-        let ctrl = bus.endpoint("ctrl");
+        let ctrl = Faults::new(bus.endpoint("ctrl"), 99);
         let mods = bus.endpoint("modules");
         let host = bus.endpoint("host");
         let a: &'static mut PolicyBank = Box::leak(Box::new(PolicyBank::new()));
@@ -170,20 +171,20 @@ impl Rig {
                     }
                 }
             }
-            self.out_ctrl.flush(&mut self.ctrl);
-            self.out_mods.flush(&mut self.mods);
-            self.out_host.flush(&mut self.host);
+            self.out_ctrl.flush(self.now, &mut self.ctrl);
+            self.out_mods.flush(self.now, &mut self.mods);
+            self.out_host.flush(self.now, &mut self.host);
             self.now += STEP;
             self.bus.run_until(self.now);
-            while let Ok(Some(f)) = self.mods.try_recv() {
+            while let Ok(Some(f)) = self.mods.try_recv(self.now) {
                 if let Some(fb) = self.script.on_frame(&f) {
                     self.out_mods.0.push_back(fb);
                 }
             }
-            while let Ok(Some(f)) = self.ctrl.try_recv() {
+            while let Ok(Some(f)) = self.ctrl.try_recv(self.now) {
                 self.node.on_frame(self.now, &f);
             }
-            while let Ok(Some(f)) = self.host.try_recv() {
+            while let Ok(Some(f)) = self.host.try_recv(self.now) {
                 if Some(f.id()) == ids::telemetry(0) {
                     if let Ok(Some(t)) = self.host_reasm.push(&f) {
                         if let Ok(CtrlMsg::Telemetry(rec)) = CtrlMsg::decode(t.payload) {
@@ -270,10 +271,7 @@ fn transfer_under_faults_goes_live_at_a_tick_boundary_never_mixed() {
     let v2 = negated_head_blob(1, 2);
     let mut rig = Rig::new(Some(&v1));
     // 5 % loss and 1 % bit flips on everything the controller receives.
-    rig.bus.set_rx_fault(
-        &rig.ctrl,
-        Some(FaultInjector::new(FaultConfig::lossy(0.05, 0.01), 99)),
-    );
+    rig.ctrl.control().set_rx(FaultConfig::lossy(0.05, 0.01));
     rig.run(200_000_000, None);
     // Small chunks: at 5 % loss a 73-frame chunk would survive only 1 time in 90.
     let mut cfg = SenderConfig::classic(0);

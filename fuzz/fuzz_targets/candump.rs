@@ -4,7 +4,7 @@
 //! from the bytes go through format -> parse unchanged.
 #![no_main]
 
-use ganglion_protocol::candump::{format_line, parse_line};
+use ganglion_bus::candump::{format_line, parse_line};
 use ganglion_protocol::frame::{fd_round_up, Frame, Id};
 use libfuzzer_sys::fuzz_target;
 

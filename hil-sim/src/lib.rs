@@ -12,6 +12,7 @@
 // Dense small-matrix code reads best with explicit indices.
 #![allow(clippy::needless_range_loop)]
 
+pub mod gate;
 pub mod hexapod;
 mod linalg;
 pub mod node;

@@ -10,6 +10,18 @@ use ganglion_protocol::frame::{CanBus, Frame, TxError};
 use ganglion_protocol::ids;
 use ganglion_protocol::sensors::{ImuAttitude, ImuRates, Mocap, Sync};
 
+pub use crate::gate::SyncGate;
+
+/// What a test rig does to the robot between ticks (the operator who places the hexapod in
+/// each episode's start stance): it sees every frame the node receives and is called before
+/// each physics step.
+pub trait StepHook<R> {
+    /// A frame arrived.
+    fn on_frame(&mut self, frame: &Frame);
+    /// The physics is about to step from tick `tick`.
+    fn before_step(&mut self, robot: &mut R, tick: u32);
+}
+
 /// What the bus side needs from a simulated robot.
 pub trait SimRobot {
     /// Number of actuated joints.
@@ -116,8 +128,6 @@ pub struct NodeConfig {
     pub clock: Clock,
     /// Delay between a command's arrival and the module's reply, ns.
     pub latency_ns: u64,
-    /// Probability that a module does not answer a command.
-    pub drop_reply: f64,
     /// Extra Gaussian noise on the reported angle, rad.
     pub position_noise: f64,
     /// Extra Gaussian noise on the reported torque, N m.
@@ -141,7 +151,6 @@ impl Default for NodeConfig {
         NodeConfig {
             clock: Clock::Lockstep,
             latency_ns: 50_000,
-            drop_reply: 0.0,
             position_noise: 0.0,
             torque_noise: 0.0,
             dead_modules: 0,
@@ -161,8 +170,6 @@ pub struct NodeStats {
     pub commands: u64,
     /// Replies sent.
     pub replies: u64,
-    /// Replies dropped by fault injection.
-    pub dropped: u64,
     /// Frames that could not be decoded.
     pub bad_frames: u64,
     /// Sends deferred because the transmit queue was full.
@@ -203,12 +210,10 @@ pub struct SimNode<B: CanBus, R: SimRobot> {
     virtual_mask: u64,
     /// Last commanded angle of each virtual module, by id.
     virtual_p: [f32; 64],
-    /// Live modules (bit m) the gated clock waits for.
-    gate_expect: u64,
-    /// Modules (bit m) commanded since the last SYNC.
-    commanded: u64,
-    /// Time of the last SYNC, ns (gated clock).
-    last_sync_ns: Option<u64>,
+    /// The gated clock (under the other clocks it only records commands and SYNCs).
+    gate: SyncGate,
+    /// Called before each physics step (episode placement by a test rig's operator).
+    hook: Option<Box<dyn StepHook<R> + Send>>,
     /// IMU rate sample counter.
     imu_seq: u16,
     zero: Vec<f64>,
@@ -247,9 +252,18 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             joint_of,
             virtual_mask,
             virtual_p: [0.0; 64],
-            gate_expect: (simulated | virtual_mask) & !cfg.dead_modules,
-            commanded: 0,
-            last_sync_ns: None,
+            gate: match cfg.clock {
+                Clock::Gated {
+                    timeout_ns,
+                    min_period_ns,
+                } => SyncGate::new(
+                    (simulated | virtual_mask) & !cfg.dead_modules,
+                    timeout_ns,
+                    min_period_ns,
+                ),
+                _ => SyncGate::new((simulated | virtual_mask) & !cfg.dead_modules, 0, 0),
+            },
+            hook: None,
             imu_seq: 0,
             zero: vec![0.0; n],
             pending: Vec::with_capacity(MAX_PENDING),
@@ -293,7 +307,10 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
     /// physics if the clock says so (real time: `now_ns` reached the next tick; gated: the
     /// tick's commands are in, see [`Clock::Gated`]), and send what is due.
     pub fn poll(&mut self, now_ns: u64) -> Result<(), NodeError<B::Error>> {
-        while let Some(f) = self.bus.try_recv().map_err(NodeError::Bus)? {
+        while let Some(f) = self.bus.try_recv(now_ns).map_err(NodeError::Bus)? {
+            if let Some(h) = self.hook.as_mut() {
+                h.on_frame(&f);
+            }
             self.handle(&f, now_ns);
         }
         match self.cfg.clock {
@@ -303,7 +320,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
                 // Catch up at most a few ticks: a stalled host should not spin the physics.
                 let mut n = 0;
                 while now_ns >= self.next_tick_ns && n < 4 {
-                    self.step_and_report(now_ns);
+                    self.step_and_report(now_ns, false);
                     self.next_tick_ns += dt_ns;
                     n += 1;
                 }
@@ -311,42 +328,19 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
                     self.next_tick_ns = now_ns + dt_ns;
                 }
             }
-            Clock::Gated {
-                timeout_ns,
-                min_period_ns,
-            } => {
+            Clock::Gated { .. } => {
                 // Replies already due go out before the gate is judged, so that they precede
                 // the next SYNC on the bus.
                 self.flush(now_ns)?;
-                if let Some(timed_out) = self.gate_open(now_ns, timeout_ns, min_period_ns) {
+                if let Some(timed_out) = self.gate.due(now_ns, self.pending.is_empty()) {
                     if timed_out {
                         self.stats.gate_timeouts += 1;
                     }
-                    self.step_and_report(now_ns);
+                    self.step_and_report(now_ns, timed_out);
                 }
             }
         }
         self.flush(now_ns)
-    }
-
-    /// Gated clock: `Some(timed_out)` when the next tick is due at `now_ns`.
-    fn gate_open(&self, now_ns: u64, timeout_ns: u64, min_period_ns: u64) -> Option<bool> {
-        let Some(t) = self.last_sync_ns else {
-            return (now_ns >= min_period_ns).then_some(false);
-        };
-        let waited = now_ns.saturating_sub(t);
-        if waited < min_period_ns {
-            return None;
-        }
-        // Replies still waiting for their latency (or for room on the bus) hold the gate.
-        let replies_out = self.pending.is_empty();
-        if self.commanded & self.gate_expect == self.gate_expect && replies_out {
-            Some(false)
-        } else if waited >= timeout_ns {
-            Some(true)
-        } else {
-            None
-        }
     }
 
     /// When the node next wants to be polled, ns (absolute; may be `<= now_ns` if something
@@ -359,33 +353,45 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
         let clock = match self.cfg.clock {
             Clock::Lockstep => None,
             Clock::RealTime => Some(self.next_tick_ns),
-            Clock::Gated {
-                timeout_ns,
-                min_period_ns,
-            } => Some(match self.last_sync_ns {
-                None => min_period_ns,
-                Some(t) if self.commanded & self.gate_expect == self.gate_expect => {
-                    t.saturating_add(min_period_ns)
-                }
-                Some(t) => t.saturating_add(min_period_ns.max(timeout_ns)),
-            }),
+            Clock::Gated { .. } => Some(self.gate.next_wakeup()),
         };
-        [clock, self.next_due_ns()].into_iter().flatten().min()
+        [clock, self.next_due_ns(), self.bus.next_release_ns()]
+            .into_iter()
+            .flatten()
+            .min()
     }
 
     /// Step the physics one tick and send the sensor frames and SYNC (lockstep: the caller's
     /// tick; also usable to force a tick under the other clocks).
     pub fn tick(&mut self, now_ns: u64) -> Result<(), NodeError<B::Error>> {
-        self.step_and_report(now_ns);
+        self.step_and_report(now_ns, false);
         self.flush(now_ns)
     }
 
-    fn step_and_report(&mut self, now_ns: u64) {
+    /// Call `hook` before every physics step from now on (a test rig's operator placing the
+    /// robot for an episode; it sees every frame the node receives).
+    pub fn set_hook(&mut self, hook: Box<dyn StepHook<R> + Send>) {
+        self.hook = Some(hook);
+    }
+
+    /// The gated clock's state.
+    pub fn gate(&self) -> &SyncGate {
+        &self.gate
+    }
+
+    /// The gated clock's state, mutably (e.g. [`SyncGate::set_first_waits`]).
+    pub fn gate_mut(&mut self) -> &mut SyncGate {
+        &mut self.gate
+    }
+
+    fn step_and_report(&mut self, now_ns: u64, timed_out: bool) {
+        if let Some(h) = self.hook.as_mut() {
+            h.before_step(&mut self.robot, self.tick);
+        }
         self.robot.step();
         self.tick = self.tick.wrapping_add(1);
         self.stats.ticks += 1;
-        self.commanded = 0;
-        self.last_sync_ns = Some(now_ns);
+        self.gate.sent(now_ns, timed_out);
         // The protocol's payloads (`ganglion_protocol::sensors`); the constant standard ids
         // cannot make `to_frame` fail, and a frame that did would be dropped, not sent wrong.
         if self.cfg.imu {
@@ -444,7 +450,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             return;
         }
         let Some(j) = joint.map(usize::from) else {
-            self.handle_virtual(f, m, bit, now_ns);
+            self.handle_virtual(f, m, now_ns);
             return;
         };
         match Command::decode(f.data(), &self.limits) {
@@ -452,7 +458,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
                 c.p_des += self.zero[j] as f32;
                 self.robot.set_command(j, c);
                 self.stats.commands += 1;
-                self.commanded |= bit;
+                self.gate.on_command(m);
             }
             Err(CodecError::Special(s)) => match s {
                 Special::EnterMotorMode => self.robot.set_enabled(j, true),
@@ -464,11 +470,8 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
                 return;
             }
         }
-        // A real module answers every command and special frame with its state.
-        if self.rng.chance(self.cfg.drop_reply) {
-            self.stats.dropped += 1;
-            return;
-        }
+        // A real module answers every command and special frame with its state (a module
+        // that does not: ganglion_bus's fault injector, `silent` or transmit loss).
         let (p, v, t) = self.robot.joint_feedback(j);
         let fb = Feedback {
             module: m,
@@ -480,7 +483,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
     }
 
     /// A module the model does not simulate: it is where it was told to be.
-    fn handle_virtual(&mut self, f: &Frame, m: u8, bit: u64, now_ns: u64) {
+    fn handle_virtual(&mut self, f: &Frame, m: u8, now_ns: u64) {
         let Some(p) = self.virtual_p.get_mut(m as usize) else {
             return;
         };
@@ -488,7 +491,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             Ok(c) => {
                 *p = c.p_des;
                 self.stats.commands += 1;
-                self.commanded |= bit;
+                self.gate.on_command(m);
             }
             Err(CodecError::Special(Special::SetZero)) => *p = 0.0,
             Err(CodecError::Special(_)) => {}
@@ -498,10 +501,6 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             }
         }
         let p = *p;
-        if self.rng.chance(self.cfg.drop_reply) {
-            self.stats.dropped += 1;
-            return;
-        }
         let fb = Feedback {
             module: m,
             p,
@@ -528,7 +527,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
                 i += 1;
                 continue;
             }
-            match self.bus.try_send(&f) {
+            match self.bus.try_send(now_ns, &f) {
                 Ok(()) => {
                     if ids::fb_module(f.id()).is_some() {
                         self.stats.replies += 1;
@@ -555,7 +554,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
 mod tests {
     use super::*;
     use crate::snake::{PegArray, Serpenoid, SnakeParams, SnakeWorld, JOINTS};
-    use ganglion_protocol::mem::{BusConfig, MemBus, MemEndpoint};
+    use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
 
     /// A controller on the bus that ticks on SYNC: `compute_ns` after each SYNC it sends the
     /// serpenoid to the 8 planar modules and 0 to the 8 vertical ones (all 16, as the real
@@ -575,7 +574,7 @@ mod tests {
 
     impl FakeController {
         fn poll(&mut self, now: u64) {
-            while let Some(f) = self.bus.try_recv().unwrap() {
+            while let Some(f) = self.bus.try_recv(now).unwrap() {
                 if f.id() == ganglion_protocol::Id::Standard(ids::SYNC) {
                     let s = Sync::decode(f.data()).unwrap();
                     self.syncs.push((u64::from(s.time_us) * 1000, s.tick));
@@ -595,7 +594,7 @@ mod tests {
                 let d = c.encode(&self.limits);
                 q[j] = Command::decode(&d, &self.limits).unwrap();
                 let f = Frame::new(ids::actuator_cmd((2 * j + 1) as u8).unwrap(), &d).unwrap();
-                self.bus.try_send(&f).unwrap();
+                self.bus.try_send(now, &f).unwrap();
             }
             for m in (2..=16u8).step_by(2) {
                 let c = Command {
@@ -606,7 +605,7 @@ mod tests {
                     t_ff: 0.0,
                 };
                 let f = Frame::new(ids::actuator_cmd(m).unwrap(), &c.encode(&self.limits)).unwrap();
-                self.bus.try_send(&f).unwrap();
+                self.bus.try_send(now, &f).unwrap();
             }
             self.sent.push(q);
         }

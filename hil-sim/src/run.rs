@@ -2,20 +2,17 @@
 //! built-in open-loop driver (the nominal serpenoid, or the hexapod's standing pose, as MIT
 //! frames) when no controller is attached, logging one CSV row per control tick.
 //!
-//! [`run_snake_mem`] and [`run_hexapod_mem`] run lockstep on the in-memory bus's virtual
-//! time (bit-for-bit repeatable). The pieces ([`SnakeRun::world`], [`Driver`],
-//! [`DriverNode`], [`Logged`]) are public so that a caller with a wall clock and a real bus
-//! (the host's `ganglion sim --bus IFACE`) runs the same worlds and logs.
+//! The run specs ([`SnakeRun`], [`HexapodRun`]), the built-in [`Driver`] and the CSV log
+//! ([`Logged`]) live here, with the robots; the runs themselves are parties on the rig's
+//! scheduler (`ganglion_rig::run`), on the in-memory bus or a real one.
 
 use crate::hexapod::{HexapodParams, HexapodWorld, HEX_JOINTS};
-use crate::node::{NodeConfig, SimNode, SimRobot};
+use crate::node::SimRobot;
 use crate::snake::{PegArray, PegArrayParams, Serpenoid, SnakeParams, SnakeWorld, JOINTS};
 use ganglion_protocol::actuator::Command;
-use ganglion_protocol::frame::{CanBus, Frame, Id};
+use ganglion_protocol::frame::Frame;
 use ganglion_protocol::ids;
-use ganglion_protocol::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_protocol::robot::{HexapodDescription, SnakeDescription, HEX_LEGS};
-use ganglion_protocol::sensors::Sync;
 use std::io::Write;
 
 /// Errors of a run.
@@ -207,102 +204,6 @@ impl Driver {
     }
 }
 
-/// The driver on its own bus endpoint, ticking on the simulator's SYNC like a controller:
-/// the first tick's commands at once, then on SYNC `k` the commands for tick `k + 1`.
-pub struct DriverNode<B: CanBus> {
-    bus: B,
-    driver: Driver,
-    dt: f64,
-    started: bool,
-    /// Command frames sent.
-    pub sent: u64,
-}
-
-impl<B: CanBus> DriverNode<B> {
-    /// `driver` on `bus`, for a robot ticking every `dt` s.
-    pub fn new(bus: B, driver: Driver, dt: f64) -> DriverNode<B> {
-        DriverNode {
-            bus,
-            driver,
-            dt,
-            started: false,
-            sent: 0,
-        }
-    }
-
-    fn send_for(&mut self, tick: u32) -> Result<(), RunError> {
-        for f in self.driver.frames(f64::from(tick + 1) * self.dt)? {
-            self.bus.try_send(&f).map_err(|e| bus_err(&e))?;
-            self.sent += 1;
-        }
-        Ok(())
-    }
-
-    /// Take what arrived (answering SYNC with the next tick's commands; feedback and sensor
-    /// frames are dropped: the driver is open loop).
-    pub fn poll(&mut self) -> Result<(), RunError> {
-        if !self.started {
-            self.started = true;
-            self.send_for(0)?;
-        }
-        while let Some(f) = self.bus.try_recv().map_err(|e| bus_err(&e))? {
-            if f.id() == Id::Standard(ids::SYNC) {
-                if let Ok(s) = Sync::decode(f.data()) {
-                    self.send_for(s.tick)?;
-                }
-            }
-        }
-        Ok(())
-    }
-}
-
-/// Run `world` in lockstep on a fresh in-memory bus with `driver`, `ticks` control ticks,
-/// writing the CSV log to `out`; returns the node (for the final state and counters).
-pub fn run_lockstep_mem<R: Logged>(
-    world: R,
-    driver: Driver,
-    cfg: NodeConfig,
-    ticks: u64,
-    out: &mut dyn Write,
-) -> Result<SimNode<MemEndpoint, R>, RunError> {
-    let bus = MemBus::new(BusConfig::CLASSIC_1M);
-    let (sim, drv) = (bus.endpoint("sim"), bus.endpoint("driver"));
-    run_lockstep_on(&bus, sim, drv, world, driver, cfg, ticks, out)
-}
-
-/// [`run_lockstep_mem`] on a given in-memory bus (e.g. one with a capture tap), through
-/// endpoints of it the caller made (`node_bus` for the simulator, `driver_bus` for the
-/// driver, possibly wrapped). The bus's virtual time is the clock.
-#[allow(clippy::too_many_arguments)]
-pub fn run_lockstep_on<R: Logged, B: CanBus, D: CanBus>(
-    bus: &MemBus,
-    node_bus: B,
-    driver_bus: D,
-    world: R,
-    driver: Driver,
-    cfg: NodeConfig,
-    ticks: u64,
-    out: &mut dyn Write,
-) -> Result<SimNode<B, R>, RunError> {
-    let dt = world.dt();
-    writeln!(out, "{}", world.log_header())?;
-    let mut node = SimNode::new(node_bus, world, cfg);
-    let mut drv = DriverNode::new(driver_bus, driver, dt);
-    for k in 0..ticks {
-        drv.poll()?;
-        bus.run_until_idle();
-        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        // Let the replies' latency pass, then tick.
-        bus.run_until(bus.now_ns() + cfg.latency_ns);
-        node.poll(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        bus.run_until_idle();
-        node.tick(bus.now_ns()).map_err(|e| bus_err(&e))?;
-        bus.run_until_idle();
-        node.robot().log_row(k + 1, out)?;
-    }
-    Ok(node)
-}
-
 /// What to run.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SnakeRun {
@@ -351,17 +252,6 @@ impl SnakeRun {
     pub fn ticks(&self) -> u64 {
         (self.seconds / self.params.dt).round() as u64
     }
-}
-
-/// Run the snake on an in-memory bus in lockstep with the built-in serpenoid driver,
-/// writing the CSV log to `out`. Returns the final mocap position.
-pub fn run_snake_mem(spec: &SnakeRun, out: &mut dyn Write) -> Result<[f64; 3], RunError> {
-    let cfg = NodeConfig {
-        seed: spec.seed,
-        ..NodeConfig::default()
-    };
-    let node = run_lockstep_mem(spec.world(), spec.driver(), cfg, spec.ticks(), out)?;
-    Ok(node.robot().mocap())
 }
 
 /// A hexapod run: the robot on the in-memory bus in lockstep, the built-in driver holding the
@@ -420,92 +310,5 @@ impl HexapodRun {
     /// Control ticks in `seconds`.
     pub fn ticks(&self) -> u64 {
         (self.seconds / f64::from(self.params.dt)).round() as u64
-    }
-}
-
-/// Run the hexapod standing (see [`HexapodRun`]), logging to `out`; returns the final body
-/// position.
-pub fn run_hexapod_mem(spec: &HexapodRun, out: &mut dyn Write) -> Result<[f64; 3], RunError> {
-    let cfg = NodeConfig {
-        seed: spec.seed,
-        ..NodeConfig::default()
-    };
-    let node = run_lockstep_mem(spec.world(), spec.driver(), cfg, spec.ticks(), out)?;
-    Ok(node.robot().body_position().map(f64::from))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn two_runs_give_identical_logs() {
-        let spec = SnakeRun {
-            seconds: 2.0,
-            seed: 11,
-            params: SnakeParams {
-                torque_noise: 0.05,
-                ..SnakeParams::default()
-            },
-            ..SnakeRun::default()
-        };
-        let mut a = Vec::new();
-        let mut b = Vec::new();
-        run_snake_mem(&spec, &mut a).unwrap();
-        run_snake_mem(&spec, &mut b).unwrap();
-        assert_eq!(a, b);
-        let text = String::from_utf8(a).unwrap();
-        assert_eq!(text.lines().count(), 1 + 102);
-        assert!(
-            text.starts_with("step,current_time_s,currentpos_x,currentpos_y,currentpos_z,angle_0")
-        );
-        let mut c = Vec::new();
-        run_snake_mem(&SnakeRun { seed: 12, ..spec }, &mut c).unwrap();
-        assert_ne!(text.as_bytes(), &c[..]);
-    }
-
-    /// The driver over the bus gives the world the same commands, one tick ahead, as the
-    /// serpenoid fed in process.
-    #[test]
-    fn driver_run_matches_the_gait_in_process() {
-        let spec = SnakeRun {
-            seconds: 1.0,
-            seed: 2,
-            ..SnakeRun::default()
-        };
-        let node = run_lockstep_mem(
-            spec.world(),
-            spec.driver(),
-            NodeConfig::default(),
-            spec.ticks(),
-            &mut std::io::sink(),
-        )
-        .unwrap();
-        let mut w = spec.world();
-        let l = spec.params.desc.limits;
-        for k in 0..spec.ticks() {
-            let c = spec
-                .gait
-                .commands((k + 1) as f64 * spec.params.dt)
-                .map(|c| Command::decode(&c.encode(&l), &l).unwrap());
-            w.step_with(&c);
-        }
-        assert_eq!(node.robot().joint_angles(), w.joint_angles());
-        assert_eq!(node.stats().commands, 16 * spec.ticks());
-        assert_eq!(node.stats().replies, 16 * spec.ticks());
-    }
-
-    #[test]
-    fn hexapod_logs_are_identical_and_it_stands() {
-        let spec = HexapodRun {
-            seconds: 1.0,
-            ..HexapodRun::default()
-        };
-        let (mut a, mut b) = (Vec::new(), Vec::new());
-        let end = run_hexapod_mem(&spec, &mut a).unwrap();
-        run_hexapod_mem(&spec, &mut b).unwrap();
-        assert_eq!(a, b);
-        assert!(end[2] > 0.15, "standing at {end:?}");
-        assert_eq!(String::from_utf8(a).unwrap().lines().count(), 1 + 50);
     }
 }

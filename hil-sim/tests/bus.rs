@@ -2,12 +2,12 @@
 //! MIT frames on every SYNC; the run must match the in-process world fed the same
 //! (quantised) commands bit for bit.
 
+use ganglion_bus::mem::{BusConfig, MemBus};
 use ganglion_hil_sim::node::{NodeConfig, SimNode};
 use ganglion_hil_sim::snake::*;
 use ganglion_protocol::actuator::{Command, Feedback};
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids;
-use ganglion_protocol::mem::{BusConfig, MemBus};
 use ganglion_protocol::sensors::{Mocap, Sync};
 
 fn quantised(c: &[Command; JOINTS], l: &ganglion_protocol::actuator::Limits) -> [Command; JOINTS] {
@@ -46,7 +46,7 @@ fn lockstep_over_mem_bus_matches_in_process() {
                 &c.encode(&limits),
             )
             .unwrap();
-            ctrl.try_send(&f).unwrap();
+            ctrl.try_send(bus.now_ns(), &f).unwrap();
         }
         // The even modules, which the planar model does not simulate, answer too.
         for m in (2..=16u8).step_by(2) {
@@ -58,7 +58,7 @@ fn lockstep_over_mem_bus_matches_in_process() {
                 t_ff: 0.0,
             };
             let f = Frame::new(ids::actuator_cmd(m).unwrap(), &c.encode(&limits)).unwrap();
-            ctrl.try_send(&f).unwrap();
+            ctrl.try_send(bus.now_ns(), &f).unwrap();
         }
         bus.run_until_idle();
         node.poll(bus.now_ns()).unwrap();
@@ -69,7 +69,7 @@ fn lockstep_over_mem_bus_matches_in_process() {
         node.tick(tick_ns).unwrap();
         bus.run_until_idle();
         reference.step_with(&quantised(&cmds, &limits));
-        while let Some(f) = ctrl.try_recv().unwrap() {
+        while let Some(f) = ctrl.try_recv(bus.now_ns()).unwrap() {
             if let Some(m) = ids::fb_module(f.id()) {
                 let fb = Feedback::decode(f.data(), &limits).unwrap();
                 assert_eq!(fb.module, m);

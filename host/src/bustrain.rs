@@ -25,6 +25,8 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::mpsc::{channel, Receiver, Sender};
+
+use ganglion_rig::{Party, RigError};
 use std::thread::JoinHandle;
 
 use anyhow::{anyhow, bail, Result};
@@ -37,9 +39,9 @@ use ganglion_protocol::transfer::{next_transfer_id, Reassembler, SegState};
 use crate::env::MultiAgentEnv;
 use crate::hexport::{self, ExportReport};
 use crate::online::{Episode, ExperienceCollector};
-use crate::softctl::Outbox;
 use crate::train::hexapod::{EpisodeSummary, HexapodTrainer};
 use crate::uploader::{UploadOptions, UploadPoll, UploadReport, Uploader};
+use ganglion_rig::controller::Outbox;
 
 /// Settings of a run.
 #[derive(Clone, Debug)]
@@ -389,7 +391,7 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
         }
     }
 
-    fn send_msg<B: CanBus>(&mut self, msg: &HostMsg<'_>, bus: &mut B) -> Result<()> {
+    fn send_msg<B: CanBus>(&mut self, now: u64, msg: &HostMsg<'_>, bus: &mut B) -> Result<()> {
         send_host_msg(
             self.opts.node,
             self.opts.upload.kind,
@@ -397,7 +399,7 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
             msg,
             &mut self.outbox,
         )?;
-        self.outbox.flush(bus);
+        self.outbox.flush(now, bus);
         Ok(())
     }
 
@@ -407,9 +409,9 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
         if let Some(e) = self.error.take() {
             return Err(e);
         }
-        self.outbox.flush(bus);
+        self.outbox.flush(now, bus);
         while let Some(m) = self.setup.pop_front() {
-            self.send_msg(&m, bus)?;
+            self.send_msg(now, &m, bus)?;
         }
         // Results of the learner.
         while let Some(d) = self.engine.take() {
@@ -521,25 +523,34 @@ pub fn check_progress(stats: &BusTrainStats, waited_s: f64) -> Result<()> {
     Ok(())
 }
 
-/// The host's side of a run with the robot in this process (see [`run_with_simulated_robot`]).
+/// The host's side of a run with the robot in this process (see [`run_with_simulated_robot`]):
+/// frames in, frames out on the bus it is given. [`OnBus`] makes it a rig [`Party`] on its
+/// endpoint.
 pub trait HostParty {
     /// Offer a frame from the bus.
     fn on_frame(&mut self, now: u64, f: &Frame);
     /// Send what is due; returns when it wants to run again.
-    fn poll(&mut self, now: u64, bus: &mut crate::bus::AnyBus) -> Result<Option<u64>>;
+    fn poll(&mut self, now: u64, bus: &mut ganglion_bus::Endpoint) -> Result<Option<u64>>;
     /// True when the run is over.
     fn is_done(&self) -> bool;
+    /// The episodes learned so far and the counters (none for a host that does not learn).
+    fn progress(&self) -> (&[EpisodeSummary], BusTrainStats) {
+        (&[], BusTrainStats::default())
+    }
 }
 
 impl<E: MultiAgentEnv + Send + 'static> HostParty for BusTrainer<E> {
     fn on_frame(&mut self, now: u64, f: &Frame) {
         BusTrainer::on_frame(self, now, f)
     }
-    fn poll(&mut self, now: u64, bus: &mut crate::bus::AnyBus) -> Result<Option<u64>> {
+    fn poll(&mut self, now: u64, bus: &mut ganglion_bus::Endpoint) -> Result<Option<u64>> {
         BusTrainer::poll(self, now, bus)
     }
     fn is_done(&self) -> bool {
         BusTrainer::is_done(self)
+    }
+    fn progress(&self) -> (&[EpisodeSummary], BusTrainStats) {
+        (self.summaries(), self.stats())
     }
 }
 
@@ -549,9 +560,41 @@ pub struct RigReport {
     /// The controller's counters.
     pub controller: ganglion_firmware::node::NodeStats,
     /// The simulator's counters.
-    pub sim: crate::hexsim::HexapodSimStats,
+    pub sim: ganglion_rig::hexapod::HexapodSimStats,
     /// Bus time the run took, s (virtual on the in-memory bus).
     pub bus_seconds: f64,
+}
+
+/// A [`HostParty`] on its endpoint: a rig [`Party`]. An error of the host ends the run (it
+/// is kept for the caller, as the scheduler knows only [`RigError`]).
+pub struct OnBus<'h> {
+    host: &'h mut dyn HostParty,
+    bus: ganglion_bus::Endpoint,
+    wake: Option<u64>,
+    error: Option<anyhow::Error>,
+}
+
+impl Party for OnBus<'_> {
+    fn poll(&mut self, now: u64) -> std::result::Result<(), RigError> {
+        while let Ok(Some(f)) = self.bus.try_recv(now) {
+            self.host.on_frame(now, &f);
+        }
+        match self.host.poll(now, &mut self.bus) {
+            Ok(w) => self.wake = w,
+            Err(e) => {
+                let msg = format!("{e:#}");
+                self.error = Some(e);
+                return Err(RigError::new("host", msg));
+            }
+        }
+        Ok(())
+    }
+    fn next_wakeup(&self, _now: u64) -> Option<u64> {
+        [self.wake, self.bus.next_release_ns()]
+            .into_iter()
+            .flatten()
+            .min()
+    }
 }
 
 /// Three parties on `open`: the soft controller (the firmware core, ticking on SYNC) and
@@ -559,34 +602,30 @@ pub struct RigReport {
 /// the in-memory bus runs on virtual time, an interface on the wall clock. Runs until the
 /// host is done or `limit_ns` of bus time passed (an error). `each` runs after every pass.
 pub fn run_with_simulated_robot(
-    open: &mut crate::bus::OpenBus,
+    open: &mut ganglion_bus::OpenBus,
     node: u8,
     link: ganglion_protocol::transfer::FrameKind,
-    sim: crate::hexsim::HexapodSimConfig,
+    sim: ganglion_rig::hexapod::HexapodSimConfig,
     host: &mut dyn HostParty,
     limit_ns: u64,
     mut each: impl FnMut(&dyn HostParty),
 ) -> Result<RigReport> {
-    use crate::softctl::{node_config, Banks, Clock, Robot, SoftController};
+    use ganglion_rig::{node_config, Banks, RobotKind, Scheduler, SoftController};
     // Receivers first: vcan drops frames nobody is bound to.
     let robot_bus = open.endpoint("robot")?;
     let ctl_bus = open.endpoint("controller")?;
-    let mut host_bus = open.endpoint("host")?;
+    let host_bus = open.endpoint("host")?;
     let mut banks = Banks::new();
-    let mut cfg = node_config(Robot::Hexapod, Mode::Baseline, true);
+    let mut cfg = node_config(RobotKind::Hexapod, Mode::Baseline, true);
     cfg.node = node;
     cfg.link = link;
     let mut ctl = SoftController::new(cfg, &mut banks, ctl_bus);
-    let mut robot = Some(crate::hexsim::HexapodSim::new(
+    let mut robot = Some(ganglion_rig::hexapod::HexapodSim::new(
         robot_bus,
-        crate::hexsim::HexapodSimConfig { node, ..sim },
+        ganglion_rig::hexapod::HexapodSimConfig { node, ..sim },
     ));
-    let on_iface = matches!(open.spec(), crate::bus::BusSpec::Iface(_));
-    let mut clock = if on_iface {
-        Clock::real_time()
-    } else {
-        Clock::virtual_time(100_000)
-    };
+    let on_iface = matches!(open.spec(), ganglion_bus::BusSpec::Iface(_));
+    let mut sched = Scheduler::for_bus(open);
     // On an interface the robot runs on its own thread, as it would be its own machine: a
     // slow physics step (in the emulated VM) then holds up only the robot, not the
     // controller's and the host's handling of the bus. On the in-memory bus everything runs
@@ -597,44 +636,45 @@ pub fn run_with_simulated_robot(
     if let Some(mut r) = robot.take_if(|_| on_iface) {
         let stop = stop.clone();
         robot_thread = Some(std::thread::spawn(
-            move || -> Result<crate::hexsim::HexapodSimStats> {
-                let mut clock = Clock::real_time();
+            move || -> Result<ganglion_rig::hexapod::HexapodSimStats> {
+                let mut sched = Scheduler::real_time();
                 while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    let now = clock.now();
-                    let wake = r.poll(now)?;
-                    clock.advance(wake, None);
+                    sched.step(&mut [&mut r], u64::MAX)?;
                 }
                 Ok(r.stats())
             },
         ));
     }
-    while !host.is_done() {
-        let now = clock.now();
-        if now > limit_ns {
+    let mut host_side = OnBus {
+        host,
+        bus: host_bus,
+        wake: None,
+        error: None,
+    };
+    while !host_side.host.is_done() {
+        if sched.now() > limit_ns {
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
             bail!(
                 "the run did not finish in {:.0} s of bus time",
-                now as f64 / 1e9
+                sched.now() as f64 / 1e9
             );
         }
         if robot_thread.as_ref().is_some_and(|t| t.is_finished()) {
             break;
         }
-        let w_robot = match robot.as_mut() {
-            Some(r) => r.poll(now)?,
-            None => None,
+        let r = match robot.as_mut() {
+            Some(r) => sched.step(
+                &mut [r as &mut dyn Party, &mut ctl, &mut host_side],
+                u64::MAX,
+            ),
+            None => sched.step(&mut [&mut ctl as &mut dyn Party, &mut host_side], u64::MAX),
         };
-        ctl.step(now);
-        while let Ok(Some(f)) = host_bus.try_recv() {
-            host.on_frame(now, &f);
+        if let Some(e) = host_side.error.take() {
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            return Err(e);
         }
-        let w_host = host.poll(now, &mut host_bus)?;
-        each(&*host);
-        let wake = [w_robot, w_host, ctl.next_wakeup(now)]
-            .into_iter()
-            .flatten()
-            .min();
-        clock.advance(wake, open.mem());
+        r?;
+        each(&*host_side.host);
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let sim_stats = match robot_thread {
@@ -643,13 +683,13 @@ pub fn run_with_simulated_robot(
             .map_err(|_| anyhow!("the simulator thread panicked"))??,
         None => robot.map(|r| r.stats()).unwrap_or_default(),
     };
-    if !host.is_done() {
+    if !host_side.host.is_done() {
         bail!("the simulator stopped before the run was done");
     }
     Ok(RigReport {
         controller: ctl.stats(),
         sim: sim_stats,
-        bus_seconds: clock.now() as f64 / 1e9,
+        bus_seconds: sched.now() as f64 / 1e9,
     })
 }
 
@@ -672,23 +712,23 @@ pub struct SimRunResult<E: MultiAgentEnv> {
 /// Online training with the robot in this process ([`run_with_simulated_robot`]).
 /// `on_episode` sees every learned episode's summary.
 pub fn train_with_simulated_robot<E: MultiAgentEnv + Send + 'static>(
-    open: &mut crate::bus::OpenBus,
+    open: &mut ganglion_bus::OpenBus,
     trainer: HexapodTrainer<E>,
     opts: BusTrainOptions,
-    sim: crate::hexsim::HexapodSimConfig,
+    sim: ganglion_rig::hexapod::HexapodSimConfig,
     mut on_episode: impl FnMut(&EpisodeSummary, &BusTrainStats),
 ) -> Result<SimRunResult<E>> {
     let (node, link) = (opts.node, opts.upload.kind);
     // Generous: every episode may run three times (episodes of an outdated policy are not
     // learned from), plus the first upload.
     let mut limit_ns = (opts.episodes + 4) * 3 * u64::from(opts.episode_ticks()) * 20_000_000;
-    if matches!(open.spec(), crate::bus::BusSpec::Iface(_)) {
+    if matches!(open.spec(), ganglion_bus::BusSpec::Iface(_)) {
         // On the wall clock, gated lockstep stretches time when a party is slow (an
         // emulated machine) and inline learning holds everyone: be generous.
         limit_ns *= 10;
     }
     let mut opts = opts;
-    if matches!(open.spec(), crate::bus::BusSpec::Iface(_)) {
+    if matches!(open.spec(), ganglion_bus::BusSpec::Iface(_)) {
         // On the wall clock the controller must keep being served while the host learns.
         opts.threaded = true;
     }
@@ -711,7 +751,7 @@ pub fn train_with_simulated_robot<E: MultiAgentEnv + Send + 'static>(
             fn on_frame(&mut self, now: u64, f: &Frame) {
                 self.bt.on_frame(now, f)
             }
-            fn poll(&mut self, now: u64, bus: &mut crate::bus::AnyBus) -> Result<Option<u64>> {
+            fn poll(&mut self, now: u64, bus: &mut ganglion_bus::Endpoint) -> Result<Option<u64>> {
                 let w = self.bt.poll(now, bus)?;
                 while *self.seen < self.bt.summaries().len() {
                     let st = self.bt.stats();
@@ -853,11 +893,11 @@ impl HostParty for BusEvaluator<'_> {
         }
     }
 
-    fn poll(&mut self, now: u64, bus: &mut crate::bus::AnyBus) -> Result<Option<u64>> {
-        self.outbox.flush(bus);
+    fn poll(&mut self, now: u64, bus: &mut ganglion_bus::Endpoint) -> Result<Option<u64>> {
+        self.outbox.flush(now, bus);
         while let Some(m) = self.setup.pop_front() {
             send_host_msg(self.node, self.kind, &mut self.tids.0, &m, &mut self.outbox)?;
-            self.outbox.flush(bus);
+            self.outbox.flush(now, bus);
         }
         let mut wake = None;
         if let Some(u) = self.uploader.as_mut() {
@@ -945,29 +985,37 @@ pub fn send_host_msg(
 /// thread so the telemetry keeps being read. Prints a status line now and then; fails with a
 /// clear message when no controller announces an episode.
 pub fn train_alone<E: MultiAgentEnv + Send + 'static>(
-    open: &mut crate::bus::OpenBus,
+    open: &mut ganglion_bus::OpenBus,
     trainer: HexapodTrainer<E>,
     mut opts: BusTrainOptions,
     mut on_episode: impl FnMut(&EpisodeSummary, &BusTrainStats),
 ) -> Result<HexapodTrainer<E>> {
-    use crate::softctl::Clock;
     opts.threaded = true;
-    let mut bus = open.endpoint("host")?;
+    let bus = open.endpoint("host")?;
     let mut bt = BusTrainer::new(trainer, opts);
-    let mut clock = Clock::real_time();
+    let mut sched = ganglion_rig::Scheduler::for_bus(open);
     let mut seen = 0;
-    while !bt.is_done() {
-        let now = clock.now();
-        while let Ok(Some(f)) = bus.try_recv() {
-            bt.on_frame(now, &f);
+    {
+        let mut host = OnBus {
+            host: &mut bt,
+            bus,
+            wake: None,
+            error: None,
+        };
+        while !host.host.is_done() {
+            let r = sched.step(&mut [&mut host as &mut dyn Party], u64::MAX);
+            if let Some(e) = host.error.take() {
+                return Err(e);
+            }
+            r?;
+            // The summaries of the trainer behind the adapter.
+            let (summaries, stats) = host.host.progress();
+            while seen < summaries.len() {
+                on_episode(&summaries[seen], &stats);
+                seen += 1;
+            }
+            check_progress(&stats, sched.now() as f64 / 1e9)?;
         }
-        let wake = bt.poll(now, &mut bus)?;
-        while seen < bt.summaries().len() {
-            on_episode(&bt.summaries()[seen], &bt.stats());
-            seen += 1;
-        }
-        check_progress(&bt.stats(), now as f64 / 1e9)?;
-        clock.advance(wake, open.mem());
     }
     bt.finish()
 }

@@ -4,15 +4,15 @@
 //! classic CAN bus at 1 Mbit/s. Everything crosses the bus as frames.
 
 use anyhow::{bail, Result};
+use ganglion_bus::mem::{BusConfig, LoadReport, MemBus};
 use ganglion_hil_sim::hexapod::{default_stance, HexapodParams, HexapodWorld, Terrain};
 use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode};
 use ganglion_protocol::ids::Class;
-use ganglion_protocol::mem::{BusConfig, LoadReport, MemBus};
 use ganglion_protocol::msg::Mode;
 use ganglion_protocol::robot::HexapodDescription;
 
-use crate::softctl::{node_config, Banks, Clock, Robot, SoftController};
-use crate::uploader::{UploadOptions, UploadPoll, UploadReport, Uploader};
+use crate::uploader::{UploadOptions, UploadParty, UploadReport, Uploader};
+use ganglion_rig::{node_config, Banks, Party, RobotKind, Scheduler, SoftController};
 
 /// What the bus step measured.
 #[derive(Clone, Debug)]
@@ -74,7 +74,7 @@ pub fn upload_while_standing(
     candump: Option<&std::path::Path>,
 ) -> Result<UploadSummary> {
     // The bus (with its can-utils log, if asked for) as every command opens it.
-    let open = crate::bus::OpenBus::open(&crate::bus::BusSpec::Mem { fd: false }, candump)?;
+    let open = ganglion_bus::OpenBus::open(&ganglion_bus::BusSpec::Mem { fd: false }, candump)?;
     let bus: MemBus = open
         .mem()
         .cloned()
@@ -92,69 +92,41 @@ pub fn upload_while_standing(
         bus.endpoint("robot"),
         world,
         SimConfig {
-            clock: SimClock::Lockstep,
+            // The robot's own 20 ms tick; it sends SYNC and the controller ticks on it.
+            clock: SimClock::RealTime,
             seed,
             ..SimConfig::default()
         },
     );
     let mut banks = Banks::new();
-    let cfg = node_config(Robot::Hexapod, Mode::Learned, true);
+    let cfg = node_config(RobotKind::Hexapod, Mode::Learned, true);
     let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
-    let mut host = bus.endpoint("host");
     let mut opts = UploadOptions::classic(0);
     opts.progress_bar = false;
     let mut up = Uploader::new(blob, opts)?;
     up.set_bus_config(bus.config());
-    let mut clock = Clock::virtual_time(100_000);
-    let period = 20_000_000u64;
-    let mut next_tick = period;
-    let mut report = None;
-    let mut stop_at = u64::MAX;
+    let mut host = UploadParty::new(bus.endpoint("host"), up);
+    let mut sched = Scheduler::virtual_time(bus.clone());
     let limit = 120_000_000_000u64;
-    while clock.now() < stop_at {
-        let now = clock.now();
-        if now > limit {
+    let report: UploadReport = loop {
+        if let Some(r) = host.take_outcome() {
+            break r?;
+        }
+        if sched.now() >= limit {
             bail!(
-                "upload did not finish in {} s of bus time: {:?}",
+                "upload did not finish in {} s of bus time: {}",
                 limit / 1_000_000_000,
-                up.progress()
+                host.uploader().progress_line()
             );
         }
-        if now >= next_tick {
-            sim.tick(now)
-                .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;
-            next_tick += period;
-        }
-        sim.poll(now)
-            .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;
-        ctl.step(now);
-        while let Ok(Some(f)) = ganglion_protocol::frame::CanBus::try_recv(&mut host) {
-            up.on_frame(now, &f);
-        }
-        let mut host_wake = None;
-        if report.is_none() {
-            if let UploadPoll::Done(r) = up.poll(now, &mut host)? {
-                report = Some(r);
-                // Keep running one more second on the new policy.
-                stop_at = now + 1_000_000_000;
-            } else {
-                host_wake = up.next_wakeup(now);
-            }
-        }
-        let wake = [
-            Some(next_tick),
-            sim.next_due_ns(),
-            ctl.next_wakeup(now),
-            host_wake,
-        ]
-        .into_iter()
-        .flatten()
-        .min();
-        clock.advance(wake, Some(&bus));
-    }
-    let Some(report) = report else {
-        bail!("upload did not finish");
+        sched.step(
+            &mut [&mut sim as &mut dyn Party, &mut ctl, &mut host],
+            limit,
+        )?;
     };
+    // Keep running one more second on the new policy.
+    let end = sched.now() + 1_000_000_000;
+    sched.run_until(&mut [&mut sim as &mut dyn Party, &mut ctl, &mut host], end)?;
     let st = ctl.stats();
     let load = bus.load();
     let control = load.busy_ns() - load.class(Class::Bulk).busy_ns;

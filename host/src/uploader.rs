@@ -14,18 +14,19 @@
 //! the loop the `upload` command uses).
 
 use anyhow::{anyhow, bail};
+use ganglion_bus::mem::{frame_time_ns, BusConfig, MemBus};
 use ganglion_protocol::blob::Blob;
 use ganglion_protocol::crc::crc32;
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids;
-use ganglion_protocol::mem::{frame_time_ns, BusConfig, MemBus};
 use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, PolicyInfo};
 use ganglion_protocol::transfer::{FrameKind, Reassembler};
 use ganglion_protocol::upload::{
     Pacing, Progress, SendFailure, SenderConfig, SenderState, UploadSender,
 };
 
-use crate::softctl::{Clock, Outbox};
+use ganglion_rig::controller::Outbox;
+use ganglion_rig::{Party, RigError, Scheduler};
 
 /// Chunk size for a link: the protocol's full-frame defaults on a clean link; on a lossy one
 /// small chunks, because a chunk is lost when any of its frames is (at 5 % loss a 73-frame
@@ -273,6 +274,21 @@ impl<'b> Uploader<'b> {
         self.sender.progress()
     }
 
+    /// Progress in one line for people: chunks confirmed of the total, resends, timeouts.
+    pub fn progress_line(&self) -> String {
+        let p = self.sender.progress();
+        format!(
+            "{} of {} chunks confirmed, {} resent, {} status answers, {} timeouts, attempt {} of {}",
+            p.chunks_confirmed,
+            p.chunks_total,
+            p.chunks_resent,
+            p.status_received,
+            p.timeouts,
+            self.attempts,
+            self.opts.attempts
+        )
+    }
+
     /// Senders used so far.
     pub fn attempts(&self) -> u32 {
         self.attempts
@@ -394,7 +410,7 @@ impl<'b> Uploader<'b> {
                 None => break,
             }
         }
-        self.outbox.flush(bus);
+        self.outbox.flush(now, bus);
         let p = self.sender.progress();
         self.bar.set_position(u64::from(p.chunks_confirmed));
         Ok(UploadPoll::Running)
@@ -428,45 +444,100 @@ impl<'b> Uploader<'b> {
     }
 }
 
-/// Upload `blob` over `bus`, driving time with `clock` (advancing `mem` if the bus is the
-/// in-memory one) and calling `others(now)` every pass so the other parties of an
-/// in-process run (soft controller, simulator) get their turn. Gives up after `timeout_ns`.
+/// The host's side of an upload as a rig [`Party`]: the uploader on the host's endpoint. Its
+/// outcome is in [`UploadParty::outcome`] once it finished.
+pub struct UploadParty<'b, B: CanBus> {
+    /// The host's endpoint.
+    pub bus: B,
+    up: Uploader<'b>,
+    outcome: Option<anyhow::Result<UploadReport>>,
+}
+
+impl<'b, B: CanBus> UploadParty<'b, B> {
+    /// Upload with `up` over `bus`.
+    pub fn new(bus: B, up: Uploader<'b>) -> Self {
+        UploadParty {
+            bus,
+            up,
+            outcome: None,
+        }
+    }
+    /// The uploader.
+    pub fn uploader(&self) -> &Uploader<'b> {
+        &self.up
+    }
+    /// True once the upload finished (done or failed).
+    pub fn finished(&self) -> bool {
+        self.outcome.is_some()
+    }
+    /// The outcome, once finished (taken).
+    pub fn take_outcome(&mut self) -> Option<anyhow::Result<UploadReport>> {
+        self.outcome.take()
+    }
+}
+
+impl<B: CanBus> Party for UploadParty<'_, B> {
+    fn poll(&mut self, now: u64) -> Result<(), RigError> {
+        // A receive error (bus-off) is a fault like a lost frame: the sender's timeouts and
+        // the resume deal with it.
+        while let Ok(Some(f)) = self.bus.try_recv(now) {
+            if self.outcome.is_none() {
+                self.up.on_frame(now, &f);
+            }
+        }
+        if self.outcome.is_none() {
+            match self.up.poll(now, &mut self.bus) {
+                Ok(UploadPoll::Done(r)) => self.outcome = Some(Ok(r)),
+                Ok(UploadPoll::Running) => {}
+                Err(e) => self.outcome = Some(Err(e)),
+            }
+        }
+        Ok(())
+    }
+    fn next_wakeup(&self, now: u64) -> Option<u64> {
+        if self.outcome.is_some() {
+            return self.bus.next_release_ns();
+        }
+        [self.up.next_wakeup(now), self.bus.next_release_ns()]
+            .into_iter()
+            .flatten()
+            .min()
+    }
+}
+
+/// Upload `blob` over `bus` on the rig's scheduler, with the `others` parties of an
+/// in-process run (soft controller, simulator) running beside it. Gives up after
+/// `timeout_ns`.
 pub fn upload_blocking<B: CanBus>(
-    bus: &mut B,
+    bus: B,
     blob: &[u8],
     opts: UploadOptions,
-    clock: &mut Clock,
+    sched: &mut Scheduler,
     mem: Option<&MemBus>,
     timeout_ns: u64,
-    mut others: impl FnMut(u64) -> Option<u64>,
-) -> anyhow::Result<UploadReport> {
+    others: &mut [&mut dyn Party],
+) -> anyhow::Result<(UploadReport, B)> {
     let mut up = Uploader::new(blob, opts)?;
     if let Some(m) = mem {
         up.set_bus_config(m.config());
     }
-    let t0 = clock.now();
-    loop {
-        let now = clock.now();
-        if now - t0 > timeout_ns {
-            bail!(
-                "upload timed out after {:.1} s: {:?}",
-                (now - t0) as f64 / 1e9,
-                up.progress()
-            );
+    let mut host = UploadParty::new(bus, up);
+    let t0 = sched.now();
+    let until = t0.saturating_add(timeout_ns);
+    while sched.now() < until && !host.finished() {
+        let mut parties: Vec<&mut dyn Party> = Vec::with_capacity(others.len() + 1);
+        parties.push(&mut host);
+        for p in others.iter_mut() {
+            parties.push(&mut **p);
         }
-        // A receive error (bus-off) is a fault like a lost frame: the sender's timeouts
-        // and the resume deal with it.
-        while let Ok(Some(f)) = bus.try_recv() {
-            up.on_frame(now, &f);
-        }
-        if let UploadPoll::Done(r) = up.poll(now, bus)? {
-            return Ok(r);
-        }
-        let other_wake = others(now);
-        let wake = [up.next_wakeup(now), other_wake]
-            .into_iter()
-            .flatten()
-            .min();
-        clock.advance(wake, mem);
+        sched.step(&mut parties, until)?;
+    }
+    match host.take_outcome() {
+        Some(r) => r.map(|r| (r, host.bus)),
+        None => bail!(
+            "upload timed out after {:.1} s: {}",
+            (sched.now() - t0) as f64 / 1e9,
+            host.up.progress_line()
+        ),
     }
 }

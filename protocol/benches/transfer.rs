@@ -2,8 +2,8 @@
 //! in-memory bus throughput (frames/s of simulation).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use ganglion_bus::mem::{BusConfig, MemBus};
 use ganglion_protocol::frame::{CanBus, Frame, Id};
-use ganglion_protocol::mem::{BusConfig, MemBus};
 use ganglion_protocol::transfer::{FrameKind, Reassembler, Segmenter};
 use std::hint::black_box;
 use std::time::Duration;
@@ -72,16 +72,16 @@ fn bus(c: &mut Criterion) {
                 let _c = bus.endpoint("c");
                 let mut got = 0;
                 for i in 0..N {
-                    a.try_send(&frame).unwrap();
+                    a.try_send(bus.now_ns(), &frame).unwrap();
                     if i % 32 == 31 {
                         bus.run_until_idle();
-                        while z.try_recv().unwrap().is_some() {
+                        while z.try_recv(bus.now_ns()).unwrap().is_some() {
                             got += 1;
                         }
                     }
                 }
                 bus.run_until_idle();
-                while z.try_recv().unwrap().is_some() {
+                while z.try_recv(bus.now_ns()).unwrap().is_some() {
                     got += 1;
                 }
                 assert_eq!(got, N);

@@ -7,7 +7,7 @@
 mod common;
 
 use common::{run, Scenario};
-use ganglion_protocol::fault::FaultConfig;
+use ganglion_bus::fault::FaultConfig;
 use std::time::Instant;
 
 fn main() {

@@ -119,8 +119,8 @@ impl core::fmt::Display for CodecError {
     }
 }
 
-#[cfg(feature = "std")]
-impl std::error::Error for CodecError {}
+// core::error::Error (Rust 1.81): the firmware gets `?` and `dyn Error` without std.
+impl core::error::Error for CodecError {}
 
 /// Float to an unsigned `bits`-wide integer over `[min, max]`, clamped and rounded.
 pub fn float_to_uint(x: f32, min: f32, max: f32, bits: u32) -> u16 {

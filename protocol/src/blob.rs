@@ -141,8 +141,8 @@ impl core::fmt::Display for BlobError {
     }
 }
 
-#[cfg(feature = "std")]
-impl std::error::Error for BlobError {}
+// core::error::Error (Rust 1.81): the firmware gets `?` and `dyn Error` without std.
+impl core::error::Error for BlobError {}
 
 /// What an op computes. Every op produces one new tensor; tensor 0 is the input, op `i`
 /// produces tensor `i + 1`.

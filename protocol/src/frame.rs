@@ -84,8 +84,8 @@ impl core::fmt::Display for FrameError {
     }
 }
 
-#[cfg(feature = "std")]
-impl std::error::Error for FrameError {}
+// core::error::Error (Rust 1.81): the firmware gets `?` and `dyn Error` without std.
+impl core::error::Error for FrameError {}
 
 /// The data lengths a CAN FD frame can carry, indexed by DLC.
 pub const FD_LENGTHS: [usize; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64];
@@ -207,24 +207,39 @@ pub enum TxError<E> {
 
 /// A non-blocking CAN interface: the one seam between Ganglion's sans-IO components and a
 /// real or virtual bus.
+///
+/// Time passes through the trait, as smoltcp's `Device` takes a timestamp: every call says
+/// what time it is (ns on the caller's clock), so a wrapper that needs time (a fault
+/// injector's bus-off window and delays, a log's stamps) reads it here instead of from a
+/// field someone must remember to set. Adapters that keep their own time ignore it.
 pub trait CanBus {
     /// Adapter-specific error.
     type Error: core::fmt::Debug;
 
-    /// Queue a frame for transmission without blocking.
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError<Self::Error>>;
+    /// Queue a frame for transmission at `now_ns` without blocking.
+    fn try_send(&mut self, now_ns: u64, frame: &Frame) -> Result<(), TxError<Self::Error>>;
 
-    /// Take the next received frame, if any, without blocking.
-    fn try_recv(&mut self) -> Result<Option<Frame>, Self::Error>;
+    /// Take the next frame received by `now_ns`, if any, without blocking.
+    fn try_recv(&mut self, now_ns: u64) -> Result<Option<Frame>, Self::Error>;
+
+    /// When a frame held inside the adapter (a fault injector's delay) becomes receivable
+    /// without any new traffic, ns: an event-driven caller wakes up then. `None`: nothing
+    /// held (the default; an adapter that only hands out what arrived holds nothing).
+    fn next_release_ns(&self) -> Option<u64> {
+        None
+    }
 }
 
 impl<B: CanBus + ?Sized> CanBus for &mut B {
     type Error = B::Error;
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError<Self::Error>> {
-        (**self).try_send(frame)
+    fn try_send(&mut self, now_ns: u64, frame: &Frame) -> Result<(), TxError<Self::Error>> {
+        (**self).try_send(now_ns, frame)
     }
-    fn try_recv(&mut self) -> Result<Option<Frame>, Self::Error> {
-        (**self).try_recv()
+    fn try_recv(&mut self, now_ns: u64) -> Result<Option<Frame>, Self::Error> {
+        (**self).try_recv(now_ns)
+    }
+    fn next_release_ns(&self) -> Option<u64> {
+        (**self).next_release_ns()
     }
 }
 

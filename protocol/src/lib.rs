@@ -1,7 +1,9 @@
 //! The contract between every part of Ganglion.
 //!
-//! `no_std` by default; the `std` feature adds `std::error::Error` impls and the
-//! host-side bus tools (in-memory bus, fault injector, candump writer).
+//! `no_std` by default, with no heap: the firmware, the host and the simulated robots all
+//! build it. Its error types implement `core::error::Error` without `std`. The `std` feature
+//! adds only conveniences for std users (postcard's and serde's std support); the bus
+//! devices (in-memory bus, fault injector, candump, SocketCAN) are in `ganglion-bus`.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![deny(missing_docs)]
 #![cfg_attr(
@@ -25,12 +27,5 @@ pub mod robot;
 pub mod sensors;
 pub mod transfer;
 pub mod upload;
-
-#[cfg(feature = "std")]
-pub mod candump;
-#[cfg(feature = "std")]
-pub mod fault;
-#[cfg(feature = "std")]
-pub mod mem;
 
 pub use frame::{CanBus, Frame, FrameError, Id, TxError};

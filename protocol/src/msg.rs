@@ -273,8 +273,8 @@ impl core::fmt::Display for MsgError {
     }
 }
 
-#[cfg(feature = "std")]
-impl std::error::Error for MsgError {}
+// core::error::Error (Rust 1.81): the firmware gets `?` and `dyn Error` without std.
+impl core::error::Error for MsgError {}
 
 fn map_err(e: postcard::Error) -> MsgError {
     match e {

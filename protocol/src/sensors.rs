@@ -32,8 +32,8 @@ impl core::fmt::Display for SensorError {
     }
 }
 
-#[cfg(feature = "std")]
-impl std::error::Error for SensorError {}
+// core::error::Error (Rust 1.81): the firmware gets `?` and `dyn Error` without std.
+impl core::error::Error for SensorError {}
 
 fn take<const N: usize>(data: &[u8]) -> Result<[u8; N], SensorError> {
     data.try_into().map_err(|_| SensorError::BadLength {

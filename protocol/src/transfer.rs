@@ -302,8 +302,8 @@ impl core::fmt::Display for TransferError {
     }
 }
 
-#[cfg(feature = "std")]
-impl std::error::Error for TransferError {}
+// core::error::Error (Rust 1.81): the firmware gets `?` and `dyn Error` without std.
+impl core::error::Error for TransferError {}
 
 /// A completed transfer, borrowed from the reassembler's buffer until the next `push`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -132,8 +132,8 @@ impl core::fmt::Display for LinkError {
     }
 }
 
-#[cfg(feature = "std")]
-impl std::error::Error for LinkError {}
+// core::error::Error (Rust 1.81): the firmware gets `?` and `dyn Error` without std.
+impl core::error::Error for LinkError {}
 
 /// Receiver settings.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

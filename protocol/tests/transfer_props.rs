@@ -4,7 +4,7 @@
 //! came through unharmed, and never panics; with no fault everything is delivered exactly
 //! once, in order.
 
-use ganglion_protocol::fault::{FaultConfig, FaultInjector, SplitMix64};
+use ganglion_bus::fault::{FaultConfig, FaultInjector, SplitMix64};
 use ganglion_protocol::frame::{Frame, Id};
 use ganglion_protocol::transfer::{
     frame_count, FrameKind, Reassembler, Segmenter, TransferError, TID_MASK,

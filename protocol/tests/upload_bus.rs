@@ -4,8 +4,8 @@
 mod common;
 
 use common::{run, Scenario};
+use ganglion_bus::fault::FaultConfig;
 use ganglion_protocol::crc::transfer_crc as crc32;
-use ganglion_protocol::fault::FaultConfig;
 use ganglion_protocol::upload::UploadEvent;
 
 fn report(name: &str, o: &common::Outcome) {

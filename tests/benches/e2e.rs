@@ -12,10 +12,12 @@
 //!   traffic on a 1 Mbit/s classic bus (virtual time, exact frame timing): seconds, achieved
 //!   bus share against the capacity the control traffic leaves free, deadline misses.
 
-use ganglion_host::softctl::{node_config, Banks, Clock, Rig, Robot, RobotParty, SoftController};
+use ganglion_bus::mem::{BusConfig, MemBus};
 use ganglion_host::uploader::{upload_blocking, UploadOptions};
-use ganglion_protocol::mem::{BusConfig, MemBus};
 use ganglion_protocol::msg::Mode;
+use ganglion_rig::{
+    node_config, Banks, Party, RigError, RobotKind, RobotParty, Scheduler, SoftController,
+};
 use ganglion_tests::hexapod_blob;
 
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
@@ -57,44 +59,40 @@ fn jitter(args: &[String]) {
     let v1 = hexapod_blob(1, 7, 1);
     let mut banks = Banks::with_policy(&v1).expect("policy");
     let bus = MemBus::new(BusConfig::CLASSIC_1M);
-    let mut cfg = node_config(Robot::Hexapod, Mode::Learned, false);
+    let mut cfg = node_config(RobotKind::Hexapod, Mode::Learned, false);
     cfg.greedy = true;
-    let ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
-    let robot = RobotParty::new(Robot::Hexapod, bus.endpoint("robot"), false, 1);
-    let mut host = bus.endpoint("host");
-    let mut rig = Rig { ctl, robot };
-    let mut clock = Clock::real_time();
+    let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
+    let mut robot = RobotParty::new(RobotKind::Hexapod, bus.endpoint("robot"), 1);
+    let mut host = Drain(bus.endpoint("host"));
+    let mut sched = Scheduler::real_time_on(Some(bus.clone()));
     let until = (seconds * 1e9) as u64;
     let warm = 1_000_000_000;
     let mut warmed = false;
     let mut last_print = 0;
     // Compute time of a tick (poll to poll), to show how much of the period is used.
     let mut busy_max = 0u64;
-    while clock.now() < until {
-        let now = clock.now();
+    while sched.now() < until {
+        let now = sched.now();
         if !warmed && now >= warm {
-            rig.ctl.jitter_mut().clear();
+            ctl.jitter_mut().clear();
             warmed = true;
         }
-        let t0 = std::time::Instant::now();
-        let wake = rig.poll(now).expect("rig");
+        sched
+            .step(
+                &mut [&mut robot as &mut dyn Party, &mut ctl, &mut host],
+                until,
+            )
+            .expect("rig");
         if warmed {
-            busy_max = busy_max.max(t0.elapsed().as_nanos() as u64);
+            busy_max = busy_max.max(sched.last_pass_ns());
         }
-        use ganglion_protocol::frame::CanBus;
-        while let Ok(Some(_)) = host.try_recv() {}
         if now - last_print >= 10_000_000_000 {
             last_print = now;
-            eprintln!(
-                "[{:5.0} s] {}",
-                now as f64 / 1e9,
-                rig.ctl.jitter().summary()
-            );
+            eprintln!("[{:5.0} s] {}", now as f64 / 1e9, ctl.jitter().summary());
         }
-        clock.advance(wake, Some(&bus));
     }
-    let st = rig.ctl.stats();
-    let j = rig.ctl.jitter().summary();
+    let st = ctl.stats();
+    let j = ctl.jitter().summary();
     println!(
         "jitter: 50 Hz real time, {seconds:.0} s (first 1 s warm-up excluded): {j}; \
          overruns {} (node), watchdog trips {}, longest pass {:.3} ms",
@@ -114,44 +112,37 @@ fn upload(_args: &[String]) {
     let v2 = hexapod_blob(2, 7, 2);
     let mut banks = Banks::with_policy(&v1).expect("policy");
     let bus = MemBus::new(BusConfig::CLASSIC_1M);
-    let mut cfg = node_config(Robot::Hexapod, Mode::Learned, false);
+    let mut cfg = node_config(RobotKind::Hexapod, Mode::Learned, false);
     cfg.greedy = true;
-    let ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
-    let robot = RobotParty::new(Robot::Hexapod, bus.endpoint("robot"), false, 1);
-    let mut host = bus.endpoint("host");
-    let mut rig = Rig { ctl, robot };
-    let mut clock = Clock::virtual_time(20_000);
+    let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
+    let mut robot = RobotParty::new(RobotKind::Hexapod, bus.endpoint("robot"), 1);
+    let host = bus.endpoint("host");
+    let mut sched = Scheduler::virtual_time(bus.clone());
     // 1 s of control traffic alone: what it leaves free.
-    rig.run_until(&mut clock, Some(&bus), 500_000_000, |_| None)
+    sched
+        .run_until(&mut [&mut robot as &mut dyn Party, &mut ctl], 500_000_000)
         .expect("rig");
     bus.reset_load();
-    rig.run_until(&mut clock, Some(&bus), 1_500_000_000, |_| None)
+    sched
+        .run_until(&mut [&mut robot as &mut dyn Party, &mut ctl], 1_500_000_000)
         .expect("rig");
     let control = bus.load();
     let u0 = control.utilisation();
     println!("control traffic alone:\n{}", control.table());
     bus.reset_load();
-    let before = rig.ctl.stats();
-    let mut err = None;
-    let report = upload_blocking(
-        &mut host,
+    let before = ctl.stats();
+    let (report, _host) = upload_blocking(
+        host,
         &v2,
         UploadOptions::classic(0),
-        &mut clock,
+        &mut sched,
         Some(&bus),
         120_000_000_000,
-        |now| match rig.poll(now) {
-            Ok(w) => w,
-            Err(e) => {
-                err.get_or_insert(e);
-                None
-            }
-        },
+        &mut [&mut robot, &mut ctl],
     )
     .expect("upload");
-    assert!(err.is_none(), "{err:?}");
     let during = bus.load();
-    let after = rig.ctl.stats();
+    let after = ctl.stats();
     println!("during the upload:\n{}", during.table());
     let free = 1.0 - u0;
     println!(
@@ -189,5 +180,19 @@ fn main() {
     }
     if all || which.contains(&"jitter") {
         jitter(&args);
+    }
+}
+
+/// The host on the bus, draining what it receives.
+struct Drain(ganglion_bus::mem::MemEndpoint);
+
+impl Party for Drain {
+    fn poll(&mut self, now: u64) -> Result<(), RigError> {
+        use ganglion_protocol::frame::CanBus;
+        while let Ok(Some(_)) = self.0.try_recv(now) {}
+        Ok(())
+    }
+    fn next_wakeup(&self, _now: u64) -> Option<u64> {
+        None
     }
 }

@@ -1,21 +1,18 @@
 //! Shared helpers for Ganglion's end-to-end tests (the tests live in `tests/tests/`): the
-//! simulator (or scripted modules), the soft controller and the host as three parties on one
-//! bus — the in-memory bus on virtual time, or a real SocketCAN interface named by
-//! `GANGLION_VCAN` on the wall clock — plus fault injection that tests can switch on and off
-//! while the parties run.
+//! simulator (or scripted modules), the soft controller and the host as three parties of the
+//! rig on one bus — the in-memory bus on virtual time, or a real SocketCAN interface named by
+//! `GANGLION_VCAN` on the wall clock — with ganglion-bus's fault injector on every endpoint,
+//! switched on and off while the parties run.
 #![deny(missing_docs)]
 
-use std::sync::{Arc, Mutex};
-
+use ganglion_bus::{BusSpec, Endpoint, FaultControl, OpenBus};
 use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
-use ganglion_host::bus::{AnyBus, BusSpec, OpenBus};
-use ganglion_host::softctl::{
-    node_config, Banks, Clock, Rig, Robot, RobotParty, SoftController, SyncGate,
-};
 use ganglion_host::uploader::{UploadPoll, UploadReport, Uploader};
-use ganglion_protocol::fault::{FaultConfig, FaultInjector};
-use ganglion_protocol::frame::{CanBus, Frame, TxError};
+use ganglion_protocol::frame::CanBus;
 use ganglion_protocol::msg::Mode;
+use ganglion_rig::{
+    node_config, Banks, Party, RigError, RobotKind, RobotParty, Scheduler, SoftController,
+};
 
 /// A hexapod policy blob with seeded weights (the shape the trainer exports), quantized with
 /// a seeded calibration set.
@@ -46,115 +43,29 @@ pub fn on_vcan() -> bool {
     matches!(bus_spec(), BusSpec::Iface(_))
 }
 
-/// Faults a test switches while the parties run (shared by the wrapped endpoints).
-#[derive(Debug, Default)]
-pub struct FaultPlan {
-    /// Current time, ns (set by the harness each pass).
-    pub now: u64,
-    /// Receive-side faults (loss, bit flips) of the controller.
-    pub ctl_rx: Option<FaultInjector>,
-    /// Receive-side faults of the host.
-    pub host_rx: Option<FaultInjector>,
-    /// The controller is bus-off in `[from, to)` ns: nothing in or out.
-    pub ctl_bus_off: Option<(u64, u64)>,
-    /// Frames the controller lost to bus-off (received, sent).
-    pub bus_off_lost: (u64, u64),
+/// The fault handles of a run's endpoints (ganglion-bus's one fault injector): switch loss,
+/// bus-off windows, silent modules while the parties run.
+#[derive(Clone, Debug)]
+pub struct FaultHandles {
+    /// The controller's endpoint.
+    pub controller: FaultControl,
+    /// The robot's endpoint.
+    pub robot: FaultControl,
+    /// The host's endpoint.
+    pub host: FaultControl,
 }
 
-impl FaultPlan {
+impl FaultHandles {
     /// `drop` frame loss on what the controller and the host receive.
-    pub fn lossy(&mut self, drop: f64, seed: u64) {
-        self.ctl_rx = Some(FaultInjector::new(FaultConfig::lossy(drop, 0.0), seed));
-        self.host_rx = Some(FaultInjector::new(
-            FaultConfig::lossy(drop, 0.0),
-            seed ^ 0x55,
-        ));
-    }
-}
-
-/// Which side of the plan an endpoint is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Side {
-    /// The controller.
-    Controller,
-    /// The host.
-    Host,
-}
-
-/// Error of a [`Faultable`] endpoint.
-#[derive(Debug)]
-pub enum FaultableError<E> {
-    /// Bus-off.
-    BusOff,
-    /// The wrapped bus.
-    Inner(E),
-}
-
-/// An endpoint that obeys a shared [`FaultPlan`].
-pub struct Faultable<B> {
-    inner: B,
-    side: Side,
-    plan: Arc<Mutex<FaultPlan>>,
-}
-
-impl<B: CanBus> Faultable<B> {
-    /// Wrap `inner` as `side`.
-    pub fn new(inner: B, side: Side, plan: Arc<Mutex<FaultPlan>>) -> Self {
-        Faultable { inner, side, plan }
-    }
-}
-
-fn off(p: &FaultPlan, side: Side) -> bool {
-    side == Side::Controller && p.ctl_bus_off.is_some_and(|(a, b)| p.now >= a && p.now < b)
-}
-
-impl<B: CanBus> CanBus for Faultable<B> {
-    type Error = FaultableError<B::Error>;
-
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError<Self::Error>> {
-        {
-            let mut p = self.plan.lock().unwrap_or_else(|e| e.into_inner());
-            if off(&p, self.side) {
-                p.bus_off_lost.1 += 1;
-                return Err(TxError::Bus(FaultableError::BusOff));
-            }
-        }
-        self.inner.try_send(frame).map_err(|e| match e {
-            TxError::Full => TxError::Full,
-            TxError::Bus(e) => TxError::Bus(FaultableError::Inner(e)),
-        })
-    }
-
-    fn try_recv(&mut self) -> Result<Option<Frame>, Self::Error> {
-        let mut p = self.plan.lock().unwrap_or_else(|e| e.into_inner());
-        let now = p.now;
-        if off(&p, self.side) {
-            // What arrives while bus-off is lost.
-            while let Some(_f) = self.inner.try_recv().map_err(FaultableError::Inner)? {
-                p.bus_off_lost.0 += 1;
-            }
-            return Ok(None);
-        }
-        let side = self.side;
-        let inj = match side {
-            Side::Controller => p.ctl_rx.as_mut(),
-            Side::Host => p.host_rx.as_mut(),
-        };
-        match inj {
-            None => self.inner.try_recv().map_err(FaultableError::Inner),
-            Some(inj) => {
-                while let Some(f) = self.inner.try_recv().map_err(FaultableError::Inner)? {
-                    inj.push(now, &f);
-                }
-                Ok(inj.pop(now))
-            }
-        }
+    pub fn lossy(&self, drop: f64) {
+        self.controller.set_lossy(drop, 0.0);
+        self.host.set_lossy(drop, 0.0);
     }
 }
 
 /// Per-tick record of the controller.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct TickRecord {
+pub struct ControllerTick {
     /// Tick index.
     pub tick: u32,
     /// Version of the live policy at that tick.
@@ -163,35 +74,83 @@ pub struct TickRecord {
     pub safe: bool,
 }
 
-/// Simulator (or scripted modules), soft controller and host on one bus.
+/// Simulator (or scripted modules), soft controller and host on one bus, on the rig's
+/// scheduler.
 pub struct Hil<'a> {
     /// The opened bus (in-memory or an interface).
     pub open: OpenBus,
-    /// Controller and robot.
-    pub rig: Rig<'a, Faultable<AnyBus>, AnyBus>,
+    /// The controller.
+    pub ctl: SoftController<'a, Endpoint>,
+    /// The robot.
+    pub robot: RobotParty<Endpoint>,
     /// The host's endpoint.
-    pub host: Faultable<AnyBus>,
+    pub host: Endpoint,
     /// Time.
-    pub clock: Clock,
+    pub sched: Scheduler,
     /// Faults.
-    pub plan: Arc<Mutex<FaultPlan>>,
+    pub faults: FaultHandles,
     /// One entry per controller tick.
-    pub ticks: Vec<TickRecord>,
+    pub ticks: Vec<ControllerTick>,
+}
+
+/// The host during a [`Hil::run_for`]: the uploader, if any, else a drain.
+struct HostSide<'h, 'u, 'b> {
+    bus: &'h mut Endpoint,
+    up: Option<&'u mut Uploader<'b>>,
+    report: Option<UploadReport>,
+    error: Option<anyhow::Error>,
+}
+
+impl Party for HostSide<'_, '_, '_> {
+    fn poll(&mut self, now: u64) -> Result<(), RigError> {
+        match self.up.as_deref_mut() {
+            Some(u) => {
+                while let Ok(Some(f)) = self.bus.try_recv(now) {
+                    u.on_frame(now, &f);
+                }
+                if self.report.is_none() && self.error.is_none() {
+                    match u.poll(now, &mut *self.bus) {
+                        Ok(UploadPoll::Done(r)) => self.report = Some(r),
+                        Ok(UploadPoll::Running) => {}
+                        Err(e) => {
+                            let m = format!("{e:#}");
+                            self.error = Some(e);
+                            return Err(RigError::new("host", m));
+                        }
+                    }
+                }
+            }
+            // The host is on the bus and drains what it gets.
+            None => while let Ok(Some(_)) = self.bus.try_recv(now) {},
+        }
+        Ok(())
+    }
+    fn next_wakeup(&self, now: u64) -> Option<u64> {
+        let up = match (&self.up, &self.report) {
+            (Some(u), None) => u.next_wakeup(now),
+            _ => None,
+        };
+        [up, self.bus.next_release_ns()].into_iter().flatten().min()
+    }
 }
 
 impl<'a> Hil<'a> {
     /// `robot` driven by a controller over `banks` (learned mode if `mode` says so) on the
     /// bus [`bus_spec`] names. On the in-memory bus time is virtual (deterministic); on an
     /// interface it is the wall clock.
-    pub fn new(banks: &'a mut Banks, robot: Robot, mode: Mode) -> anyhow::Result<Hil<'a>> {
+    pub fn new(banks: &'a mut Banks, robot: RobotKind, mode: Mode) -> anyhow::Result<Hil<'a>> {
         let spec = bus_spec();
         let mut open = OpenBus::open(&spec, None)?;
-        let plan = Arc::new(Mutex::new(FaultPlan::default()));
         // On a real interface start the receivers first: vcan drops frames nobody is bound
         // to.
         let robot_bus = open.endpoint("robot")?;
-        let ctl_bus = Faultable::new(open.endpoint("controller")?, Side::Controller, plan.clone());
-        let host = Faultable::new(open.endpoint("host")?, Side::Host, plan.clone());
+        let ctl_bus = open.endpoint("controller")?;
+        let host = open.endpoint("host")?;
+        let faults = FaultHandles {
+            controller: ctl_bus.control().clone(),
+            robot: robot_bus.control().clone(),
+            host: host.control().clone(),
+        };
         // Over a real interface (in CI: inside an emulated VM, 5-20x slower than here) the
         // robot is the time master in lockstep: it sends the next SYNC once the controller's
         // commands of the last tick arrived, so a slow machine slows time instead of making
@@ -200,39 +159,30 @@ impl<'a> Hil<'a> {
         let mut cfg = node_config(robot, mode, lockstep);
         cfg.greedy = true;
         let ctl = SoftController::new(cfg, banks, ctl_bus);
-        let mut robot = match (lockstep, robot) {
+        let robot = match (lockstep, robot) {
             // The snake simulator is the SYNC master in gated lockstep over an interface.
-            (true, Robot::Snake) => RobotParty::snake_gated(robot_bus, 1, 500_000_000),
-            _ => RobotParty::new(robot, robot_bus, false, 1),
+            (true, RobotKind::Snake) => RobotParty::snake_gated(robot_bus, 1, 500_000_000),
+            (true, RobotKind::Hexapod) => RobotParty::Scripted(Box::new(
+                ganglion_rig::robots::ScriptedRobot::new(robot, robot_bus, 20_000_000)
+                    .gated(40_000_000, 20_000_000),
+            )),
+            (false, _) => RobotParty::new(robot, robot_bus, 1),
         };
-        if let (true, RobotParty::Scripted(r)) = (lockstep, &mut robot) {
-            r.sync = Some(SyncGate::new(18, 40_000_000, 20_000_000));
-        }
-        let clock = match spec {
-            BusSpec::Mem { .. } => Clock::virtual_time(100_000),
-            BusSpec::Iface(_) => Clock::real_time(),
-        };
+        let sched = Scheduler::for_bus(&open);
         Ok(Hil {
             open,
-            rig: Rig { ctl, robot },
+            ctl,
+            robot,
             host,
-            clock,
-            plan,
+            sched,
+            faults,
             ticks: Vec::new(),
         })
     }
 
-    /// The scripted modules (hexapod runs).
-    pub fn script(&mut self) -> Option<&mut ganglion_firmware::node::script::ScriptedModules> {
-        match &mut self.rig.robot {
-            RobotParty::Scripted(r) => Some(&mut r.script),
-            RobotParty::Snake { .. } | RobotParty::Hexapod(_) => None,
-        }
-    }
-
-    /// Change the fault plan.
-    pub fn faults(&self) -> std::sync::MutexGuard<'_, FaultPlan> {
-        self.plan.lock().unwrap_or_else(|e| e.into_inner())
+    /// Current time, ns.
+    pub fn now(&self) -> u64 {
+        self.sched.now()
     }
 
     /// Run for `ns` more, with an upload in progress if given; returns the upload's report
@@ -240,43 +190,35 @@ impl<'a> Hil<'a> {
     pub fn run_for(
         &mut self,
         ns: u64,
-        mut up: Option<&mut Uploader<'_>>,
+        up: Option<&mut Uploader<'_>>,
     ) -> anyhow::Result<Option<UploadReport>> {
-        let until = self.clock.now() + ns;
-        let mut report = None;
-        let mem = self.open.mem().cloned();
-        while self.clock.now() < until {
-            let now = self.clock.now();
-            self.faults().now = now;
-            let before = self.rig.ctl.stats().ticks;
-            let w = self.rig.poll(now)?;
-            if self.rig.ctl.stats().ticks != before {
-                let n = self.rig.ctl.node();
-                self.ticks.push(TickRecord {
+        let until = self.sched.now() + ns;
+        let mut host = HostSide {
+            bus: &mut self.host,
+            up,
+            report: None,
+            error: None,
+        };
+        while self.sched.now() < until {
+            let before = self.ctl.stats().ticks;
+            let r = self.sched.step(
+                &mut [&mut self.robot as &mut dyn Party, &mut self.ctl, &mut host],
+                until,
+            );
+            if let Some(e) = host.error.take() {
+                return Err(e);
+            }
+            r?;
+            if self.ctl.stats().ticks != before {
+                let n = self.ctl.node();
+                self.ticks.push(ControllerTick {
                     tick: n.stats().last_tick,
                     live_version: n.live_policy().map(|p| p.version),
                     safe: n.is_safe_state(),
                 });
             }
-            let mut hw = None;
-            if let Some(u) = up.as_deref_mut() {
-                while let Ok(Some(f)) = self.host.try_recv() {
-                    u.on_frame(now, &f);
-                }
-                if report.is_none() {
-                    if let UploadPoll::Done(r) = u.poll(now, &mut self.host)? {
-                        report = Some(r);
-                    }
-                    hw = u.next_wakeup(now);
-                }
-            } else {
-                // The host is on the bus and drains what it gets.
-                while let Ok(Some(_)) = self.host.try_recv() {}
-            }
-            let wake = [w, hw, Some(until)].into_iter().flatten().min();
-            self.clock.advance(wake, mem.as_ref());
         }
-        Ok(report)
+        Ok(host.report)
     }
 
     /// Ticks at which the live policy version changed, with the new version.

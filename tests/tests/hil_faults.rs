@@ -2,10 +2,10 @@
 //! answering (watchdog -> safe state -> recovery); the controller bus-off for 100 ms; the
 //! host killed mid-upload and restarted (the old policy keeps running, the retry completes).
 
-use ganglion_host::softctl::{Banks, Robot};
 use ganglion_host::uploader::{UploadOptions, Uploader};
 use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::msg::Mode;
+use ganglion_rig::{Banks, RobotKind};
 use ganglion_tests::{hexapod_blob, on_vcan, Hil};
 
 fn budget(mem_s: u64) -> u64 {
@@ -37,8 +37,8 @@ fn upload_completes_through_five_percent_frame_loss() {
     let v1 = hexapod_blob(1, 7, 1);
     let v2 = hexapod_blob(2, 7, 2);
     let mut banks = Banks::with_policy(&v1).unwrap();
-    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Baseline).unwrap();
-    hil.faults().lossy(0.05, 42);
+    let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Baseline).unwrap();
+    hil.faults.lossy(0.05);
     hil.run_for(200_000_000, None).unwrap();
     let mut opts = UploadOptions::classic(0);
     opts.lossy = true;
@@ -47,30 +47,31 @@ fn upload_completes_through_five_percent_frame_loss() {
     println!("lossy upload: {r}");
     assert_eq!((r.live.version, r.live.crc32), (2, crc32(&v2)));
     assert!(r.chunks_resent > 0, "5 % loss but nothing resent: {r}");
-    let lost = hil.faults().ctl_rx.as_ref().unwrap().stats();
+    let lost = hil.faults.controller.report().rx;
     println!(
         "controller rx faults: {lost:?}; controller {:?}",
-        hil.rig.ctl.stats()
+        hil.ctl.stats()
     );
-    assert_eq!(hil.rig.ctl.stats().overruns, 0);
-    assert_eq!(hil.rig.ctl.stats().swaps, 1);
+    assert_eq!(hil.ctl.stats().overruns, 0);
+    assert_eq!(hil.ctl.stats().swaps, 1);
 }
 
 #[test]
 fn silent_module_trips_the_watchdog_and_recovery_follows() {
     let mut banks = Banks::new();
-    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Baseline).unwrap();
+    let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Baseline).unwrap();
     hil.run_for(400_000_000, None).unwrap();
-    assert!(!hil.rig.ctl.node().is_safe_state());
-    assert_eq!(hil.rig.ctl.stats().trips, 0);
-    hil.script().unwrap().silent = 1 << 4;
+    assert!(!hil.ctl.node().is_safe_state());
+    assert_eq!(hil.ctl.stats().trips, 0);
+    // Module id 5 stops answering (ganglion-bus's fault injector on the robot's endpoint).
+    hil.faults.robot.set_silent(1 << 5);
     hil.run_for(300_000_000, None).unwrap();
-    assert!(hil.rig.ctl.node().is_safe_state(), "watchdog did not trip");
-    assert_eq!(hil.rig.ctl.stats().trips, 1);
-    hil.script().unwrap().silent = 0;
+    assert!(hil.ctl.node().is_safe_state(), "watchdog did not trip");
+    assert_eq!(hil.ctl.stats().trips, 1);
+    hil.faults.robot.set_silent(0);
     hil.run_for(300_000_000, None).unwrap();
-    assert!(!hil.rig.ctl.node().is_safe_state(), "no recovery");
-    assert_eq!(hil.rig.ctl.stats().trips, 1);
+    assert!(!hil.ctl.node().is_safe_state(), "no recovery");
+    assert_eq!(hil.ctl.stats().trips, 1);
     assert!(hil.ticks.iter().any(|t| t.safe));
     assert!(!hil.ticks.last().unwrap().safe);
 }
@@ -78,20 +79,21 @@ fn silent_module_trips_the_watchdog_and_recovery_follows() {
 #[test]
 fn bus_off_for_100_ms_trips_then_recovers() {
     let mut banks = Banks::new();
-    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Baseline).unwrap();
+    let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Baseline).unwrap();
     hil.run_for(400_000_000, None).unwrap();
-    let t = hil.clock.now();
-    hil.faults().ctl_bus_off = Some((t, t + 100_000_000));
+    let t = hil.now();
+    hil.faults.controller.add_bus_off(t, 100_000_000);
     hil.run_for(100_000_000, None).unwrap();
     // Nothing in or out for 100 ms: no feedback, so the watchdog holds the robot (in
     // lockstep over vcan the SYNCs are lost too: it trips at the first tick after).
     if !on_vcan() {
         assert!(
-            hil.rig.ctl.node().is_safe_state(),
+            hil.ctl.node().is_safe_state(),
             "no safe state during bus-off"
         );
     }
-    let lost = hil.faults().bus_off_lost;
+    let r = hil.faults.controller.report();
+    let lost = (r.window_lost_rx, r.window_lost_tx);
     // Frames sent to the controller during the bus-off are lost. On its timer it keeps
     // ticking and its own frames are lost too; in lockstep it ticks on SYNC only, so while
     // no SYNC reaches it, it has nothing to send.
@@ -100,11 +102,8 @@ fn bus_off_for_100_ms_trips_then_recovers() {
         assert!(lost.1 > 0, "{lost:?}");
     }
     hil.run_for(300_000_000, None).unwrap();
-    assert!(
-        !hil.rig.ctl.node().is_safe_state(),
-        "no recovery after bus-off"
-    );
-    let st = hil.rig.ctl.stats();
+    assert!(!hil.ctl.node().is_safe_state(), "no recovery after bus-off");
+    let st = hil.ctl.stats();
     println!("bus-off: lost {lost:?}; {st:?}");
     assert!(
         hil.ticks.iter().any(|t| t.safe),
@@ -123,7 +122,7 @@ fn host_killed_mid_upload_old_policy_runs_and_retry_completes() {
     let v1 = hexapod_blob(1, 7, 1);
     let v2 = hexapod_blob(2, 7, 2);
     let mut banks = Banks::with_policy(&v1).unwrap();
-    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Learned).unwrap();
+    let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Learned).unwrap();
     hil.run_for(200_000_000, None).unwrap();
     {
         let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
@@ -139,11 +138,11 @@ fn host_killed_mid_upload_old_policy_runs_and_retry_completes() {
             "{p:?}"
         );
     }
-    let before = hil.rig.ctl.stats().ticks;
+    let before = hil.ctl.stats().ticks;
     hil.run_for(500_000_000, None).unwrap();
-    assert!(hil.rig.ctl.stats().ticks >= before + 20);
-    assert_eq!(hil.rig.ctl.node().live_policy().map(|p| p.version), Some(1));
-    assert_eq!(hil.rig.ctl.stats().swaps, 0);
+    assert!(hil.ctl.stats().ticks >= before + 20);
+    assert_eq!(hil.ctl.node().live_policy().map(|p| p.version), Some(1));
+    assert_eq!(hil.ctl.stats().swaps, 0);
     // The restarted host's BEGIN resumes: fewer chunks than the whole blob are sent.
     let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
     let r = upload_until_done(&mut hil, &mut up, budget(20));
@@ -154,7 +153,7 @@ fn host_killed_mid_upload_old_policy_runs_and_retry_completes() {
         "resume resent everything: {:?}",
         up.progress()
     );
-    let st = hil.rig.ctl.stats();
+    let st = hil.ctl.stats();
     assert_eq!((st.swaps, st.overruns, st.trips), (1, 0, 0));
     assert_eq!(hil.version_changes(), vec![(st.last_swap_tick, Some(2))]);
 }

@@ -8,13 +8,13 @@
 //! streamed down every 2 episodes, live at the next episode start). The control is the same
 //! run with learning off (learning rate 0), compared episode for episode.
 
-use ganglion_host::bus::OpenBus;
+use ganglion_bus::OpenBus;
 use ganglion_host::bustrain::{train_with_simulated_robot, BusTrainOptions, SimRunResult};
 use ganglion_host::cmd::train::make_env;
 use ganglion_host::env::hexapod::HexapodEnv;
-use ganglion_host::hexsim::HexapodSimConfig;
 use ganglion_host::train::hexapod::{HexapodTrainer, Mode, TrainOptions};
 use ganglion_host::train::{Preset, Schedule};
+use ganglion_rig::hexapod::HexapodSimConfig;
 use ganglion_tests::{bus_spec, on_vcan};
 
 fn mean(v: &[f64]) -> f64 {

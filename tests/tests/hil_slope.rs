@@ -14,13 +14,13 @@
 //! --seed 1 --deterministic` then `ganglion export` (int8). Training it here would take
 //! minutes in the emulated vcan VM.
 
+use ganglion_bus::OpenBus;
 use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
 use ganglion_hil_sim::hexapod::Terrain;
-use ganglion_host::bus::OpenBus;
 use ganglion_host::bustrain::{run_with_simulated_robot, BusEvaluator, BusOutcome, RigReport};
-use ganglion_host::hexsim::HexapodSimConfig;
 use ganglion_host::uploader::{UploadOptions, UploadReport};
 use ganglion_protocol::transfer::FrameKind;
+use ganglion_rig::hexapod::HexapodSimConfig;
 use ganglion_tests::{bus_spec, on_vcan};
 
 fn fixture() -> Vec<u8> {

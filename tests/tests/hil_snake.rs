@@ -4,18 +4,18 @@
 //! time on its own clock; over an interface it is the SYNC master in gated lockstep.
 
 use ganglion_host::snake::eval::{forward_progress, travel_direction};
-use ganglion_host::softctl::{Banks, Robot, RobotParty};
 use ganglion_protocol::msg::Mode;
+use ganglion_rig::{Banks, RobotKind, RobotParty};
 use ganglion_tests::Hil;
 
 #[test]
 fn controller_drives_the_simulated_snake() {
     let mut banks = Banks::new();
-    let mut hil = Hil::new(&mut banks, Robot::Snake, Mode::Baseline).unwrap();
+    let mut hil = Hil::new(&mut banks, RobotKind::Snake, Mode::Baseline).unwrap();
     // Forward = along the body's tail-to-head axis at the start (the snake eval's
     // definition): sideways sway or a turn-away is no progress.
-    let (start, dir) = match &hil.rig.robot {
-        RobotParty::Snake { sim, .. } => (sim.robot().mocap(), travel_direction(sim.robot())),
+    let (start, dir) = match &hil.robot {
+        RobotParty::Snake(sim) => (sim.robot().mocap(), travel_direction(sim.robot())),
         _ => unreachable!(),
     };
     let secs = 4;
@@ -24,15 +24,15 @@ fn controller_drives_the_simulated_snake() {
     // In gated lockstep on a slow machine (the emulated VM) time runs slower than the wall
     // clock: give it up to a minute for the same number of ticks.
     let mut spent = secs;
-    while hil.rig.ctl.stats().ticks < target && spent < 60 {
+    while hil.ctl.stats().ticks < target && spent < 60 {
         hil.run_for(1_000_000_000, None).unwrap();
         spent += 1;
     }
-    let (end, sim_stats) = match &hil.rig.robot {
-        RobotParty::Snake { sim, .. } => (sim.robot().mocap(), sim.stats()),
+    let (end, sim_stats) = match &hil.robot {
+        RobotParty::Snake(sim) => (sim.robot().mocap(), sim.stats()),
         _ => unreachable!(),
     };
-    let st = hil.rig.ctl.stats();
+    let st = hil.ctl.stats();
     let forward = forward_progress(dir, start, end);
     println!("snake: moved {forward:.3} m forward; controller {st:?}; sim {sim_stats:?}");
     assert!(st.ticks >= target, "{st:?}");

@@ -3,10 +3,10 @@
 //! soft controller and host are three parties on one bus: the in-memory bus, or the
 //! interface `GANGLION_VCAN` names.
 
-use ganglion_host::softctl::{Banks, Robot};
 use ganglion_host::uploader::{UploadOptions, Uploader};
 use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::msg::Mode;
+use ganglion_rig::{Banks, RobotKind};
 use ganglion_tests::{hexapod_blob, on_vcan, Hil};
 
 #[test]
@@ -14,13 +14,13 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     let v1 = hexapod_blob(1, 7, 1);
     let v2 = hexapod_blob(2, 7, 2);
     let mut banks = Banks::with_policy(&v1).unwrap();
-    let mut hil = Hil::new(&mut banks, Robot::Hexapod, Mode::Learned).unwrap();
+    let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Learned).unwrap();
     hil.run_for(300_000_000, None).unwrap();
-    let walked = hil.rig.ctl.stats().ticks;
+    let walked = hil.ctl.stats().ticks;
     assert!(
         walked >= 10,
         "controller not ticking: {:?}",
-        hil.rig.ctl.stats()
+        hil.ctl.stats()
     );
     let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
     let budget: u64 = if on_vcan() {
@@ -37,8 +37,8 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     let report = report.unwrap_or_else(|| panic!("upload did not finish: {:?}", up.progress()));
     hil.run_for(200_000_000, None).unwrap();
     println!("upload: {report}");
-    let st = hil.rig.ctl.stats();
-    println!("controller: {st:?}, link {:?}", hil.rig.ctl.link());
+    let st = hil.ctl.stats();
+    println!("controller: {st:?}, link {:?}", hil.ctl.link());
     assert_eq!(report.live.crc32, crc32(&v2));
     assert_eq!(report.live.version, 2);
     assert_eq!(st.overruns, 0, "control deadlines missed");
@@ -50,11 +50,7 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     assert!(hil.ticks.windows(2).all(|w| w[1].tick == w[0].tick + 1));
     assert!(hil.ticks.iter().all(|t| !t.safe));
     assert_eq!(
-        hil.rig
-            .ctl
-            .node()
-            .live_policy()
-            .map(|p| (p.version, p.crc32)),
+        hil.ctl.node().live_policy().map(|p| (p.version, p.crc32)),
         Some((2, crc32(&v2)))
     );
 }

@@ -17,15 +17,16 @@ use std::path::PathBuf;
 use anyhow::Context;
 use ganglion_protocol::msg::Mode;
 
-use crate::bus::{BusArgs, BusSpec};
-use crate::softctl::{node_config, Banks, Clock, Rig, Robot, RobotParty, SoftController};
+use crate::bus::BusArgs;
+use ganglion_bus::BusSpec;
+use ganglion_rig::{node_config, Banks, Party, RobotKind, RobotParty, Scheduler, SoftController};
 
 /// Arguments of `ganglion controller`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct Args {
-    /// The robot the controller drives.
-    #[arg(long, value_enum)]
-    pub robot: Robot,
+    /// The robot the controller drives (`hexapod` or `snake`).
+    #[arg(long)]
+    pub robot: RobotKind,
     /// Bus and capture.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -69,23 +70,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.node = args.node;
     let in_process = matches!(open.spec(), BusSpec::Mem { .. });
     let ctl_bus = open.endpoint("controller")?;
-    let ctl = SoftController::new(cfg, &mut banks, ctl_bus);
-    let robot = if in_process {
-        Some(RobotParty::new(
-            args.robot,
-            open.endpoint("robot")?,
-            args.lockstep,
-            1,
-        ))
+    let mut ctl = SoftController::new(cfg, &mut banks, ctl_bus);
+    let mut robot = if in_process {
+        let mut r = RobotParty::new(args.robot, open.endpoint("robot")?, 1);
+        if args.lockstep {
+            // The scripted modules become the SYNC master (the simulated snake sends SYNC
+            // after each of its ticks anyway).
+            if let RobotParty::Scripted(s) = r {
+                r = RobotParty::Scripted(Box::new(s.gated(40_000_000, 20_000_000)));
+            }
+        }
+        Some(r)
     } else {
         None
     };
     // On the in-memory bus lockstep runs on virtual time (as fast as it computes); otherwise
     // the wall clock with absolute deadlines.
-    let mut clock = if in_process && args.lockstep {
-        Clock::virtual_time(100_000)
-    } else {
-        Clock::real_time()
+    let mut sched = match open.mem() {
+        Some(m) if args.lockstep => Scheduler::virtual_time(m.clone()),
+        m => Scheduler::real_time_on(m.cloned()),
     };
     let until = if args.seconds > 0.0 {
         (args.seconds * 1e9) as u64
@@ -106,7 +109,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mode,
         if in_process { ", robot in process" } else { "" }
     );
-    let mem = open.mem().cloned();
     let mut next_status = status_ns;
     let print_status = |ctl: &SoftController<'_, _>, now: u64| {
         let st = ctl.stats();
@@ -122,36 +124,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ctl.jitter().summary()
         );
     };
-    match robot {
-        Some(robot) => {
-            let mut rig = Rig { ctl, robot };
-            while clock.now() < until {
-                let now = clock.now();
-                let wake = rig.poll(now)?;
-                if status_ns > 0 && now >= next_status {
-                    print_status(&rig.ctl, now);
-                    next_status += status_ns;
-                }
-                clock.advance(wake, mem.as_ref());
-            }
-            print_status(&rig.ctl, clock.now());
-            summary(&rig.ctl, &clock);
-        }
-        None => {
-            let mut ctl = ctl;
-            while clock.now() < until {
-                let now = clock.now();
-                ctl.step(now);
-                if status_ns > 0 && now >= next_status {
-                    print_status(&ctl, now);
-                    next_status += status_ns;
-                }
-                clock.advance(ctl.next_wakeup(now), mem.as_ref());
-            }
-            print_status(&ctl, clock.now());
-            summary(&ctl, &clock);
+    while sched.now() < until {
+        let stop = if status_ns > 0 {
+            next_status.min(until)
+        } else {
+            until
+        };
+        match robot.as_mut() {
+            Some(r) => sched.run_until(&mut [&mut ctl as &mut dyn Party, r], stop)?,
+            None => sched.run_until(&mut [&mut ctl as &mut dyn Party], stop)?,
+        };
+        if status_ns > 0 && sched.now() >= next_status {
+            print_status(&ctl, sched.now());
+            next_status += status_ns;
         }
     }
+    print_status(&ctl, sched.now());
+    summary(&ctl, &sched);
     open.flush()?;
     if open.logged_lines() > 0 {
         println!("candump: {} frames logged", open.logged_lines());
@@ -159,14 +148,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn summary<B: ganglion_protocol::frame::CanBus>(ctl: &SoftController<'_, B>, clock: &Clock) {
+fn summary<B: ganglion_protocol::frame::CanBus>(ctl: &SoftController<'_, B>, sched: &Scheduler) {
     let st = ctl.stats();
     let l = ctl.link();
     println!(
         "done: {} ticks, {} overruns (missed deadlines), {} watchdog trips, {} swaps; frames rx {} tx {} lost {}",
         st.ticks, st.overruns, st.trips, st.swaps, l.rx_frames, l.tx_frames, l.tx_lost
     );
-    if clock.is_real_time() {
+    if sched.is_real_time() {
         println!("tick jitter: {}", ctl.jitter().summary());
     }
 }

@@ -23,27 +23,19 @@ use std::io::Write;
 use anyhow::{bail, Context};
 use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
 use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig, SimNode};
-use ganglion_hil_sim::run::{run_lockstep_on, Driver, DriverNode, HexapodRun, Logged, SnakeRun};
+use ganglion_hil_sim::run::{Driver, HexapodRun, Logged, SnakeRun};
 use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams, SnakeWorld};
+use ganglion_rig::run::{run_lockstep_on, DriverNode};
+use ganglion_rig::{Party, RigError, RobotKind, Scheduler};
 
-use crate::bus::{AnyBus, BusArgs, BusSpec, OpenBus};
-use crate::softctl::Clock;
-
-/// Which robot.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Robot {
-    /// The 16-module SEA snake.
-    Snake,
-    /// The 18-module hexapod.
-    Hexapod,
-}
+use crate::bus::BusArgs;
+use ganglion_bus::{BusSpec, Endpoint, OpenBus};
 
 /// Arguments of `ganglion sim`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Which robot.
-    #[arg(value_enum)]
-    pub robot: Robot,
+    pub robot: RobotKind,
     /// Bus (`mem` or a SocketCAN interface) and capture (`--candump FILE`).
     #[command(flatten)]
     pub bus: BusArgs,
@@ -133,7 +125,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let log_name = args.log.as_ref().map(|p| p.display().to_string());
     let mut log = open_log(&args.log)?;
     let line = match args.robot {
-        Robot::Hexapod => {
+        RobotKind::Hexapod => {
             if args.no_pegs {
                 bail!("--no-pegs applies to the snake only");
             }
@@ -186,7 +178,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 stats.describe(&node)
             )
         }
-        Robot::Snake => {
+        RobotKind::Snake => {
             if !matches!(args.terrain.as_str(), "flat" | "rocks") {
                 bail!(
                     "--terrain {}: the planar snake takes flat or rocks (both the peg array unless --no-pegs)",
@@ -262,7 +254,7 @@ struct WallStats {
 }
 
 impl WallStats {
-    fn describe<R: Logged>(&self, node: &SimNode<AnyBus, R>) -> String {
+    fn describe<R: Logged>(&self, node: &SimNode<Endpoint, R>) -> String {
         let st = node.stats();
         let mut s = format!(
             "{} ticks ({}), {} commands, {} replies",
@@ -300,7 +292,7 @@ fn run_on<R: Logged>(
     pace: Pace,
     ticks: u64,
     out: &mut dyn Write,
-) -> anyhow::Result<(SimNode<AnyBus, R>, WallStats)> {
+) -> anyhow::Result<(SimNode<Endpoint, R>, WallStats)> {
     let mut cfg = NodeConfig {
         seed,
         ..NodeConfig::default()
@@ -342,55 +334,82 @@ fn run_on<R: Logged>(
         None => None,
     };
     writeln!(out, "{}", world.log_header())?;
-    let mut node = SimNode::new(sim_bus, world, cfg);
-    let mem = open.mem().cloned();
-    let mut clock = Clock::real_time();
-    let t0 = std::time::Instant::now();
+    if pace == Pace::Deadlines {
+        // The robot keeps its own absolute deadlines (catching up at most 4 late ticks).
+        cfg.clock = SimClock::RealTime;
+    }
+    let node = SimNode::new(sim_bus, world, cfg);
     let period = (dt * 1e9).round() as u64;
-    let mut next = period;
-    let mut stats = WallStats {
+    let mut sim = LoggedSim {
+        node,
+        out,
+        period,
+        max_late_ns: 0,
+        resyncs: 0,
+        error: None,
+    };
+    let mut sched = Scheduler::real_time_on(open.mem().cloned());
+    let t0 = std::time::Instant::now();
+    while u64::from(sim.node.ticks()) < ticks {
+        match drv.as_mut() {
+            Some(d) => sched.step(&mut [d as &mut dyn Party, &mut sim], u64::MAX)?,
+            None => sched.step(&mut [&mut sim as &mut dyn Party], u64::MAX)?,
+        };
+        if let Some(e) = sim.error.take() {
+            return Err(e.into());
+        }
+    }
+    // Let the last replies and SYNC out.
+    let end = sched.now() + 1_000_000;
+    while sim.node.next_wakeup(sched.now()).is_some_and(|w| w <= end) && sched.now() < end {
+        sched.step(&mut [&mut sim.node as &mut dyn Party], end)?;
+    }
+    let stats = WallStats {
         clock: if pace == Pace::Deadlines {
             "real time"
         } else {
             "gated lockstep"
         },
-        ..WallStats::default()
+        wall_s: t0.elapsed().as_secs_f64(),
+        max_late_ns: sim.max_late_ns,
+        resyncs: sim.resyncs,
     };
-    let sim_err = |e: &dyn std::fmt::Display| anyhow::anyhow!("simulator: {e}");
-    while u64::from(node.ticks()) < ticks {
-        let now = clock.now();
-        if let Some(d) = drv.as_mut() {
-            d.poll()?;
-        }
-        let before = node.ticks();
-        node.poll(now).map_err(|e| sim_err(&e))?;
-        if pace == Pace::Deadlines && now >= next {
-            stats.max_late_ns = stats.max_late_ns.max(now - next);
-            node.tick(now).map_err(|e| sim_err(&e))?;
-            next += period;
-            if now > next + 4 * period {
-                stats.resyncs += 1;
-                next = now + period;
+    Ok((sim.node, stats))
+}
+
+/// The simulated robot as a party that logs a row per tick and records, on its own
+/// deadlines, how late each tick ran.
+struct LoggedSim<'o, R: Logged> {
+    node: SimNode<Endpoint, R>,
+    out: &'o mut dyn Write,
+    period: u64,
+    max_late_ns: u64,
+    resyncs: u64,
+    error: Option<std::io::Error>,
+}
+
+impl<R: Logged> Party for LoggedSim<'_, R> {
+    fn poll(&mut self, now: u64) -> Result<(), RigError> {
+        let before = self.node.ticks();
+        let due = self.node.next_tick_ns();
+        self.node
+            .poll(now)
+            .map_err(|e| RigError::new("simulator", e))?;
+        for k in before..self.node.ticks() {
+            let late = now.saturating_sub(due + u64::from(k - before) * self.period);
+            self.max_late_ns = self.max_late_ns.max(late);
+            if late > 4 * self.period {
+                self.resyncs += 1;
+            }
+            if let Err(e) = self.node.robot().log_row(u64::from(k) + 1, self.out) {
+                self.error.get_or_insert(e);
             }
         }
-        if node.ticks() != before {
-            node.robot().log_row(u64::from(node.ticks()), out)?;
-        }
-        let wake = match pace {
-            Pace::Deadlines => Some(node.next_wakeup(now).map_or(next, |w| w.min(next))),
-            _ => node.next_wakeup(now),
-        };
-        clock.advance(wake, mem.as_ref());
+        Ok(())
     }
-    // Let the last replies and SYNC out.
-    let end = clock.now() + 1_000_000;
-    while node.next_wakeup(clock.now()).is_some_and(|w| w <= end) && clock.now() < end {
-        let now = clock.now();
-        node.poll(now).map_err(|e| sim_err(&e))?;
-        clock.advance(Some(end), mem.as_ref());
+    fn next_wakeup(&self, now: u64) -> Option<u64> {
+        self.node.next_wakeup(now)
     }
-    stats.wall_s = t0.elapsed().as_secs_f64();
-    Ok((node, stats))
 }
 
 #[cfg(test)]

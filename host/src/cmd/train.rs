@@ -170,12 +170,12 @@ fn run_on_bus(
     trainer: HexapodTrainer<HexapodEnv>,
     run_dir: &std::path::Path,
 ) -> anyhow::Result<()> {
-    use crate::bus::{BusSpec, OpenBus};
     use crate::bustrain::{train_with_simulated_robot, BusTrainOptions};
-    use crate::hexsim::HexapodSimConfig;
     use crate::train::checkpoint;
     use crate::train::hexapod::{metrics_columns, metrics_row};
     use crate::train::metrics::MetricsWriter;
+    use ganglion_bus::{BusSpec, OpenBus};
+    use ganglion_rig::hexapod::HexapodSimConfig;
     anyhow::ensure!(
         trainer.opts.mode == Mode::Distributed,
         "--bus trains the distributed per-leg policy (the centralized baselines train in process)"

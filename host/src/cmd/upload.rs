@@ -16,9 +16,10 @@ use anyhow::Context;
 use ganglion_protocol::msg::Mode;
 use ganglion_protocol::transfer::FrameKind;
 
-use crate::bus::{BusArgs, BusSpec};
-use crate::softctl::{node_config, Banks, Clock, Rig, Robot, RobotParty, SoftController};
+use crate::bus::BusArgs;
 use crate::uploader::{upload_blocking, UploadOptions};
+use ganglion_bus::BusSpec;
+use ganglion_rig::{node_config, Banks, RobotKind, RobotParty, Scheduler, SoftController};
 
 /// Arguments of `ganglion upload`.
 #[derive(clap::Args, Clone, Debug)]
@@ -43,9 +44,9 @@ pub struct Args {
     /// Give up after this many seconds.
     #[arg(long, default_value_t = 120.0)]
     pub timeout: f64,
-    /// With `--bus mem`: the robot of the in-process controller.
-    #[arg(long, value_enum, default_value = "hexapod")]
-    pub robot: Robot,
+    /// With `--bus mem`: the robot of the in-process controller (`hexapod` or `snake`).
+    #[arg(long, default_value = "hexapod")]
+    pub robot: RobotKind,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -56,7 +57,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let blob =
         std::fs::read(&args.policy).with_context(|| format!("read {}", args.policy.display()))?;
     let mut open = args.bus.open()?;
-    let mut host = open.endpoint("host")?;
+    let host = open.endpoint("host")?;
     let mut opts = UploadOptions::classic(args.node);
     if args.fd {
         opts.kind = FrameKind::Fd { brs: true };
@@ -78,30 +79,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if args.fd {
                 cfg.link = FrameKind::Fd { brs: true };
             }
-            let ctl = SoftController::new(cfg, &mut banks, open.endpoint("controller")?);
-            let robot = RobotParty::new(args.robot, open.endpoint("robot")?, false, 1);
-            let mut rig = Rig { ctl, robot };
-            let mut clock = Clock::virtual_time(50_000);
-            let mut err = None;
+            let mut ctl = SoftController::new(cfg, &mut banks, open.endpoint("controller")?);
+            let mut robot = RobotParty::new(args.robot, open.endpoint("robot")?, 1);
+            let mut sched = Scheduler::for_bus(&open);
             let r = upload_blocking(
-                &mut host,
+                host,
                 &blob,
                 opts,
-                &mut clock,
+                &mut sched,
                 mem.as_ref(),
                 timeout,
-                |now| match rig.poll(now) {
-                    Ok(w) => w,
-                    Err(e) => {
-                        err.get_or_insert(e);
-                        None
-                    }
-                },
+                &mut [&mut ctl, &mut robot],
             );
-            if let Some(e) = err {
-                return Err(e);
-            }
-            let st = rig.ctl.stats();
+            let st = ctl.stats();
             println!(
                 "in-process controller: {} ticks, {} overruns, {} trips, {} swaps (last at tick {})",
                 st.ticks, st.overruns, st.trips, st.swaps, st.last_swap_tick
@@ -109,11 +99,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if let Some(m) = &mem {
                 println!("{}", m.load().table());
             }
-            r?
+            r?.0
         }
         BusSpec::Iface(_) => {
-            let mut clock = Clock::real_time();
-            upload_blocking(&mut host, &blob, opts, &mut clock, None, timeout, |_| None)?
+            let mut sched = Scheduler::real_time();
+            upload_blocking(host, &blob, opts, &mut sched, None, timeout, &mut [])?.0
         }
     };
     println!("uploaded: {report}");

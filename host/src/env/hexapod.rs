@@ -272,7 +272,7 @@ impl MultiAgentEnv for HexapodEnv {
             (episode as f64 * self.cfg.yaw_step as f64).rem_euclid(core::f64::consts::TAU) as f32;
         let mut w = HexapodWorld::new(params, q, 0.5, yaw, rng.next_u64());
         // Clearance above the highest ground under the feet (slopes and rocks), then settle.
-        w.drop_to(crate::hexsim::clearance(self.cfg.terrain));
+        w.drop_to(ganglion_rig::hexapod::clearance(self.cfg.terrain));
         self.world = Some(w);
         self.gait = HexapodGait::with_state(self.gait_options(), pose.cpg);
         let hold = self.gait.commands();
@@ -373,8 +373,8 @@ mod tests {
             tested,
             "training env"
         );
-        let bus = ganglion_protocol::mem::MemBus::new(Default::default());
-        let sim = crate::hexsim::HexapodSim::new(bus.endpoint("robot"), Default::default());
+        let bus = ganglion_bus::mem::MemBus::new(Default::default());
+        let sim = ganglion_rig::hexapod::HexapodSim::new(bus.endpoint("robot"), Default::default());
         assert_eq!(sim.world().params().substeps, tested, "bus simulator");
     }
 

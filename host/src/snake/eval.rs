@@ -7,7 +7,7 @@ use crate::logs::{cycles_per_metre, GAIT_CYCLE_TICKS};
 use anyhow::{anyhow, Context, Result};
 use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::snake::{AdmittanceGains, SnakeGait, SnakeOptions};
-use ganglion_hil_sim::snake::{SnakeWorld, MODULES};
+
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -117,21 +117,7 @@ impl Scores {
     }
 }
 
-/// The unit vector the snake faces in `w` (x, y): from the tail module's centre to the head
-/// module's, the axis of the serpenoid body. The peg arrays are isotropic (a randomly rotated
-/// lattice around the origin), so the start pose alone defines where forward is; every
-/// controller starts from the same pose (heading +x) and so has the same direction.
-pub fn travel_direction(w: &SnakeWorld) -> [f64; 2] {
-    let (h, t) = (w.module_position(0), w.module_position(MODULES - 1));
-    let (dx, dy) = (h[0] - t[0], h[1] - t[1]);
-    let n = (dx * dx + dy * dy).sqrt();
-    [dx / n, dy / n]
-}
-
-/// Displacement from `start` to `end` along `dir` (a unit vector), m.
-pub fn forward_progress(dir: [f64; 2], start: [f64; 3], end: [f64; 3]) -> f64 {
-    (end[0] - start[0]) * dir[0] + (end[1] - start[1]) * dir[1]
-}
+pub use ganglion_hil_sim::snake::{forward_progress, travel_direction};
 
 /// A controller to evaluate.
 pub enum Controller<'a> {

@@ -2,12 +2,12 @@
 //! the integration tests and the `upload_figures` bench binary.
 #![allow(dead_code)]
 
+use ganglion_bus::fault::{FaultConfig, Faults};
+use ganglion_bus::mem::{frame_time_ns, BusConfig, Delivered, LoadReport, MemBus};
 use ganglion_protocol::actuator::{Command, Feedback, Limits};
 use ganglion_protocol::crc::transfer_crc as crc32;
-use ganglion_protocol::fault::{FaultConfig, FaultInjector};
 use ganglion_protocol::frame::{CanBus, Frame, Id};
 use ganglion_protocol::ids::{self, Class};
-use ganglion_protocol::mem::{frame_time_ns, BusConfig, Delivered, LoadReport, MemBus};
 use ganglion_protocol::msg::{ArchDescriptor, PolicyInfo};
 use ganglion_protocol::transfer::FrameKind;
 use ganglion_protocol::upload::{
@@ -161,13 +161,15 @@ fn worst_classic_ns(cfg: &BusConfig) -> u64 {
 
 pub fn run(sc: &Scenario) -> Outcome {
     let bus = MemBus::new(sc.bus);
-    let mut host = bus.endpoint("host");
-    let mut ctrl = bus.endpoint("controller");
+    // Receive faults through ganglion-bus's one injector (no faults: a pass-through).
+    let seed = sc.faults.map_or(0, |(_, s)| s);
+    let mut host = Faults::new(bus.endpoint("host"), seed ^ 0xABCD);
+    let mut ctrl = Faults::new(bus.endpoint("controller"), seed);
     let mut cmd_ep = bus.endpoint("commands");
     let mut fb_ep = bus.endpoint("modules");
-    if let Some((cfg, seed)) = sc.faults {
-        bus.set_rx_fault(&ctrl, Some(FaultInjector::new(cfg, seed)));
-        bus.set_rx_fault(&host, Some(FaultInjector::new(cfg, seed ^ 0xABCD)));
+    if let Some((cfg, _)) = sc.faults {
+        ctrl.control().set_rx(cfg);
+        host.control().set_rx(cfg);
     }
     let log: Arc<Mutex<Vec<Delivered>>> = Arc::new(Mutex::new(Vec::new()));
     {
@@ -252,16 +254,16 @@ pub fn run(sc: &Scenario) -> Outcome {
         if sc.control && now >= next_tick {
             let (c, f) = control_frames(ticks);
             for fr in &c {
-                cmd_ep.try_send(fr).unwrap();
+                cmd_ep.try_send(now, fr).unwrap();
             }
             for fr in &f {
-                fb_ep.try_send(fr).unwrap();
+                fb_ep.try_send(now, fr).unwrap();
             }
             ticks += 1;
             next_tick += TICK_NS;
         }
         // Controller side.
-        while let Some(f) = ctrl.try_recv().unwrap() {
+        while let Some(f) = ctrl.try_recv(now).unwrap() {
             let inactive = &mut banks[inactive_index(live)];
             if let Ok(Received::Event(Some(ev))) = receiver.on_frame(&f, inactive) {
                 if let UploadEvent::Committed { .. } = ev {
@@ -272,23 +274,23 @@ pub fn run(sc: &Scenario) -> Outcome {
             }
         }
         while let Some(f) = receiver.poll_transmit() {
-            if ctrl.try_send(&f).is_err() {
+            if ctrl.try_send(now, &f).is_err() {
                 break;
             }
         }
         // Host side.
-        while let Some(f) = host.try_recv().unwrap() {
+        while let Some(f) = host.try_recv(now).unwrap() {
             let _ = sender.on_frame(now, &f);
         }
-        while host.tx_pending() < HOST_DEPTH {
+        while host.inner().tx_pending() < HOST_DEPTH {
             match sender.poll_transmit(now) {
-                Some(f) => host.try_send(&f).unwrap(),
+                Some(f) => host.try_send(now, &f).unwrap(),
                 None => break,
             }
         }
         // The other nodes just drain.
-        while cmd_ep.try_recv().unwrap().is_some() {}
-        while fb_ep.try_recv().unwrap().is_some() {}
+        while cmd_ep.try_recv(now).unwrap().is_some() {}
+        while fb_ep.try_recv(now).unwrap().is_some() {}
 
         let mut t = sc.limit_ns;
         if sc.control {
@@ -298,7 +300,7 @@ pub fn run(sc: &Scenario) -> Outcome {
             t = t.min(e);
         }
         // A full host queue is freed by a bus event, not by the sender.
-        if host.tx_pending() < HOST_DEPTH {
+        if host.inner().tx_pending() < HOST_DEPTH {
             if let Some(w) = sender.next_wakeup(now) {
                 t = t.min(w);
             }
@@ -371,8 +373,8 @@ pub fn run(sc: &Scenario) -> Outcome {
     let ref_ns = max_unstuffed_ns(&max_bulk, &sc.bus).max(1);
     let capacity_unstuffed =
         mtu as f64 / (ref_ns as f64 * 1e-9) * free_ns as f64 / elapsed.max(1) as f64;
-    let stats_ctrl = bus.rx_fault_stats(&ctrl).unwrap_or_default();
-    let stats_host = bus.rx_fault_stats(&host).unwrap_or_default();
+    let stats_ctrl = ctrl.control().report().rx;
+    let stats_host = host.control().report().rx;
     Outcome {
         committed,
         swapped,

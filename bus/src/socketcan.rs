@@ -226,7 +226,8 @@ const ENOBUFS_RETRIES: u32 = 6;
 impl CanBus for SocketCanBus {
     type Error = SocketCanError;
 
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError<SocketCanError>> {
+    // The socket keeps its own (wall-clock) time: `now_ns` is not needed.
+    fn try_send(&mut self, _now_ns: u64, frame: &Frame) -> Result<(), TxError<SocketCanError>> {
         let f = to_socketcan(frame).map_err(TxError::Bus)?;
         let mut wait = Duration::from_micros(50);
         for attempt in 0..=ENOBUFS_RETRIES {
@@ -252,7 +253,7 @@ impl CanBus for SocketCanBus {
         Err(TxError::Full)
     }
 
-    fn try_recv(&mut self) -> Result<Option<Frame>, SocketCanError> {
+    fn try_recv(&mut self, _now_ns: u64) -> Result<Option<Frame>, SocketCanError> {
         loop {
             match self.sock.read_frame() {
                 Ok(f) => {

@@ -17,12 +17,11 @@
 //!   bits, independent of the CRC value), CRC delimiter, ACK, EOF, intermission. With BRS,
 //!   SOF..BRS and ACK..intermission run at the nominal rate and ESI..CRC delimiter at the
 //!   data rate (the half-bit shifts at the two sample points are rounded to whole bits).
-//! * No error frames, no overload frames: faults are injected above the bus (see
-//!   [`crate::fault`]).
+//! * No error frames, no overload frames: faults are injected above the bus, by wrapping an
+//!   endpoint in [`crate::fault::Faults`] (the one fault mechanism).
 
-use crate::fault::FaultInjector;
-use crate::frame::{len_to_dlc, CanBus, Frame, Id, TxError};
-use crate::ids::Class;
+use ganglion_protocol::frame::{len_to_dlc, CanBus, Frame, Id, TxError};
+use ganglion_protocol::ids::Class;
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
 
@@ -332,15 +331,15 @@ impl LoadReport {
 pub enum MemError {
     /// An FD frame on a classic bus.
     FdOnClassicBus,
-    /// The endpoint's attached fault injector has it bus-off.
-    BusOff,
+    /// The endpoint was removed from the bus.
+    NoEndpoint,
 }
 
 impl std::fmt::Display for MemError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
             MemError::FdOnClassicBus => "CAN FD frame on a classic CAN bus",
-            MemError::BusOff => "endpoint is bus-off",
+            MemError::NoEndpoint => "endpoint is not on the bus",
         })
     }
 }
@@ -357,9 +356,6 @@ struct Endpoint {
     name: String,
     tx: Vec<Queued>,
     rx: VecDeque<Delivered>,
-    fault: Option<FaultInjector>,
-    /// Faulted frames keep their timeline; held here until due.
-    faulted: VecDeque<Delivered>,
 }
 
 /// A function that sees every delivered frame (candump writers, recorders).
@@ -431,29 +427,11 @@ impl MemBus {
             name: name.to_string(),
             tx: Vec::new(),
             rx: VecDeque::new(),
-            fault: None,
-            faulted: VecDeque::new(),
         });
         MemEndpoint {
             bus: self.clone(),
             index: g.endpoints.len() - 1,
         }
-    }
-
-    /// Faults on everything `endpoint` receives (its transmissions fail while bus-off).
-    pub fn set_rx_fault(&self, endpoint: &MemEndpoint, fault: Option<FaultInjector>) {
-        let mut g = self.lock();
-        if let Some(e) = g.endpoints.get_mut(endpoint.index) {
-            e.fault = fault;
-        }
-    }
-
-    /// The fault injector attached to `endpoint` (for its statistics).
-    pub fn rx_fault_stats(&self, endpoint: &MemEndpoint) -> Option<crate::fault::FaultStats> {
-        let g = self.lock();
-        g.endpoints
-            .get(endpoint.index)
-            .and_then(|e| e.fault.as_ref().map(|f| f.stats()))
     }
 
     /// Add a tap that sees every frame when it completes.
@@ -484,7 +462,17 @@ impl MemBus {
     /// are delivered by a later call).
     pub fn run_until(&self, t: u64) {
         let mut g = self.lock();
-        g.run(t);
+        g.run(t, false);
+        if t > g.now {
+            g.now = t;
+        }
+    }
+
+    /// Run to `t` and start the arbitration among the frames queued by `t` (every party has
+    /// had its turn at `t`: nothing else can join this round).
+    pub fn run_through(&self, t: u64) {
+        let mut g = self.lock();
+        g.run(t, true);
         if t > g.now {
             g.now = t;
         }
@@ -494,7 +482,7 @@ impl MemBus {
     pub fn run_until_idle(&self) -> u64 {
         let mut g = self.lock();
         loop {
-            g.run(u64::MAX - 1);
+            g.run(u64::MAX - 1, false);
             if g.in_flight.is_none() && g.endpoints.iter().all(|e| e.tx.is_empty()) {
                 break;
             }
@@ -519,7 +507,9 @@ impl MemBus {
 }
 
 impl Inner {
-    fn run(&mut self, t: u64) {
+    /// Run to `t`. Frames that would start at `t` itself wait (another party may still queue
+    /// a frame at `t` that wins the arbitration) unless `inclusive`.
+    fn run(&mut self, t: u64, inclusive: bool) {
         loop {
             if let Some((_, _, _, end)) = &self.in_flight {
                 if *end > t {
@@ -542,7 +532,7 @@ impl Inner {
                 return;
             };
             let start = earliest.max(self.free_at);
-            if start >= t {
+            if start > t || (start == t && !inclusive) {
                 return;
             }
             let mut best: Option<(usize, usize, u64, u64)> = None;
@@ -592,13 +582,6 @@ impl Inner {
         let cap = self.cfg.rx_queue;
         for (i, e) in self.endpoints.iter_mut().enumerate() {
             if i == from {
-                continue;
-            }
-            if let Some(fi) = e.fault.as_mut() {
-                fi.push(end, &d.frame);
-                while let Some(f) = fi.pop(end) {
-                    e.faulted.push_back(Delivered { frame: f, ..d });
-                }
                 continue;
             }
             if e.rx.len() >= cap {
@@ -656,23 +639,7 @@ impl MemEndpoint {
     /// Take the next received frame with its timeline.
     pub fn recv_timed(&mut self) -> Option<Delivered> {
         let mut g = self.bus.lock();
-        let now = g.now;
         let e = g.endpoints.get_mut(self.index)?;
-        if let Some(fi) = e.fault.as_mut() {
-            // Frames delayed inside the injector come out when due.
-            while let Some(f) = fi.pop(now) {
-                e.faulted.push_back(Delivered {
-                    frame: f,
-                    from: usize::MAX,
-                    queued_ns: now,
-                    start_ns: now,
-                    done_ns: now,
-                });
-            }
-            if let Some(d) = e.faulted.pop_front() {
-                return Some(d);
-            }
-        }
         e.rx.pop_front()
     }
 }
@@ -680,7 +647,8 @@ impl MemEndpoint {
 impl CanBus for MemEndpoint {
     type Error = MemError;
 
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError<MemError>> {
+    // The bus keeps its own virtual time (moved by `run_until`): `now_ns` is not needed.
+    fn try_send(&mut self, _now_ns: u64, frame: &Frame) -> Result<(), TxError<MemError>> {
         let mut g = self.bus.lock();
         if frame.is_fd() && !g.cfg.fd {
             return Err(TxError::Bus(MemError::FdOnClassicBus));
@@ -692,10 +660,7 @@ impl CanBus for MemEndpoint {
         let e = g
             .endpoints
             .get_mut(self.index)
-            .ok_or(TxError::Bus(MemError::BusOff))?;
-        if e.fault.as_mut().is_some_and(|f| f.is_bus_off(now)) {
-            return Err(TxError::Bus(MemError::BusOff));
-        }
+            .ok_or(TxError::Bus(MemError::NoEndpoint))?;
         if e.tx.len() >= cap {
             return Err(TxError::Full);
         }
@@ -707,7 +672,7 @@ impl CanBus for MemEndpoint {
         Ok(())
     }
 
-    fn try_recv(&mut self) -> Result<Option<Frame>, MemError> {
+    fn try_recv(&mut self, _now_ns: u64) -> Result<Option<Frame>, MemError> {
         Ok(self.recv_timed().map(|d| d.frame))
     }
 }
@@ -759,14 +724,14 @@ mod tests {
         let mut a = bus.endpoint("a");
         let mut b = bus.endpoint("b");
         let mut c = bus.endpoint("c");
-        a.try_send(&Frame::new(Id::Standard(0x300), &[1]).unwrap())
+        a.try_send(0, &Frame::new(Id::Standard(0x300), &[1]).unwrap())
             .unwrap();
-        b.try_send(&Frame::new(Id::Standard(0x100), &[2]).unwrap())
+        b.try_send(0, &Frame::new(Id::Standard(0x100), &[2]).unwrap())
             .unwrap();
-        a.try_send(&Frame::new(Id::Standard(0x200), &[3]).unwrap())
+        a.try_send(0, &Frame::new(Id::Standard(0x200), &[3]).unwrap())
             .unwrap();
         let end = bus.run_until_idle();
-        let got: Vec<u8> = std::iter::from_fn(|| c.try_recv().unwrap())
+        let got: Vec<u8> = std::iter::from_fn(|| c.try_recv(0).unwrap())
             .map(|f| f.data()[0])
             .collect();
         assert_eq!(got, vec![2, 3, 1]);
@@ -785,6 +750,9 @@ mod tests {
         let bus = MemBus::new(BusConfig::CLASSIC_1M);
         let mut a = bus.endpoint("a");
         let f = Frame::new_fd(Id::Standard(1), &[0; 12], true).unwrap();
-        assert_eq!(a.try_send(&f), Err(TxError::Bus(MemError::FdOnClassicBus)));
+        assert_eq!(
+            a.try_send(0, &f),
+            Err(TxError::Bus(MemError::FdOnClassicBus))
+        );
     }
 }

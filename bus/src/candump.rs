@@ -8,11 +8,11 @@
 //! ```
 //!
 //! [`CandumpWriter`] formats lines; [`Tee`] wraps any [`CanBus`] and logs what it sends and
-//! receives; [`mem_tap`] turns a writer into a [`crate::mem::MemBus`] tap; [`parse_line`]
+//! receives (one writer, or one shared by several endpoints); [`mem_tap`] turns a writer into a [`crate::mem::MemBus`] tap; [`parse_line`]
 //! reads a line back.
 
-use crate::frame::{CanBus, Frame, Id, TxError};
 use crate::mem::{Delivered, Tap};
+use ganglion_protocol::frame::{CanBus, Frame, Id, TxError};
 use std::io::Write;
 
 /// Format one frame as a candump log line (without newline).
@@ -83,55 +83,108 @@ pub fn mem_tap<W: Write + Send + 'static>(mut w: CandumpWriter<W>) -> Tap {
     })
 }
 
-/// Any [`CanBus`] whose traffic, both directions, is logged. Sans-IO: the timestamp is
-/// whatever the caller last gave [`Tee::set_now`].
-#[derive(Debug)]
-pub struct Tee<B, W: Write> {
-    inner: B,
-    writer: CandumpWriter<W>,
-    now: u64,
+/// How a [`Tee`] stamps its lines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stamp {
+    /// `epoch_ns` plus the `now_ns` each call passes (virtual time, or a clock whose start
+    /// is known).
+    Now {
+        /// Added to every `now_ns`, ns (0: the caller's clock as is).
+        epoch_ns: u64,
+    },
+    /// The wall clock, ns since the UNIX epoch, as candump stamps a real interface.
+    WallClock,
 }
 
-impl<B: CanBus, W: Write> Tee<B, W> {
-    /// Wrap `inner`, logging to `writer`.
-    pub fn new(inner: B, writer: CandumpWriter<W>) -> Self {
+/// Wall-clock time, ns since the UNIX epoch (0 if the clock is before it).
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Any [`CanBus`] whose traffic, both directions, is logged: what it sends once the adapter
+/// took it, what it receives as it is taken. Write errors are ignored (a capture must never
+/// stop the bus).
+#[derive(Debug)]
+pub struct Tee<B, W> {
+    inner: B,
+    writer: W,
+    stamp: Stamp,
+}
+
+/// A log line sink: a [`CandumpWriter`], or one shared by several endpoints.
+pub trait LineSink {
+    /// Log `frame` at `ts_ns`.
+    fn log(&mut self, ts_ns: u64, frame: &Frame);
+}
+
+impl<W: Write> LineSink for CandumpWriter<W> {
+    fn log(&mut self, ts_ns: u64, frame: &Frame) {
+        let _ = self.write(ts_ns, frame);
+    }
+}
+
+impl<W: Write> LineSink for std::sync::Arc<std::sync::Mutex<CandumpWriter<W>>> {
+    fn log(&mut self, ts_ns: u64, frame: &Frame) {
+        if let Ok(mut w) = self.lock() {
+            let _ = w.write(ts_ns, frame);
+        }
+    }
+}
+
+impl<B: CanBus, W: LineSink> Tee<B, W> {
+    /// Wrap `inner`, logging to `writer`, stamped as `stamp` says.
+    pub fn new(inner: B, writer: W, stamp: Stamp) -> Self {
         Tee {
             inner,
             writer,
-            now: 0,
+            stamp,
         }
     }
-    /// Set the timestamp for the next frames, ns.
-    pub fn set_now(&mut self, now: u64) {
-        self.now = now;
-    }
     /// The wrapped bus.
-    pub fn inner(&mut self) -> &mut B {
+    pub fn inner(&self) -> &B {
+        &self.inner
+    }
+    /// The wrapped bus, mutably.
+    pub fn inner_mut(&mut self) -> &mut B {
         &mut self.inner
     }
     /// The writer.
-    pub fn writer(&mut self) -> &mut CandumpWriter<W> {
+    pub fn writer(&mut self) -> &mut W {
         &mut self.writer
     }
     /// Unwrap.
-    pub fn into_parts(self) -> (B, CandumpWriter<W>) {
+    pub fn into_parts(self) -> (B, W) {
         (self.inner, self.writer)
+    }
+    fn ts(&self, now_ns: u64) -> u64 {
+        match self.stamp {
+            Stamp::Now { epoch_ns } => epoch_ns.saturating_add(now_ns),
+            Stamp::WallClock => unix_ns(),
+        }
     }
 }
 
-impl<B: CanBus, W: Write> CanBus for Tee<B, W> {
+impl<B: CanBus, W: LineSink> CanBus for Tee<B, W> {
     type Error = B::Error;
-    fn try_send(&mut self, frame: &Frame) -> Result<(), TxError<B::Error>> {
-        self.inner.try_send(frame)?;
-        let _ = self.writer.write(self.now, frame);
+    fn try_send(&mut self, now_ns: u64, frame: &Frame) -> Result<(), TxError<B::Error>> {
+        self.inner.try_send(now_ns, frame)?;
+        let ts = self.ts(now_ns);
+        self.writer.log(ts, frame);
         Ok(())
     }
-    fn try_recv(&mut self) -> Result<Option<Frame>, B::Error> {
-        let f = self.inner.try_recv()?;
+    fn try_recv(&mut self, now_ns: u64) -> Result<Option<Frame>, B::Error> {
+        let f = self.inner.try_recv(now_ns)?;
         if let Some(f) = &f {
-            let _ = self.writer.write(self.now, f);
+            let ts = self.ts(now_ns);
+            self.writer.log(ts, f);
         }
         Ok(f)
+    }
+    fn next_release_ns(&self) -> Option<u64> {
+        self.inner.next_release_ns()
     }
 }
 
@@ -331,10 +384,17 @@ mod tests {
         let a = bus.endpoint("a");
         let mut b = bus.endpoint("b");
         let log2 = Shared::default();
-        let mut tee = Tee::new(a, CandumpWriter::new(log2.clone(), "a"));
+        let mut tee = Tee::new(
+            a,
+            CandumpWriter::new(log2.clone(), "a"),
+            Stamp::Now { epoch_ns: 0 },
+        );
         for i in 0..5u8 {
-            tee.try_send(&Frame::new(Id::Standard(0x100 + i as u16), &[i]).unwrap())
-                .unwrap();
+            tee.try_send(
+                0,
+                &Frame::new(Id::Standard(0x100 + i as u16), &[i]).unwrap(),
+            )
+            .unwrap();
         }
         bus.run_until_idle();
         let text = String::from_utf8(buf.0.lock().unwrap().clone()).unwrap();
@@ -342,7 +402,7 @@ mod tests {
         assert_eq!(lines.len(), 5);
         for (l, i) in lines.iter().zip(0u8..) {
             assert_eq!(l.frame.data(), &[i]);
-            assert_eq!(Some(l.frame), b.try_recv().unwrap());
+            assert_eq!(Some(l.frame), b.try_recv(0).unwrap());
         }
         assert!(lines.windows(2).all(|w| w[0].ts_ns < w[1].ts_ns));
         assert_eq!(
