@@ -2,12 +2,12 @@
 //! file round trip, NumPy export read back, offline training with deterministic resume,
 //! export to a blob with its quantization report, and evaluation in the simulator.
 
-use ganglion_firmware::nn::{PolicyBank, WeightType};
+use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::snake::AdmittanceGains;
 use ganglion_host::snake::db::{collect, CollectSpec, Db, RECORD};
 use ganglion_host::snake::eval::{evaluate, Controller};
 use ganglion_host::snake::npz::parse_npz;
-use ganglion_host::snake::policy::{calibration_states, export_blob, mlp_to_floatnet, Engine};
+use ganglion_host::snake::policy::{calibration_states, export_blob, Engine};
 use ganglion_host::snake::sim::{ActionChoice, SimSetting};
 use ganglion_host::snake::train::{load_nets, train, TrainSpec};
 use std::path::PathBuf;
@@ -181,7 +181,7 @@ fn training_resumes_bit_for_bit_exports_and_evaluates() {
     assert_ne!(raw[na..], fresh.flat()[na..], "the critic did not learn");
     // Export with the calibration set from the database.
     let calib = calibration_states(&db, 2000);
-    let net = mlp_to_floatnet(&a.actor, WeightType::I8).unwrap();
+    let net = a.actor.to_firmware_floatnet().unwrap();
     let (blob, _, parity) = export_blob(&net, &calib, &tmp("p.gnw"), 1).unwrap();
     println!("tiny export: {parity}");
     assert!(

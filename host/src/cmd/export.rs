@@ -12,17 +12,19 @@
 
 use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::hexport::{self, ExportReport};
+use crate::nn::WeightRule;
 use crate::snake::db::Db;
-use crate::snake::policy::{calibration_states, export_blob, mlp_to_floatnet, set_weight_type};
+use crate::snake::policy::{calibration_states, export_blob};
 use crate::snake::train::{load_nets, NET_KIND as SNAKE_KIND};
 use crate::train::checkpoint;
 use crate::train::hexapod::{load_policy, Mode};
 use anyhow::{bail, Context};
 use clap::{Args as ClapArgs, ValueEnum};
-use ganglion_firmware::nn::{FloatNet, WeightType};
+use ganglion_firmware::nn::FloatNet;
 use std::path::{Path, PathBuf};
 
-/// Weight storage of the blob's dense layers.
+/// Weight storage of the blob's dense layers (a value layer keeps int16 whatever the
+/// choice: [`WeightRule`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Weights {
     /// int8, one scale per output channel.
@@ -31,11 +33,11 @@ pub enum Weights {
     Int16,
 }
 
-impl From<Weights> for WeightType {
+impl From<Weights> for WeightRule {
     fn from(w: Weights) -> Self {
         match w {
-            Weights::Int8 => WeightType::I8,
-            Weights::Int16 => WeightType::I16,
+            Weights::Int8 => WeightRule::INT8,
+            Weights::Int16 => WeightRule::INT16,
         }
     }
 }
@@ -129,7 +131,7 @@ fn export_snake(a: &Args) -> anyhow::Result<Exported> {
             *t += offset;
         }
     }
-    let net = mlp_to_floatnet(&nets.actor, a.weights.into())?;
+    let net = nets.actor.to_firmware_floatnet_with(a.weights.into())?;
     let (blob, rep, parity) = export_blob(&net, &calib, &a.out, a.policy_id)?;
     println!(
         "{}: {} bytes ({:?} weights), snake actor of {}",
@@ -178,8 +180,7 @@ fn export_hexapod(a: &Args, mode: Mode) -> anyhow::Result<Exported> {
     let (blob, rep) = match a.weights {
         Weights::Int8 => hexport::export(policy.net(), &calib, a.policy_id, 1)?,
         Weights::Int16 => {
-            let mut fnet = policy.net().to_firmware_floatnet()?;
-            set_weight_type(&mut fnet, WeightType::I16);
+            let fnet = policy.net().to_firmware_floatnet_with(WeightRule::INT16)?;
             export_recurrent(&fnet, &calib, a.policy_id).context(
                 "int16 weights: the firmware's weight bank holds 262,144 bytes (the paper's \
                  128-wide hexapod network needs about 314 kB in int16; int8 fits)",

@@ -6,10 +6,94 @@
 //! i, f, g, o; our LSTM kernel stacks the input and recurrent halves `[in + h, 4h]`, the
 //! firmware keeps `w_x` `[4h][in]` and `w_h` `[4h][h]`. Both fold the forget bias into the
 //! bias vector.
+//!
+//! This is the only converter from our networks to the firmware's: the snake actor export
+//! (`ganglion export` of a snake run), the hexapod export and the sidecar of
+//! `policy probs --float` all come through here, and `policy import-paper` (whose actor the
+//! firmware parses itself) applies the same [`WeightRule`]. The weight type of every layer
+//! is decided by [`WeightRule`] alone.
 
 use super::{Activation, Float, Mlp, RecurrentNet};
 use anyhow::{bail, Result};
 use ganglion_firmware::nn::{Activation as FwAct, FloatNet, FloatOp, WeightType};
+
+/// The weight type of every layer of an exported network: one rule for every export path.
+///
+/// - A value layer (a single-output dense layer whose output is a linear head: a critic's
+///   last layer, the recurrent net's value head) always keeps int16 weights. Its output is
+///   used as a number, not squashed by a softmax, so int8 rounding shows up in it directly;
+///   int16 halves its error (measured on the hexapod's value head, see
+///   `FloatNet::hexapod`) for 2 bytes per input, a few hundred bytes at most.
+/// - Every other dense layer (hidden layers, the policy logits, the auxiliary logits) gets
+///   [`WeightRule::dense`], the `ganglion export --weights` / `policy import-paper --int16`
+///   choice: int8 (the default: a quarter of the float bytes, and the policy's argmax is
+///   robust to it) or int16.
+/// - LSTM weights are int8 whatever the choice: the firmware has no int16 LSTM kernel.
+///
+/// There is no float storage: the firmware runs fixed point only; the float network is the
+/// [`FloatNet`] itself (the blob's float sidecar).
+///
+/// Why this rule and not "the flag for every layer": the two copies this replaces agreed on
+/// every blob the commands write (the snake actors have a softmax head, so no value layer;
+/// the hexapod export already kept its value head int16 under `--weights int8`) and
+/// differed only on a single-output MLP, where the flag-for-every-layer copy quantized a
+/// critic's value layer to int8 and put a softmax (constantly 1) on it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WeightRule {
+    /// Storage of every dense layer but the value layers.
+    pub dense: WeightType,
+}
+
+impl WeightRule {
+    /// int8 dense layers (the default of `ganglion export`).
+    pub const INT8: Self = Self {
+        dense: WeightType::I8,
+    };
+    /// int16 dense layers.
+    pub const INT16: Self = Self {
+        dense: WeightType::I16,
+    };
+
+    /// The storage of one dense layer.
+    pub fn layer(self, value_layer: bool) -> WeightType {
+        if value_layer {
+            WeightType::I16
+        } else {
+            self.dense
+        }
+    }
+
+    /// Applies the rule to every dense layer of a firmware float network that was not made
+    /// here (the authors' actor, which the firmware parses itself): a value layer is a dense
+    /// op with one output that a `Linear` head reads.
+    pub fn apply(self, net: &mut FloatNet) {
+        let heads: Vec<usize> = net
+            .ops
+            .iter()
+            .filter_map(|op| match op {
+                FloatOp::Linear { input } => Some(*input),
+                _ => None,
+            })
+            .collect();
+        for (i, op) in net.ops.iter_mut().enumerate() {
+            if let FloatOp::Dense {
+                out_dim,
+                weight_type,
+                ..
+            } = op
+            {
+                // Tensor i + 1 is op i's output (tensor 0 is the input).
+                *weight_type = self.layer(*out_dim == 1 && heads.contains(&(i + 1)));
+            }
+        }
+    }
+}
+
+impl Default for WeightRule {
+    fn default() -> Self {
+        Self::INT8
+    }
+}
 
 fn fw_act(a: Activation) -> Result<FwAct> {
     Ok(match a {
@@ -36,11 +120,16 @@ fn f32s<T: Float>(v: &[T]) -> Vec<f32> {
 }
 
 impl<T: Float> Mlp<T> {
+    /// [`Self::to_firmware_floatnet_with`] the default rule (int8 dense layers).
+    pub fn to_firmware_floatnet(&self) -> Result<FloatNet> {
+        self.to_firmware_floatnet_with(WeightRule::default())
+    }
+
     /// The firmware float description of this chain: one `Dense` op per layer (activation
     /// fused), then a `Softmax` head if there are several outputs (a policy, e.g. the snake
-    /// actor) or a `Linear` head for a single output (a critic). Kernels int8, except a
-    /// single-output last layer (value), which keeps int16 weights.
-    pub fn to_firmware_floatnet(&self) -> Result<FloatNet> {
+    /// actor) or a `Linear` head for a single output (a critic). Weight types by `weights`
+    /// (a critic's last layer is a value layer: int16).
+    pub fn to_firmware_floatnet_with(&self, weights: WeightRule) -> Result<FloatNet> {
         let sizes = self.sizes();
         let nl = sizes.len() - 1;
         let mut ops = Vec::with_capacity(nl + 1);
@@ -54,11 +143,7 @@ impl<T: Float> Mlp<T> {
                 weights: transpose(k, n_in, n_out),
                 bias: f32s(b),
                 act: fw_act(act)?,
-                weight_type: if value_layer {
-                    WeightType::I16
-                } else {
-                    WeightType::I8
-                },
+                weight_type: weights.layer(value_layer),
             });
         }
         if self.outputs() > 1 {
@@ -76,14 +161,21 @@ impl<T: Float> Mlp<T> {
 }
 
 impl<T: Float> RecurrentNet<T> {
+    /// [`Self::to_firmware_floatnet_with`] the default rule (int8 dense layers, int16 value
+    /// head).
+    pub fn to_firmware_floatnet(&self) -> Result<FloatNet> {
+        self.to_firmware_floatnet_with(WeightRule::default())
+    }
+
     /// The firmware float description (same op list as `FloatNet::hexapod`): tensors
     /// t1 = dense0, t2..t4 = dense1..3 (ReLU), t5 = dense4, t6 = relu(t5 + t1),
     /// t7 = dense5 (ReLU), t8 = LSTM, t9/t10 = policy logits/softmax, t11/t12 = value
-    /// (int16 weights)/linear, t13/t14 = aux logits/sigmoid (if aux > 0).
+    /// (a value layer: int16 weights)/linear, t13/t14 = aux logits/sigmoid (if aux > 0).
+    /// Weight types by `weights`.
     ///
     /// Only single-head policies can be exported (the blob has one softmax); the factored
     /// centralized baseline is a training-only comparison.
-    pub fn to_firmware_floatnet(&self) -> Result<FloatNet> {
+    pub fn to_firmware_floatnet_with(&self, weights: WeightRule) -> Result<FloatNet> {
         let cfg = self.config();
         if cfg.policy_heads.len() != 1 {
             bail!(
@@ -111,7 +203,7 @@ impl<T: Float> RecurrentNet<T> {
                 weights: transpose(k, n_in, hd),
                 bias: f32s(b),
                 act,
-                weight_type: WeightType::I8,
+                weight_type: weights.layer(false),
             });
             if i == 4 {
                 ops.push(FloatOp::Add {
@@ -150,7 +242,7 @@ impl<T: Float> RecurrentNet<T> {
             w_h,
             bias,
         });
-        let head = |name: &str, m: usize, wt: WeightType, ops: &mut Vec<FloatOp>| {
+        let head = |name: &str, m: usize, value_layer: bool, ops: &mut Vec<FloatOp>| {
             let kk = l.tensor(p, &format!("{name}.kernel")).unwrap_or(&[]);
             let bb = l.tensor(p, &format!("{name}.bias")).unwrap_or(&[]);
             ops.push(FloatOp::Dense {
@@ -159,15 +251,15 @@ impl<T: Float> RecurrentNet<T> {
                 weights: transpose(kk, n, m),
                 bias: f32s(bb),
                 act: FwAct::None,
-                weight_type: wt,
+                weight_type: weights.layer(value_layer),
             });
         };
-        head("policy", cfg.policy_outputs(), WeightType::I8, &mut ops);
+        head("policy", cfg.policy_outputs(), false, &mut ops);
         ops.push(FloatOp::Softmax { input: 9 });
-        head("value", 1, WeightType::I16, &mut ops);
+        head("value", 1, true, &mut ops);
         ops.push(FloatOp::Linear { input: 11 });
         if cfg.aux > 0 {
-            head("aux", cfg.aux, WeightType::I8, &mut ops);
+            head("aux", cfg.aux, false, &mut ops);
             ops.push(FloatOp::Sigmoid { input: 13 });
         }
         let net = FloatNet {
@@ -176,5 +268,115 @@ impl<T: Float> RecurrentNet<T> {
         };
         net.dims().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(net)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::layers::softmax;
+    use crate::nn::SplitMix64;
+    use crate::snake::policy::compare;
+    use ganglion_firmware::nn::{quantize, QuantOptions};
+
+    fn weight_types(net: &FloatNet) -> Vec<WeightType> {
+        net.ops
+            .iter()
+            .filter_map(|op| match op {
+                FloatOp::Dense { weight_type, .. } => Some(*weight_type),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Converts `mlp`, checks the float description against our forward pass, quantizes
+    /// it on `obs` and returns the firmware engine's parity with the float network.
+    fn through_the_converter(
+        mlp: &Mlp,
+        rule: WeightRule,
+        obs: &[Vec<f32>],
+    ) -> crate::snake::policy::Parity {
+        let net = mlp.to_firmware_floatnet_with(rule).unwrap();
+        let n = mlp.outputs();
+        let mut ws = mlp.workspace(1);
+        for x in obs.iter().take(20) {
+            let mut p = vec![0f32; n];
+            softmax(mlp.forward(x, 1, &mut ws), &mut p);
+            let x64: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+            let o = net.forward(&mut net.new_state(), &x64).unwrap();
+            for (a, b) in o.probs.iter().zip(&p) {
+                assert!((a - *b as f64).abs() < 1e-5, "float {a} vs ours {b}");
+            }
+        }
+        let (blob, _) = quantize(&net, &[obs.to_vec()], &QuantOptions::default()).unwrap();
+        compare(&net, &blob, obs).unwrap()
+    }
+
+    fn observations(rng: &mut SplitMix64, n: usize) -> Vec<Vec<f32>> {
+        (0..n)
+            .map(|_| (0..7).map(|_| rng.uniform(-2.0, 2.0) as f32).collect())
+            .collect()
+    }
+
+    #[test]
+    fn snake_and_hexapod_shaped_mlps_match_the_engine_through_one_converter() {
+        use Activation::*;
+        let mut rng = SplitMix64::new(21);
+        let snake: Mlp = Mlp::snake_actor(&mut rng);
+        // The hexapod leg's observation and action sizes through a 128-wide dense trunk.
+        let hexapod: Mlp = Mlp::new(
+            "hex",
+            &[7, 128, 128, 128, 3],
+            &[Identity, Relu, Relu, Identity],
+            &mut rng,
+        );
+        let obs = observations(&mut rng, 500);
+        for rule in [WeightRule::INT8, WeightRule::INT16] {
+            // The tolerances of the snake pipeline's export and of `ganglion export`'s
+            // hexapod test.
+            let p = through_the_converter(&snake, rule, &obs);
+            assert!(
+                p.argmax_agreement > 0.95 && p.max_prob_error < 0.05,
+                "snake {rule:?}: {p}"
+            );
+            let p = through_the_converter(&hexapod, rule, &obs);
+            assert!(
+                p.argmax_agreement > 0.9 && p.max_prob_error < 0.1,
+                "hexapod-shaped {rule:?}: {p}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_rule_keeps_value_layers_int16_and_applies_the_choice_elsewhere() {
+        use WeightType::{I16, I8};
+        let mut rng = SplitMix64::new(22);
+        let actor: Mlp = Mlp::snake_actor(&mut rng);
+        let critic: Mlp = Mlp::snake_critic(&mut rng);
+        let hex: RecurrentNet = RecurrentNet::hexapod(&mut rng);
+        for (rule, all) in [(WeightRule::INT8, I8), (WeightRule::INT16, I16)] {
+            let a = actor.to_firmware_floatnet_with(rule).unwrap();
+            assert_eq!(weight_types(&a), vec![all; 4]);
+            let c = critic.to_firmware_floatnet_with(rule).unwrap();
+            assert_eq!(weight_types(&c), vec![all, all, I16]);
+            // dense0..5, policy, value, aux.
+            let h = hex.to_firmware_floatnet_with(rule).unwrap();
+            let mut want = vec![all; 9];
+            want[7] = I16;
+            assert_eq!(weight_types(&h), want);
+            // `apply` on a network made elsewhere gives what the converter gives.
+            for net in [a, c, h] {
+                let mut other = net.clone();
+                let flip = if all == I8 { I16 } else { I8 };
+                WeightRule { dense: flip }.apply(&mut other);
+                rule.apply(&mut other);
+                assert_eq!(weight_types(&other), weight_types(&net));
+            }
+        }
+        // The firmware's own reference network follows the same rule.
+        let mut fw = FloatNet::hexapod(3);
+        let before = weight_types(&fw);
+        WeightRule::INT8.apply(&mut fw);
+        assert_eq!(weight_types(&fw), before);
     }
 }

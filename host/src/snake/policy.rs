@@ -1,5 +1,7 @@
 //! Policies as the firmware runs them: float actors ([`FloatNet`]) from our checkpoints or
-//! the authors' JSON, their quantized blobs, and the comparison of the two.
+//! the authors' JSON, their quantized blobs, and the comparison of the two. The conversion
+//! of our networks and the weight-type rule are in `crate::nn` (`Mlp::to_firmware_floatnet`,
+//! [`WeightRule`]).
 //!
 //! A blob `P.gnw` written here always gets a float sidecar `P.gnw.float.json` (format
 //! `ganglion-float-mlp/1`: `input_dim`, then `layers`, each `{out, act, weights [out][in]
@@ -15,7 +17,7 @@ use std::path::{Path, PathBuf};
 
 use super::db::Db;
 use super::train::load_nets;
-use crate::nn::{Activation as HostAct, Mlp};
+use crate::nn::WeightRule;
 use ganglion_firmware::snake::WINDOWS;
 
 /// Header of a snake observation CSV (`policy probs --input`).
@@ -25,52 +27,6 @@ pub const OBS_HEADER: [&str; 7] = [
 
 /// Format tag of the float sidecar.
 pub const FLOAT_FORMAT: &str = "ganglion-float-mlp/1";
-
-/// A host MLP actor (kernels `[in, out]`) as a firmware float network: dense layers with
-/// their activation, weights `wt`, then a softmax head.
-pub fn mlp_to_floatnet(actor: &Mlp, wt: WeightType) -> Result<FloatNet> {
-    let mut ops = Vec::new();
-    for (i, act) in actor.activations().iter().enumerate() {
-        let (k, b) = actor.layer(i);
-        let (n_in, n_out) = (actor.sizes()[i], actor.sizes()[i + 1]);
-        let mut w = vec![0f32; n_in * n_out];
-        for r in 0..n_in {
-            for c in 0..n_out {
-                w[c * n_in + r] = k[r * n_out + c];
-            }
-        }
-        let act = match act {
-            HostAct::Identity => Activation::None,
-            HostAct::Relu => Activation::Relu,
-            HostAct::Relu6 => Activation::Relu6,
-            a => bail!("activation {a:?} has no fixed-point form"),
-        };
-        ops.push(FloatOp::Dense {
-            input: i,
-            out_dim: n_out,
-            weights: w,
-            bias: b.to_vec(),
-            act,
-            weight_type: wt,
-        });
-    }
-    ops.push(FloatOp::Softmax { input: ops.len() });
-    let net = FloatNet {
-        input_dim: actor.inputs(),
-        ops,
-    };
-    net.dims().map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(net)
-}
-
-/// Sets the weight storage of every dense layer.
-pub fn set_weight_type(net: &mut FloatNet, wt: WeightType) {
-    for op in &mut net.ops {
-        if let FloatOp::Dense { weight_type, .. } = op {
-            *weight_type = wt;
-        }
-    }
-}
 
 /// The float sidecar (JSON) of an MLP-with-softmax network.
 pub fn floatnet_to_json(net: &FloatNet) -> Result<serde_json::Value> {
@@ -391,7 +347,8 @@ pub fn calibration_states(db: &Db, n: usize) -> Vec<Vec<f32>> {
 pub fn load_float(path: &Path) -> anyhow::Result<FloatNet> {
     if path.is_dir() {
         let (nets, _) = load_nets(path)?;
-        return mlp_to_floatnet(&nets.actor, WeightType::I8);
+        // The weight types do not matter to the float network (int8, the default export).
+        return nets.actor.to_firmware_floatnet();
     }
     let json_path = if path.extension().is_some_and(|e| e == "json") {
         path.to_path_buf()
@@ -457,9 +414,14 @@ pub fn import_paper(
 ) -> anyhow::Result<Parity> {
     let text = ganglion_data::read_text(weights)?;
     let mut net = FloatNet::from_paper_snake_json(&text).map_err(|e| anyhow::anyhow!("{e}"))?;
-    if int16 {
-        set_weight_type(&mut net, WeightType::I16);
-    }
+    // The firmware parses the authors' JSON into a float network itself; its weight types
+    // then come from the same rule as every export of ours.
+    let rule = if int16 {
+        WeightRule::INT16
+    } else {
+        WeightRule::INT8
+    };
+    rule.apply(&mut net);
     let states = calib_states(calib, db, weights)?;
     let (blob, _, parity) = export_blob(&net, &states, out, 1)?;
     println!(
