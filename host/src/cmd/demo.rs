@@ -108,10 +108,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let env = crate::cmd::train::make_env(&preset, a.seed)?;
     let mut trainer = HexapodTrainer::new(env, opts)?;
     let summaries = trainer.run(&run_dir)?;
-    let first_ok = summaries
-        .iter()
-        .find(|s| s.eval_success.is_some_and(|v| v >= 0.9))
-        .map(|s| s.episode);
+    let first_ok = crate::train::evaluate::episodes_to_success(&summaries, 0.9);
     println!(
         "      {} episodes in {:.0} s; first greedy evaluation >= 90 %: {}",
         summaries.len(),

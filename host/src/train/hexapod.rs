@@ -15,6 +15,9 @@
 //!    each on a random contiguous `sequence`-tick window of one of its pooled episodes,
 //!    started from the LSTM state recorded while acting (truncated BPTT over the window);
 //! 5. metrics, an optional greedy evaluation, and a checkpoint now and then.
+//!
+//! The leg worker (step 4's gradient) is [`super::sequence_worker`], the greedy evaluation
+//! [`super::evaluate`]; both are re-exported here under their old paths.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -22,18 +25,21 @@ use std::time::Instant;
 use anyhow::{anyhow, ensure, Context};
 use serde::{Deserialize, Serialize};
 
-use super::a3c::{run_workers, Global, Schedule, UpdateStats, Worker, WorkerReport};
+use super::a3c::{run_workers, Global, Schedule, UpdateStats, WorkerReport};
 use super::checkpoint::{self, Checkpoint, NamedTensor};
-use super::config::{LossConfig, Preset};
+use super::config::Preset;
 use super::metrics::MetricsWriter;
 use super::pool::{AgentEpisode, Pool};
 use crate::env::MultiAgentEnv;
 use crate::nn::layers::{sigmoid, softmax};
-use crate::nn::loss::{a3c_loss, argmax, gae, sample_categorical, A3cCoefs, A3cTargets};
+use crate::nn::loss::sample_categorical;
 use crate::nn::{
-    LstmState, Parameterized, RecurrentConfig, RecurrentNet, RecurrentOutput, RecurrentWorkspace,
-    SplitMix64,
+    LstmState, Parameterized, RecurrentConfig, RecurrentNet, RecurrentWorkspace, SplitMix64,
 };
+
+use super::evaluate::decode_joint;
+pub use super::evaluate::{evaluate, EvalPolicy, EvalResult, FloatPolicy};
+pub use super::sequence_worker::SequenceWorker;
 
 /// Which policy structure is trained.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -135,314 +141,6 @@ impl TrainOptions {
             progress: false,
         }
     }
-}
-
-/// One leg's (or the centralized agent's) A3C worker.
-#[derive(Debug)]
-pub struct SequenceWorker {
-    net: RecurrentNet,
-    ws: RecurrentWorkspace,
-    /// The replay pool.
-    pub pool: Pool,
-    /// Sampling RNG.
-    pub rng: SplitMix64,
-    seq: usize,
-    loss: LossConfig,
-    x: Vec<f32>,
-    d_policy: Vec<f32>,
-    d_value: Vec<f32>,
-    d_aux: Vec<f32>,
-    adv: Vec<f32>,
-    ret: Vec<f32>,
-    aux_w: Vec<f32>,
-}
-
-impl SequenceWorker {
-    /// A worker with a local copy of `net`, training on `seq`-tick windows of its pool.
-    pub fn new(
-        net: RecurrentNet,
-        pool: Pool,
-        rng: SplitMix64,
-        seq: usize,
-        loss: LossConfig,
-    ) -> Self {
-        let ws = net.workspace(seq + 1);
-        Self {
-            net,
-            ws,
-            pool,
-            rng,
-            seq,
-            loss,
-            x: vec![],
-            d_policy: vec![],
-            d_value: vec![],
-            d_aux: vec![],
-            adv: vec![],
-            ret: vec![],
-            aux_w: vec![],
-        }
-    }
-}
-
-impl Worker for SequenceWorker {
-    fn param_count(&self) -> usize {
-        self.net.params.len()
-    }
-    fn set_params(&mut self, p: &[f32]) {
-        self.net.params.copy_from_slice(p);
-    }
-    fn compute(&mut self, grads: &mut [f32]) -> Option<UpdateStats> {
-        let Self {
-            net,
-            ws,
-            pool,
-            rng,
-            seq,
-            loss,
-            x,
-            d_policy,
-            d_value,
-            d_aux,
-            adv,
-            ret,
-            aux_w,
-        } = self;
-        let s = pool.sample(*seq, rng)?;
-        let e = s.episode;
-        let (len, no) = (s.len, e.obs_size);
-        let cfg = net.config().clone();
-        let (np, na) = (cfg.policy_outputs(), cfg.aux);
-        // Inputs: the window plus the next observation, whose value is the bootstrap.
-        x.clear();
-        x.extend_from_slice(&e.obs[s.start * no..(s.start + len) * no]);
-        x.extend_from_slice(s.next_obs());
-        let (h, c) = s.init_state();
-        let init = LstmState {
-            h: h.to_vec(),
-            c: c.to_vec(),
-        };
-        let out = net.forward(x, len + 1, &init, ws);
-        let bootstrap = if s.ends_terminal() {
-            0.0
-        } else {
-            out.value[len]
-        };
-        let values = &out.value[..len];
-        let rewards = &e.rewards[s.start..s.start + len];
-        adv.resize(len, 0.0);
-        ret.resize(len, 0.0);
-        gae(
-            rewards,
-            values,
-            bootstrap,
-            loss.gamma,
-            loss.gae_lambda,
-            adv,
-            Some(ret),
-        );
-        for buf_len in [
-            (&mut *d_policy, (len + 1) * np),
-            (&mut *d_value, len + 1),
-            (&mut *d_aux, (len + 1) * na),
-        ] {
-            buf_len.0.clear();
-            buf_len.0.resize(buf_len.1, 0.0);
-        }
-        aux_w.clear();
-        for _ in 0..len {
-            aux_w.extend_from_slice(&e.aux_weights);
-        }
-        let view = RecurrentOutput {
-            policy_logits: &out.policy_logits[..len * np],
-            value: &out.value[..len],
-            aux_logits: &out.aux_logits[..len * na],
-        };
-        let nh = cfg.policy_heads.len();
-        let tg = A3cTargets {
-            actions: &e.actions[s.start * nh..(s.start + len) * nh],
-            advantages: adv,
-            returns: ret,
-            value_weights: Some(&e.value_weights[s.start..s.start + len]),
-            aux_labels: &e.aux_labels[s.start * na..(s.start + len) * na],
-            aux_weights: Some(aux_w),
-        };
-        let coefs = A3cCoefs {
-            entropy: loss.entropy,
-            value: loss.value,
-            aux: loss.aux,
-        };
-        let l = a3c_loss(
-            &cfg.policy_heads,
-            &view,
-            &tg,
-            &coefs,
-            d_policy,
-            d_value,
-            d_aux,
-        );
-        net.backward(ws, d_policy, d_value, d_aux, grads, None);
-        Some(UpdateStats {
-            total: l.total,
-            policy: l.policy,
-            entropy: l.entropy,
-            value: l.value,
-            aux: l.aux,
-            samples: len,
-        })
-    }
-}
-
-/// A policy driving every agent of an environment (for evaluation).
-pub trait EvalPolicy {
-    /// Called at the start of every episode.
-    fn reset(&mut self, agents: usize);
-    /// Greedy actions for all agents from all observations (`[agents, obs]`).
-    fn act(&mut self, obs: &[f32], actions: &mut [usize]);
-}
-
-/// A float network (per-leg or centralized) acting greedily.
-#[derive(Debug)]
-pub struct FloatPolicy {
-    net: RecurrentNet,
-    mode: Mode,
-    ws: RecurrentWorkspace,
-    states: Vec<LstmState>,
-    actions_per_agent: usize,
-}
-
-impl FloatPolicy {
-    /// Wraps a network of the given mode; `actions_per_agent` is 3 for the hexapod.
-    pub fn new(net: RecurrentNet, mode: Mode, actions_per_agent: usize) -> Self {
-        let ws = net.workspace(1);
-        Self {
-            net,
-            mode,
-            ws,
-            states: vec![],
-            actions_per_agent,
-        }
-    }
-
-    /// The network.
-    pub fn net(&self) -> &RecurrentNet {
-        &self.net
-    }
-}
-
-fn decode_joint(mut idx: usize, k: usize, out: &mut [usize]) {
-    for a in out.iter_mut() {
-        *a = idx % k;
-        idx /= k;
-    }
-}
-
-impl EvalPolicy for FloatPolicy {
-    fn reset(&mut self, agents: usize) {
-        let n = if self.mode == Mode::Distributed {
-            agents
-        } else {
-            1
-        };
-        self.states = (0..n).map(|_| self.net.zero_state()).collect();
-    }
-    fn act(&mut self, obs: &[f32], actions: &mut [usize]) {
-        let agents = actions.len();
-        let no = obs.len() / agents.max(1);
-        match self.mode {
-            Mode::Distributed => {
-                for (l, a) in actions.iter_mut().enumerate() {
-                    let out = self.net.forward(
-                        &obs[l * no..(l + 1) * no],
-                        1,
-                        &self.states[l],
-                        &mut self.ws,
-                    );
-                    *a = argmax(out.policy_logits);
-                    self.states[l] = self.ws.final_state();
-                }
-            }
-            Mode::Joint729 | Mode::Factored => {
-                let out = self.net.forward(obs, 1, &self.states[0], &mut self.ws);
-                if self.mode == Mode::Joint729 {
-                    decode_joint(argmax(out.policy_logits), self.actions_per_agent, actions);
-                } else {
-                    for (a, z) in actions
-                        .iter_mut()
-                        .zip(out.policy_logits.chunks_exact(self.actions_per_agent))
-                    {
-                        *a = argmax(z);
-                    }
-                }
-                self.states[0] = self.ws.final_state();
-            }
-        }
-    }
-}
-
-/// Result of an evaluation over random starts.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct EvalResult {
-    /// Starts evaluated.
-    pub starts: usize,
-    /// Starts that stabilized.
-    pub successes: usize,
-    /// Ticks to stabilize of each successful start.
-    pub ticks_to_stabilize: Vec<usize>,
-}
-
-impl EvalResult {
-    /// Fraction of starts that stabilized.
-    pub fn success_rate(&self) -> f64 {
-        if self.starts == 0 {
-            0.0
-        } else {
-            self.successes as f64 / self.starts as f64
-        }
-    }
-    /// Mean ticks to stabilize over the successful starts (NaN if none).
-    pub fn mean_ticks(&self) -> f64 {
-        if self.ticks_to_stabilize.is_empty() {
-            f64::NAN
-        } else {
-            self.ticks_to_stabilize.iter().sum::<usize>() as f64
-                / self.ticks_to_stabilize.len() as f64
-        }
-    }
-}
-
-/// Runs `policy` greedily from `starts` random starts of `env` (episode indices from
-/// `first_episode`, so the yaw rotation goes on), drawing the starts from `rng`.
-pub fn evaluate<E: MultiAgentEnv + ?Sized, P: EvalPolicy + ?Sized>(
-    env: &mut E,
-    policy: &mut P,
-    starts: usize,
-    first_episode: u64,
-    rng: &mut SplitMix64,
-) -> EvalResult {
-    let (na, no) = (env.agents(), env.obs_size());
-    let mut obs = vec![0.0; na * no];
-    let mut actions = vec![0usize; na];
-    let mut res = EvalResult {
-        starts,
-        ..Default::default()
-    };
-    for k in 0..starts {
-        env.reset(first_episode + k as u64, rng);
-        policy.reset(na);
-        loop {
-            env.observe(&mut obs);
-            policy.act(&obs, &mut actions);
-            if env.step(&actions) {
-                break;
-            }
-        }
-        if env.success() {
-            res.successes += 1;
-            res.ticks_to_stabilize.push(env.ticks());
-        }
-    }
-    res
 }
 
 /// Summary of one training episode.
@@ -1066,7 +764,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         for (w, (worker, pm)) in t.workers.iter_mut().zip(&meta.pools).enumerate() {
             worker.rng = SplitMix64(meta.worker_rngs[w]);
             worker.pool.episodes.clear();
-            let cfg = worker.net.config().clone();
+            let cfg = worker.config().clone();
             for (e, m) in pm.iter().enumerate() {
                 let g = |f: &str| find(format!("pool.{w}.{e}.{f}"));
                 let ep = AgentEpisode {

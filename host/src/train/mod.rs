@@ -6,7 +6,10 @@
 //!   asynchronous or deterministic round-robin pushes). A non-finite update is skipped.
 //! - [`pool`]: per-agent replay pools of the latest episodes and contiguous sequences.
 //! - [`hexapod`]: the online hexapod trainer (distributed legs, centralized baselines),
-//!   greedy evaluation, checkpoint save/resume.
+//!   checkpoint save/resume;
+//!   - [`sequence_worker`]: its A3C worker (one leg: gradient of a pooled window through
+//!     the LSTM);
+//!   - [`evaluate`]: greedy evaluation (float policy, success rates, ticks to stabilize).
 //! - [`checkpoint`]: safetensors weights + optimizer + state + JSON metadata, atomic.
 //! - [`metrics`]: per-episode CSV.
 //! - [`config`]: TOML presets (`paper-hexapod`, `stable-hexapod`, `paper-snake`,
@@ -16,10 +19,12 @@
 pub mod a3c;
 pub mod checkpoint;
 pub mod config;
+pub mod evaluate;
 pub mod hexapod;
 pub mod metrics;
 pub mod plot;
 pub mod pool;
+pub mod sequence_worker;
 
 pub use a3c::{run_workers, Global, PushOutcome, Schedule, UpdateStats, Worker, WorkerReport};
 pub use config::Preset;
