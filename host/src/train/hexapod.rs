@@ -17,16 +17,17 @@
 //! 5. metrics, an optional greedy evaluation, and a checkpoint now and then.
 //!
 //! The leg worker (step 4's gradient) is [`super::sequence_worker`], the greedy evaluation
-//! [`super::evaluate`]; both are re-exported here under their old paths.
+//! [`super::evaluate`], checkpoint save/resume the child module `persist`; their public
+//! items are re-exported here under their old paths.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{anyhow, ensure, Context};
+use anyhow::{anyhow, ensure};
 use serde::{Deserialize, Serialize};
 
 use super::a3c::{run_workers, Global, Schedule, UpdateStats, WorkerReport};
-use super::checkpoint::{self, Checkpoint, NamedTensor};
+use super::checkpoint;
 use super::config::Preset;
 use super::metrics::MetricsWriter;
 use super::pool::{AgentEpisode, Pool};
@@ -40,6 +41,9 @@ use crate::nn::{
 use super::evaluate::decode_joint;
 pub use super::evaluate::{evaluate, EvalPolicy, EvalResult, FloatPolicy};
 pub use super::sequence_worker::SequenceWorker;
+pub use persist::{load_policy, META_FORMAT};
+
+mod persist;
 
 /// Which policy structure is trained.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -167,35 +171,6 @@ pub struct EpisodeSummary {
     /// Greedy success rate if evaluated this episode.
     pub eval_success: Option<f64>,
 }
-
-#[derive(Serialize, Deserialize)]
-struct Meta {
-    format: String,
-    mode: Mode,
-    seed: u64,
-    hidden: usize,
-    lstm: usize,
-    agents: usize,
-    obs_size: usize,
-    actions: usize,
-    aux_size: usize,
-    episode: u64,
-    counters: (u64, u64, u64),
-    rng_env: u64,
-    rng_act: u64,
-    worker_rngs: Vec<u64>,
-    pools: Vec<Vec<PoolEntryMeta>>,
-    preset: Preset,
-}
-
-#[derive(Serialize, Deserialize)]
-struct PoolEntryMeta {
-    ticks: usize,
-    terminal: bool,
-}
-
-/// Metadata format tag of hexapod checkpoints.
-pub const META_FORMAT: &str = "ganglion-hexapod-train/1";
 
 /// The online trainer.
 #[derive(Debug)]
@@ -660,136 +635,6 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         s
     }
 
-    /// The checkpoint of the current state.
-    pub fn checkpoint(&self) -> Checkpoint {
-        let mut state = Vec::new();
-        let mut pools = Vec::new();
-        for (w, worker) in self.workers.iter().enumerate() {
-            let mut pm = Vec::new();
-            for (e, ep) in worker.pool.episodes.iter().enumerate() {
-                let p = |f: &str| format!("pool.{w}.{e}.{f}");
-                let mut put = |f: &str, d: Vec<f32>| {
-                    state.push(NamedTensor {
-                        name: p(f),
-                        shape: vec![d.len()],
-                        data: d,
-                    })
-                };
-                put("obs", ep.obs.clone());
-                put("actions", ep.actions.iter().map(|&a| a as f32).collect());
-                put("rewards", ep.rewards.clone());
-                put("value_weights", ep.value_weights.clone());
-                put("aux_labels", ep.aux_labels.clone());
-                put("states", ep.states.clone());
-                put("final_obs", ep.final_obs.clone());
-                put("final_state", ep.final_state.clone());
-                put("aux_weights", ep.aux_weights.clone());
-                pm.push(PoolEntryMeta {
-                    ticks: ep.len(),
-                    terminal: ep.terminal,
-                });
-            }
-            pools.push(pm);
-        }
-        let meta = Meta {
-            format: META_FORMAT.into(),
-            mode: self.opts.mode,
-            seed: self.opts.seed,
-            hidden: self.opts.hidden,
-            lstm: self.opts.lstm,
-            agents: self.env.agents(),
-            obs_size: self.env.obs_size(),
-            actions: self.env.actions(),
-            aux_size: self.env.aux_size(),
-            episode: self.episode,
-            counters: self.global.counters(),
-            rng_env: self.rng_env.0,
-            rng_act: self.rng_act.0,
-            worker_rngs: self.workers.iter().map(|w| w.rng.0).collect(),
-            pools,
-            preset: self.opts.preset.clone(),
-        };
-        Checkpoint {
-            net: self.opts.mode.name().into(),
-            layout: self.global.layout().clone(),
-            params: self.global.params(),
-            optimizer: self.global.optimizer_state(),
-            state,
-            meta: serde_json::to_value(&meta).unwrap_or(serde_json::Value::Null),
-        }
-    }
-
-    /// Continues from a checkpoint directory: weights, optimizer, counters, RNG states and
-    /// replay pools. The preset and seed stored in the checkpoint replace `opts`'s (the
-    /// episode budget and the progress flag are kept from `opts`).
-    pub fn resume(env: E, mut opts: TrainOptions, dir: &Path) -> anyhow::Result<Self> {
-        let c = checkpoint::locate(dir)?;
-        let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
-            .context("checkpoint metadata")?;
-        ensure!(
-            meta.format == META_FORMAT,
-            "not a hexapod training checkpoint: {}",
-            meta.format
-        );
-        ensure!(
-            meta.agents == env.agents() && meta.obs_size == env.obs_size(),
-            "checkpoint was trained with {} agents, environment has {}",
-            meta.agents,
-            env.agents()
-        );
-        let episodes = opts.preset.hexapod.episodes;
-        opts.preset = meta.preset.clone();
-        opts.preset.hexapod.episodes = episodes;
-        opts.mode = meta.mode;
-        opts.seed = meta.seed;
-        opts.hidden = meta.hidden;
-        opts.lstm = meta.lstm;
-        let mut t = Self::new(env, opts)?;
-        let ck = checkpoint::load(&c, t.global.layout())?;
-        t.global.restore(&ck.params, &ck.optimizer, meta.counters)?;
-        t.episode = meta.episode;
-        t.rng_env = SplitMix64(meta.rng_env);
-        t.rng_act = SplitMix64(meta.rng_act);
-        ensure!(
-            meta.worker_rngs.len() == t.workers.len() && meta.pools.len() == t.workers.len(),
-            "worker count mismatch"
-        );
-        let find = |name: String| -> anyhow::Result<Vec<f32>> {
-            ck.state
-                .iter()
-                .find(|x| x.name == name)
-                .map(|x| x.data.clone())
-                .ok_or_else(|| anyhow!("checkpoint lacks {name}"))
-        };
-        for (w, (worker, pm)) in t.workers.iter_mut().zip(&meta.pools).enumerate() {
-            worker.rng = SplitMix64(meta.worker_rngs[w]);
-            worker.pool.episodes.clear();
-            let cfg = worker.config().clone();
-            for (e, m) in pm.iter().enumerate() {
-                let g = |f: &str| find(format!("pool.{w}.{e}.{f}"));
-                let ep = AgentEpisode {
-                    obs_size: cfg.inputs,
-                    heads: cfg.policy_heads.len(),
-                    aux: cfg.aux,
-                    state_size: cfg.lstm,
-                    obs: g("obs")?,
-                    actions: g("actions")?.iter().map(|&a| a as usize).collect(),
-                    rewards: g("rewards")?,
-                    value_weights: g("value_weights")?,
-                    aux_labels: g("aux_labels")?,
-                    states: g("states")?,
-                    terminal: m.terminal,
-                    final_obs: g("final_obs")?,
-                    final_state: g("final_state")?,
-                    aux_weights: g("aux_weights")?,
-                };
-                ensure!(ep.len() == m.ticks, "pool episode length mismatch");
-                worker.pool.episodes.push_back(ep);
-            }
-        }
-        Ok(t)
-    }
-
     /// Trains up to `opts.preset.hexapod.episodes` episodes in total, writing
     /// `run_dir/metrics.csv`, `run_dir/preset.toml` and checkpoints; returns the summaries
     /// of the episodes run by this call.
@@ -868,31 +713,6 @@ pub fn metrics_row(s: &EpisodeSummary, wall_s: f64) -> Vec<f64> {
         wall_s,
     ]);
     row
-}
-
-/// Loads the greedy float policy of a checkpoint (any mode) and its mode.
-pub fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, Mode, usize)> {
-    let c = checkpoint::locate(dir)?;
-    let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
-        .context("checkpoint metadata")?;
-    let cfg = net_config(
-        meta.mode,
-        meta.agents,
-        meta.obs_size,
-        meta.actions,
-        meta.aux_size,
-        meta.hidden,
-        meta.lstm,
-    );
-    let mut net = RecurrentNet::new(cfg, &mut SplitMix64::new(0));
-    let (_, tensors) = checkpoint::load_weights(&c)?;
-    let layout = net.layout().clone();
-    checkpoint::fill_flat(&layout, &tensors, "", &mut net.params)?;
-    Ok((
-        FloatPolicy::new(net, meta.mode, meta.actions),
-        meta.mode,
-        meta.agents,
-    ))
 }
 
 /// The default run directory for a mode and seed.
