@@ -15,6 +15,8 @@ use crate::train::checkpoint::{self, Checkpoint, NamedTensor};
 use crate::train::config::Preset;
 use crate::train::pool::AgentEpisode;
 
+/// `meta.json` of a checkpoint: everything resume needs that is not a tensor (the tensors
+/// are in the safetensors files), so a resumed run continues bit for bit.
 #[derive(Serialize, Deserialize)]
 struct Meta {
     format: String,
@@ -35,6 +37,7 @@ struct Meta {
     preset: Preset,
 }
 
+/// One pooled episode's shape (its arrays are tensors of `state.safetensors`).
 #[derive(Serialize, Deserialize)]
 struct PoolEntryMeta {
     ticks: usize,
