@@ -22,22 +22,21 @@ use ganglion_firmware::nn::{Activation as FwAct, FloatNet, FloatOp, WeightType};
 /// - A value layer (a single-output dense layer whose output is a linear head: a critic's
 ///   last layer, the recurrent net's value head) always keeps int16 weights. Its output is
 ///   used as a number, not squashed by a softmax, so int8 rounding shows up in it directly;
-///   int16 halves its error (measured on the hexapod's value head, see
-///   `FloatNet::hexapod`) for 2 bytes per input, a few hundred bytes at most.
+///   int16 halves its error (the firmware's reference network `FloatNet::hexapod` says
+///   the same) for 2 bytes per input, a few hundred bytes at most.
 /// - Every other dense layer (hidden layers, the policy logits, the auxiliary logits) gets
-///   [`WeightRule::dense`], the `ganglion export --weights` / `policy import-paper --int16`
-///   choice: int8 (the default: a quarter of the float bytes, and the policy's argmax is
-///   robust to it) or int16.
+///   [`WeightRule::dense`] (`WeightType::I8` or `I16`), the `ganglion export --weights` /
+///   `policy import-paper --int16` choice: int8 by default (half the bytes of int16; the
+///   argmax agrees with float on 95 % of the snake's states and all of the hexapod
+///   fixture's, docs/ARCHITECTURE.md) or int16.
 /// - LSTM weights are int8 whatever the choice: the firmware has no int16 LSTM kernel.
 ///
 /// There is no float storage: the firmware runs fixed point only; the float network is the
 /// [`FloatNet`] itself (the blob's float sidecar).
 ///
-/// Why this rule and not "the flag for every layer": the two copies this replaces agreed on
-/// every blob the commands write (the snake actors have a softmax head, so no value layer;
-/// the hexapod export already kept its value head int16 under `--weights int8`) and
-/// differed only on a single-output MLP, where the flag-for-every-layer copy quantized a
-/// critic's value layer to int8 and put a softmax (constantly 1) on it.
+/// Why not "the choice for every layer": that would quantize a value layer to int8 and,
+/// for a single-output chain, put a softmax (constantly 1) on it. Under `--weights int16`
+/// the two agree (every dense layer int16).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct WeightRule {
     /// Storage of every dense layer but the value layers.
