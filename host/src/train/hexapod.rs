@@ -15,25 +15,35 @@
 //!    each on a random contiguous `sequence`-tick window of one of its pooled episodes,
 //!    started from the LSTM state recorded while acting (truncated BPTT over the window);
 //! 5. metrics, an optional greedy evaluation, and a checkpoint now and then.
+//!
+//! The leg worker (step 4's gradient) is [`super::sequence_worker`], the greedy evaluation
+//! [`super::evaluate`], checkpoint save/resume the child module `persist`; their public
+//! items are re-exported here under their old paths.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{anyhow, ensure, Context};
+use anyhow::{anyhow, ensure};
 use serde::{Deserialize, Serialize};
 
-use super::a3c::{run_workers, Global, Schedule, UpdateStats, Worker, WorkerReport};
-use super::checkpoint::{self, Checkpoint, NamedTensor};
-use super::config::{LossConfig, Preset};
+use super::a3c::{run_workers, Global, Schedule, UpdateStats, WorkerReport};
+use super::checkpoint;
+use super::config::Preset;
 use super::metrics::MetricsWriter;
 use super::pool::{AgentEpisode, Pool};
 use crate::env::MultiAgentEnv;
 use crate::nn::layers::{sigmoid, softmax};
-use crate::nn::loss::{a3c_loss, argmax, gae, sample_categorical, A3cCoefs, A3cTargets};
+use crate::nn::loss::sample_categorical;
 use crate::nn::{
-    LstmState, Parameterized, RecurrentConfig, RecurrentNet, RecurrentOutput, RecurrentWorkspace,
-    SplitMix64,
+    LstmState, Parameterized, RecurrentConfig, RecurrentNet, RecurrentWorkspace, SplitMix64,
 };
+
+use super::evaluate::decode_joint;
+pub use super::evaluate::{evaluate, EvalPolicy, EvalResult, FloatPolicy};
+pub use super::sequence_worker::SequenceWorker;
+pub use persist::{load_policy, META_FORMAT};
+
+mod persist;
 
 /// Which policy structure is trained.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -137,314 +147,6 @@ impl TrainOptions {
     }
 }
 
-/// One leg's (or the centralized agent's) A3C worker.
-#[derive(Debug)]
-pub struct SequenceWorker {
-    net: RecurrentNet,
-    ws: RecurrentWorkspace,
-    /// The replay pool.
-    pub pool: Pool,
-    /// Sampling RNG.
-    pub rng: SplitMix64,
-    seq: usize,
-    loss: LossConfig,
-    x: Vec<f32>,
-    d_policy: Vec<f32>,
-    d_value: Vec<f32>,
-    d_aux: Vec<f32>,
-    adv: Vec<f32>,
-    ret: Vec<f32>,
-    aux_w: Vec<f32>,
-}
-
-impl SequenceWorker {
-    /// A worker with a local copy of `net`, training on `seq`-tick windows of its pool.
-    pub fn new(
-        net: RecurrentNet,
-        pool: Pool,
-        rng: SplitMix64,
-        seq: usize,
-        loss: LossConfig,
-    ) -> Self {
-        let ws = net.workspace(seq + 1);
-        Self {
-            net,
-            ws,
-            pool,
-            rng,
-            seq,
-            loss,
-            x: vec![],
-            d_policy: vec![],
-            d_value: vec![],
-            d_aux: vec![],
-            adv: vec![],
-            ret: vec![],
-            aux_w: vec![],
-        }
-    }
-}
-
-impl Worker for SequenceWorker {
-    fn param_count(&self) -> usize {
-        self.net.params.len()
-    }
-    fn set_params(&mut self, p: &[f32]) {
-        self.net.params.copy_from_slice(p);
-    }
-    fn compute(&mut self, grads: &mut [f32]) -> Option<UpdateStats> {
-        let Self {
-            net,
-            ws,
-            pool,
-            rng,
-            seq,
-            loss,
-            x,
-            d_policy,
-            d_value,
-            d_aux,
-            adv,
-            ret,
-            aux_w,
-        } = self;
-        let s = pool.sample(*seq, rng)?;
-        let e = s.episode;
-        let (len, no) = (s.len, e.obs_size);
-        let cfg = net.config().clone();
-        let (np, na) = (cfg.policy_outputs(), cfg.aux);
-        // Inputs: the window plus the next observation, whose value is the bootstrap.
-        x.clear();
-        x.extend_from_slice(&e.obs[s.start * no..(s.start + len) * no]);
-        x.extend_from_slice(s.next_obs());
-        let (h, c) = s.init_state();
-        let init = LstmState {
-            h: h.to_vec(),
-            c: c.to_vec(),
-        };
-        let out = net.forward(x, len + 1, &init, ws);
-        let bootstrap = if s.ends_terminal() {
-            0.0
-        } else {
-            out.value[len]
-        };
-        let values = &out.value[..len];
-        let rewards = &e.rewards[s.start..s.start + len];
-        adv.resize(len, 0.0);
-        ret.resize(len, 0.0);
-        gae(
-            rewards,
-            values,
-            bootstrap,
-            loss.gamma,
-            loss.gae_lambda,
-            adv,
-            Some(ret),
-        );
-        for buf_len in [
-            (&mut *d_policy, (len + 1) * np),
-            (&mut *d_value, len + 1),
-            (&mut *d_aux, (len + 1) * na),
-        ] {
-            buf_len.0.clear();
-            buf_len.0.resize(buf_len.1, 0.0);
-        }
-        aux_w.clear();
-        for _ in 0..len {
-            aux_w.extend_from_slice(&e.aux_weights);
-        }
-        let view = RecurrentOutput {
-            policy_logits: &out.policy_logits[..len * np],
-            value: &out.value[..len],
-            aux_logits: &out.aux_logits[..len * na],
-        };
-        let nh = cfg.policy_heads.len();
-        let tg = A3cTargets {
-            actions: &e.actions[s.start * nh..(s.start + len) * nh],
-            advantages: adv,
-            returns: ret,
-            value_weights: Some(&e.value_weights[s.start..s.start + len]),
-            aux_labels: &e.aux_labels[s.start * na..(s.start + len) * na],
-            aux_weights: Some(aux_w),
-        };
-        let coefs = A3cCoefs {
-            entropy: loss.entropy,
-            value: loss.value,
-            aux: loss.aux,
-        };
-        let l = a3c_loss(
-            &cfg.policy_heads,
-            &view,
-            &tg,
-            &coefs,
-            d_policy,
-            d_value,
-            d_aux,
-        );
-        net.backward(ws, d_policy, d_value, d_aux, grads, None);
-        Some(UpdateStats {
-            total: l.total,
-            policy: l.policy,
-            entropy: l.entropy,
-            value: l.value,
-            aux: l.aux,
-            samples: len,
-        })
-    }
-}
-
-/// A policy driving every agent of an environment (for evaluation).
-pub trait EvalPolicy {
-    /// Called at the start of every episode.
-    fn reset(&mut self, agents: usize);
-    /// Greedy actions for all agents from all observations (`[agents, obs]`).
-    fn act(&mut self, obs: &[f32], actions: &mut [usize]);
-}
-
-/// A float network (per-leg or centralized) acting greedily.
-#[derive(Debug)]
-pub struct FloatPolicy {
-    net: RecurrentNet,
-    mode: Mode,
-    ws: RecurrentWorkspace,
-    states: Vec<LstmState>,
-    actions_per_agent: usize,
-}
-
-impl FloatPolicy {
-    /// Wraps a network of the given mode; `actions_per_agent` is 3 for the hexapod.
-    pub fn new(net: RecurrentNet, mode: Mode, actions_per_agent: usize) -> Self {
-        let ws = net.workspace(1);
-        Self {
-            net,
-            mode,
-            ws,
-            states: vec![],
-            actions_per_agent,
-        }
-    }
-
-    /// The network.
-    pub fn net(&self) -> &RecurrentNet {
-        &self.net
-    }
-}
-
-fn decode_joint(mut idx: usize, k: usize, out: &mut [usize]) {
-    for a in out.iter_mut() {
-        *a = idx % k;
-        idx /= k;
-    }
-}
-
-impl EvalPolicy for FloatPolicy {
-    fn reset(&mut self, agents: usize) {
-        let n = if self.mode == Mode::Distributed {
-            agents
-        } else {
-            1
-        };
-        self.states = (0..n).map(|_| self.net.zero_state()).collect();
-    }
-    fn act(&mut self, obs: &[f32], actions: &mut [usize]) {
-        let agents = actions.len();
-        let no = obs.len() / agents.max(1);
-        match self.mode {
-            Mode::Distributed => {
-                for (l, a) in actions.iter_mut().enumerate() {
-                    let out = self.net.forward(
-                        &obs[l * no..(l + 1) * no],
-                        1,
-                        &self.states[l],
-                        &mut self.ws,
-                    );
-                    *a = argmax(out.policy_logits);
-                    self.states[l] = self.ws.final_state();
-                }
-            }
-            Mode::Joint729 | Mode::Factored => {
-                let out = self.net.forward(obs, 1, &self.states[0], &mut self.ws);
-                if self.mode == Mode::Joint729 {
-                    decode_joint(argmax(out.policy_logits), self.actions_per_agent, actions);
-                } else {
-                    for (a, z) in actions
-                        .iter_mut()
-                        .zip(out.policy_logits.chunks_exact(self.actions_per_agent))
-                    {
-                        *a = argmax(z);
-                    }
-                }
-                self.states[0] = self.ws.final_state();
-            }
-        }
-    }
-}
-
-/// Result of an evaluation over random starts.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct EvalResult {
-    /// Starts evaluated.
-    pub starts: usize,
-    /// Starts that stabilized.
-    pub successes: usize,
-    /// Ticks to stabilize of each successful start.
-    pub ticks_to_stabilize: Vec<usize>,
-}
-
-impl EvalResult {
-    /// Fraction of starts that stabilized.
-    pub fn success_rate(&self) -> f64 {
-        if self.starts == 0 {
-            0.0
-        } else {
-            self.successes as f64 / self.starts as f64
-        }
-    }
-    /// Mean ticks to stabilize over the successful starts (NaN if none).
-    pub fn mean_ticks(&self) -> f64 {
-        if self.ticks_to_stabilize.is_empty() {
-            f64::NAN
-        } else {
-            self.ticks_to_stabilize.iter().sum::<usize>() as f64
-                / self.ticks_to_stabilize.len() as f64
-        }
-    }
-}
-
-/// Runs `policy` greedily from `starts` random starts of `env` (episode indices from
-/// `first_episode`, so the yaw rotation goes on), drawing the starts from `rng`.
-pub fn evaluate<E: MultiAgentEnv + ?Sized, P: EvalPolicy + ?Sized>(
-    env: &mut E,
-    policy: &mut P,
-    starts: usize,
-    first_episode: u64,
-    rng: &mut SplitMix64,
-) -> EvalResult {
-    let (na, no) = (env.agents(), env.obs_size());
-    let mut obs = vec![0.0; na * no];
-    let mut actions = vec![0usize; na];
-    let mut res = EvalResult {
-        starts,
-        ..Default::default()
-    };
-    for k in 0..starts {
-        env.reset(first_episode + k as u64, rng);
-        policy.reset(na);
-        loop {
-            env.observe(&mut obs);
-            policy.act(&obs, &mut actions);
-            if env.step(&actions) {
-                break;
-            }
-        }
-        if env.success() {
-            res.successes += 1;
-            res.ticks_to_stabilize.push(env.ticks());
-        }
-    }
-    res
-}
-
 /// Summary of one training episode.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct EpisodeSummary {
@@ -469,35 +171,6 @@ pub struct EpisodeSummary {
     /// Greedy success rate if evaluated this episode.
     pub eval_success: Option<f64>,
 }
-
-#[derive(Serialize, Deserialize)]
-struct Meta {
-    format: String,
-    mode: Mode,
-    seed: u64,
-    hidden: usize,
-    lstm: usize,
-    agents: usize,
-    obs_size: usize,
-    actions: usize,
-    aux_size: usize,
-    episode: u64,
-    counters: (u64, u64, u64),
-    rng_env: u64,
-    rng_act: u64,
-    worker_rngs: Vec<u64>,
-    pools: Vec<Vec<PoolEntryMeta>>,
-    preset: Preset,
-}
-
-#[derive(Serialize, Deserialize)]
-struct PoolEntryMeta {
-    ticks: usize,
-    terminal: bool,
-}
-
-/// Metadata format tag of hexapod checkpoints.
-pub const META_FORMAT: &str = "ganglion-hexapod-train/1";
 
 /// The online trainer.
 #[derive(Debug)]
@@ -962,136 +635,6 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         s
     }
 
-    /// The checkpoint of the current state.
-    pub fn checkpoint(&self) -> Checkpoint {
-        let mut state = Vec::new();
-        let mut pools = Vec::new();
-        for (w, worker) in self.workers.iter().enumerate() {
-            let mut pm = Vec::new();
-            for (e, ep) in worker.pool.episodes.iter().enumerate() {
-                let p = |f: &str| format!("pool.{w}.{e}.{f}");
-                let mut put = |f: &str, d: Vec<f32>| {
-                    state.push(NamedTensor {
-                        name: p(f),
-                        shape: vec![d.len()],
-                        data: d,
-                    })
-                };
-                put("obs", ep.obs.clone());
-                put("actions", ep.actions.iter().map(|&a| a as f32).collect());
-                put("rewards", ep.rewards.clone());
-                put("value_weights", ep.value_weights.clone());
-                put("aux_labels", ep.aux_labels.clone());
-                put("states", ep.states.clone());
-                put("final_obs", ep.final_obs.clone());
-                put("final_state", ep.final_state.clone());
-                put("aux_weights", ep.aux_weights.clone());
-                pm.push(PoolEntryMeta {
-                    ticks: ep.len(),
-                    terminal: ep.terminal,
-                });
-            }
-            pools.push(pm);
-        }
-        let meta = Meta {
-            format: META_FORMAT.into(),
-            mode: self.opts.mode,
-            seed: self.opts.seed,
-            hidden: self.opts.hidden,
-            lstm: self.opts.lstm,
-            agents: self.env.agents(),
-            obs_size: self.env.obs_size(),
-            actions: self.env.actions(),
-            aux_size: self.env.aux_size(),
-            episode: self.episode,
-            counters: self.global.counters(),
-            rng_env: self.rng_env.0,
-            rng_act: self.rng_act.0,
-            worker_rngs: self.workers.iter().map(|w| w.rng.0).collect(),
-            pools,
-            preset: self.opts.preset.clone(),
-        };
-        Checkpoint {
-            net: self.opts.mode.name().into(),
-            layout: self.global.layout().clone(),
-            params: self.global.params(),
-            optimizer: self.global.optimizer_state(),
-            state,
-            meta: serde_json::to_value(&meta).unwrap_or(serde_json::Value::Null),
-        }
-    }
-
-    /// Continues from a checkpoint directory: weights, optimizer, counters, RNG states and
-    /// replay pools. The preset and seed stored in the checkpoint replace `opts`'s (the
-    /// episode budget and the progress flag are kept from `opts`).
-    pub fn resume(env: E, mut opts: TrainOptions, dir: &Path) -> anyhow::Result<Self> {
-        let c = checkpoint::locate(dir)?;
-        let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
-            .context("checkpoint metadata")?;
-        ensure!(
-            meta.format == META_FORMAT,
-            "not a hexapod training checkpoint: {}",
-            meta.format
-        );
-        ensure!(
-            meta.agents == env.agents() && meta.obs_size == env.obs_size(),
-            "checkpoint was trained with {} agents, environment has {}",
-            meta.agents,
-            env.agents()
-        );
-        let episodes = opts.preset.hexapod.episodes;
-        opts.preset = meta.preset.clone();
-        opts.preset.hexapod.episodes = episodes;
-        opts.mode = meta.mode;
-        opts.seed = meta.seed;
-        opts.hidden = meta.hidden;
-        opts.lstm = meta.lstm;
-        let mut t = Self::new(env, opts)?;
-        let ck = checkpoint::load(&c, t.global.layout())?;
-        t.global.restore(&ck.params, &ck.optimizer, meta.counters)?;
-        t.episode = meta.episode;
-        t.rng_env = SplitMix64(meta.rng_env);
-        t.rng_act = SplitMix64(meta.rng_act);
-        ensure!(
-            meta.worker_rngs.len() == t.workers.len() && meta.pools.len() == t.workers.len(),
-            "worker count mismatch"
-        );
-        let find = |name: String| -> anyhow::Result<Vec<f32>> {
-            ck.state
-                .iter()
-                .find(|x| x.name == name)
-                .map(|x| x.data.clone())
-                .ok_or_else(|| anyhow!("checkpoint lacks {name}"))
-        };
-        for (w, (worker, pm)) in t.workers.iter_mut().zip(&meta.pools).enumerate() {
-            worker.rng = SplitMix64(meta.worker_rngs[w]);
-            worker.pool.episodes.clear();
-            let cfg = worker.net.config().clone();
-            for (e, m) in pm.iter().enumerate() {
-                let g = |f: &str| find(format!("pool.{w}.{e}.{f}"));
-                let ep = AgentEpisode {
-                    obs_size: cfg.inputs,
-                    heads: cfg.policy_heads.len(),
-                    aux: cfg.aux,
-                    state_size: cfg.lstm,
-                    obs: g("obs")?,
-                    actions: g("actions")?.iter().map(|&a| a as usize).collect(),
-                    rewards: g("rewards")?,
-                    value_weights: g("value_weights")?,
-                    aux_labels: g("aux_labels")?,
-                    states: g("states")?,
-                    terminal: m.terminal,
-                    final_obs: g("final_obs")?,
-                    final_state: g("final_state")?,
-                    aux_weights: g("aux_weights")?,
-                };
-                ensure!(ep.len() == m.ticks, "pool episode length mismatch");
-                worker.pool.episodes.push_back(ep);
-            }
-        }
-        Ok(t)
-    }
-
     /// Trains up to `opts.preset.hexapod.episodes` episodes in total, writing
     /// `run_dir/metrics.csv`, `run_dir/preset.toml` and checkpoints; returns the summaries
     /// of the episodes run by this call.
@@ -1170,31 +713,6 @@ pub fn metrics_row(s: &EpisodeSummary, wall_s: f64) -> Vec<f64> {
         wall_s,
     ]);
     row
-}
-
-/// Loads the greedy float policy of a checkpoint (any mode) and its mode.
-pub fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, Mode, usize)> {
-    let c = checkpoint::locate(dir)?;
-    let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
-        .context("checkpoint metadata")?;
-    let cfg = net_config(
-        meta.mode,
-        meta.agents,
-        meta.obs_size,
-        meta.actions,
-        meta.aux_size,
-        meta.hidden,
-        meta.lstm,
-    );
-    let mut net = RecurrentNet::new(cfg, &mut SplitMix64::new(0));
-    let (_, tensors) = checkpoint::load_weights(&c)?;
-    let layout = net.layout().clone();
-    checkpoint::fill_flat(&layout, &tensors, "", &mut net.params)?;
-    Ok((
-        FloatPolicy::new(net, meta.mode, meta.actions),
-        meta.mode,
-        meta.agents,
-    ))
 }
 
 /// The default run directory for a mode and seed.
