@@ -163,12 +163,8 @@ fn thread_cpu_ns() -> Option<u64> {
 }
 
 fn hexapod(c: &mut Criterion) {
-    let params = HexapodParams::default();
-    let q = default_stance(&params.desc);
-    let mut w = HexapodWorld::new(params, q, 0.5, 0.0, 1);
-    w.drop_to(0.0);
-    w.hold(&q, 30.0, 0.5);
-    // The same robot on the bus: `HexapodRun::world` drops it and holds the stance too.
+    let mut w = ganglion_hil_sim::world::standing_hexapod(HexapodParams::default(), 1);
+    // The same robot on the bus: `HexapodRun::world` places it and holds the stance too.
     let spec = HexapodRun::default();
     let mut bus_run = BusRun::new(spec.world(), spec.driver(), spec.seed);
     for _ in 0..WARM_UP {

@@ -11,7 +11,7 @@
 //!   length `l2`, which at q = 0 makes `alpha = pi/2 - THETA_E` with the downward vertical.
 //!
 //! Module torque: the MIT impedance law `kp (p_des - p) + kd (v_des - v) + t_ff`, saturated
-//! at the peak torque, is evaluated every physics sub-step (8 per control tick, 2.45 ms) and applied
+//! at the peak torque, is evaluated every physics sub-step (`substeps` per control tick: 9, 2.22 ms, by default) and applied
 //! as equal and opposite torques on the joint's two bodies; the sensed torque is its mean
 //! over the tick plus noise. (Rapier's own position motors were tried first: their stored
 //! impulses did not give the commanded stiffness in 0.36 with the TGS sub-stepping, so the
@@ -26,20 +26,116 @@ use rapier3d::prelude::*;
 /// Joints of the full hexapod.
 pub const HEX_JOINTS: usize = HEX_LEGS * HEX_JOINTS_PER_LEG;
 
-/// Ground shape.
+/// Ground shape. Seed-free, so one spelling names one kind of ground: the rocks' heights
+/// come from [`HexapodParams::terrain_seed`].
+///
+/// Parsed from the command line's spellings by its [`FromStr`](core::str::FromStr) impl:
+/// `flat`, `slope:DEG` (|DEG| <= [`Terrain::MAX_SLOPE_DEG`]), `rocks` (amplitude
+/// [`Terrain::ROCKS_AMPLITUDE`]) or `rocks:AMPLITUDE_M` (a finite amplitude above 0);
+/// surrounding whitespace is ignored.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Terrain {
     /// Flat ground at z = 0.
     Flat,
     /// A plane through the origin rising along +y by this angle, degrees.
     Slope(f32),
-    /// A random heightfield from a seed with this height amplitude, m.
+    /// A random heightfield (from [`HexapodParams::terrain_seed`]) with this height
+    /// amplitude, m.
     Rocks {
-        /// Seed of the heights.
-        seed: u64,
         /// Largest height above the mean, m.
         amplitude: f32,
     },
+}
+
+impl Terrain {
+    /// Steepest slope accepted by the parser, degrees (the physics and the placement's
+    /// clearance are exercised up to here; the bus simulator's CLI always had this bound).
+    pub const MAX_SLOPE_DEG: f32 = 30.0;
+    /// Amplitude of plain `rocks`, m.
+    pub const ROCKS_AMPLITUDE: f32 = 0.02;
+}
+
+/// Why a terrain spelling was refused (see [`Terrain`]'s accepted forms).
+#[derive(Clone, Debug, PartialEq)]
+pub enum TerrainError {
+    /// Not one of `flat`, `slope:DEG`, `rocks`, `rocks:AMPLITUDE_M`.
+    Unknown(String),
+    /// `slope:` followed by something that is not a number.
+    BadSlope(String),
+    /// A slope steeper than [`Terrain::MAX_SLOPE_DEG`] (or not finite).
+    SlopeOutOfRange(f32),
+    /// `rocks:` followed by something that is not a number.
+    BadAmplitude(String),
+    /// A rock amplitude that is not finite and above 0.
+    AmplitudeOutOfRange(f32),
+}
+
+/// The accepted forms, for the error messages.
+const TERRAIN_FORMS: &str = "expected flat, slope:DEG or rocks (or rocks:AMPLITUDE_M)";
+
+impl core::fmt::Display for TerrainError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            TerrainError::Unknown(s) => write!(f, "unknown terrain {s:?}: {TERRAIN_FORMS}"),
+            TerrainError::BadSlope(s) => {
+                write!(f, "terrain slope:{s}: the slope is not a number of degrees")
+            }
+            TerrainError::SlopeOutOfRange(d) => write!(
+                f,
+                "terrain slope:{d}: the slope must be within ±{} degrees",
+                Terrain::MAX_SLOPE_DEG
+            ),
+            TerrainError::BadAmplitude(s) => {
+                write!(
+                    f,
+                    "terrain rocks:{s}: the amplitude is not a number of metres"
+                )
+            }
+            TerrainError::AmplitudeOutOfRange(a) => write!(
+                f,
+                "terrain rocks:{a}: the amplitude must be a finite height above 0 m"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for TerrainError {}
+
+impl core::str::FromStr for Terrain {
+    type Err = TerrainError;
+
+    fn from_str(s: &str) -> Result<Terrain, TerrainError> {
+        let s = s.trim();
+        if s == "flat" {
+            return Ok(Terrain::Flat);
+        }
+        if s == "rocks" {
+            return Ok(Terrain::Rocks {
+                amplitude: Terrain::ROCKS_AMPLITUDE,
+            });
+        }
+        if let Some(d) = s.strip_prefix("slope:") {
+            let deg: f32 = d
+                .trim()
+                .parse()
+                .map_err(|_| TerrainError::BadSlope(d.into()))?;
+            if !(deg.is_finite() && deg.abs() <= Terrain::MAX_SLOPE_DEG) {
+                return Err(TerrainError::SlopeOutOfRange(deg));
+            }
+            return Ok(Terrain::Slope(deg));
+        }
+        if let Some(a) = s.strip_prefix("rocks:") {
+            let amplitude: f32 = a
+                .trim()
+                .parse()
+                .map_err(|_| TerrainError::BadAmplitude(a.into()))?;
+            if !(amplitude.is_finite() && amplitude > 0.0) {
+                return Err(TerrainError::AmplitudeOutOfRange(amplitude));
+            }
+            return Ok(Terrain::Rocks { amplitude });
+        }
+        Err(TerrainError::Unknown(s.into()))
+    }
 }
 
 /// Physical parameters of the simulated hexapod.
@@ -65,6 +161,8 @@ pub struct HexapodParams {
     pub pgs_iterations: u32,
     /// Ground.
     pub terrain: Terrain,
+    /// Seed of the rocks' heights (unused by flat ground and slopes).
+    pub terrain_seed: u64,
     /// Foot-ground friction coefficient.
     pub foot_friction: f32,
     /// Foot ball radius, m.
@@ -94,6 +192,7 @@ impl Default for HexapodParams {
             warmstart_joints: false,
             pgs_iterations: 1,
             terrain: Terrain::Flat,
+            terrain_seed: 0,
             foot_friction: 0.8,
             foot_radius: 0.02,
             lower_link_mass: 0.05,
@@ -104,23 +203,6 @@ impl Default for HexapodParams {
             imu_rate_bias: [0.0; 3],
         }
     }
-}
-
-/// The CPG's default joint offsets (the standing pose) for every leg.
-pub fn default_stance(desc: &HexapodDescription) -> [[f32; 3]; HEX_LEGS] {
-    use core::f32::consts::PI;
-    let s1 = [-1.0f32, -1.0, 0.0, 0.0, 1.0, 1.0];
-    let c = [1.0f32, -1.0, 1.0, -1.0, 1.0, -1.0];
-    let r0s = [0.063374f32, 0.063374, 0.1, 0.1, 0.063374, 0.063374];
-    let mut out = [[0.0; 3]; HEX_LEGS];
-    for l in 0..HEX_LEGS {
-        let q1 = s1[l] * PI / 3.0 * c[l];
-        let q2 = PI / 16.0;
-        let x = ((r0s[l] / q1.cos() - desc.l1 * q2.cos()) / desc.l2).clamp(-1.0, 1.0);
-        let q3 = x.asin() - q2 - PI / 2.0 + HexapodDescription::THETA_E;
-        out[l] = [q1, q2, q3];
-    }
-    out
 }
 
 /// Sensed state of one joint.
@@ -201,9 +283,9 @@ impl HexapodWorld {
                         .friction(params.foot_friction),
                 );
             }
-            Terrain::Rocks { seed, amplitude } => {
+            Terrain::Rocks { amplitude } => {
                 let n = 81usize;
-                let mut rng = SimRng::new(seed, 0x726f_636b); // "rock"
+                let mut rng = SimRng::new(params.terrain_seed, 0x726f_636b); // "rock"
                 let raw: Vec<f32> = (0..n * n).map(|_| rng.range(-1.0, 1.0) as f32).collect();
                 // One box-blur pass: rocks of a few cells rather than white noise.
                 let mut h = vec![0.0f32; n * n];
@@ -684,11 +766,11 @@ impl HexapodWorld {
 impl HexapodWorld {
     /// A random start pose from a seed: each fitted leg's joints perturbed around the
     /// standing pose (q1 +-0.3, q2 +-0.4, q3 +-0.4 rad) and the body yawed at random,
-    /// redrawn until at least 3 feet lie within 1 cm of the lowest one, then dropped onto
-    /// flat ground level `ground`.
-    pub fn random_start(params: HexapodParams, seed: u64, ground: f32) -> HexapodWorld {
+    /// redrawn until at least 3 feet lie within 1 cm of the lowest one, then placed on
+    /// `params.terrain` by [`crate::world::build_hexapod`] and held at the module gains.
+    pub fn random_start(params: HexapodParams, seed: u64) -> HexapodWorld {
         let mut rng = SimRng::new(seed, 0x7374_6172); // "star"
-        let base = default_stance(&params.desc);
+        let base = params.desc.standing_pose();
         loop {
             let mut q = base;
             for leg in q.iter_mut() {
@@ -704,9 +786,12 @@ impl HexapodWorld {
             if zs.iter().filter(|&&z| z < low + 0.01).count() >= 3 {
                 let yaw =
                     rng.range(-core::f32::consts::PI as f64, core::f32::consts::PI as f64) as f32;
-                let mut w = HexapodWorld::new(params, q, 0.5, yaw, seed);
-                w.drop_to(ground);
-                w.hold(&q, 30.0, 0.5);
+                let mut w = crate::world::build_hexapod(params, &q, yaw, seed);
+                w.hold(
+                    &q,
+                    HexapodDescription::MODULE_KP,
+                    HexapodDescription::MODULE_KD,
+                );
                 return w;
             }
         }
@@ -745,5 +830,69 @@ impl crate::node::SimRobot for HexapodWorld {
     fn imu(&mut self) -> Option<([f64; 4], [f64; 3])> {
         let (q, w) = HexapodWorld::imu(self);
         Some((q.map(f64::from), w.map(f64::from)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_terrain_spelling_parses() {
+        for (s, want) in [
+            ("flat", Terrain::Flat),
+            (" flat\n", Terrain::Flat),
+            ("slope:10", Terrain::Slope(10.0)),
+            ("slope:-7.5", Terrain::Slope(-7.5)),
+            ("slope:30", Terrain::Slope(30.0)),
+            ("slope:0", Terrain::Slope(0.0)),
+            ("rocks", Terrain::Rocks { amplitude: 0.02 }),
+            ("rocks:0.03", Terrain::Rocks { amplitude: 0.03 }),
+        ] {
+            assert_eq!(s.parse::<Terrain>(), Ok(want), "{s:?}");
+        }
+    }
+
+    #[test]
+    fn bad_terrain_spellings_give_the_documented_error() {
+        for (s, want, msg) in [
+            (
+                "hills",
+                TerrainError::Unknown("hills".into()),
+                "expected flat, slope:DEG or rocks",
+            ),
+            ("", TerrainError::Unknown("".into()), "unknown terrain"),
+            ("Flat", TerrainError::Unknown("Flat".into()), "slope:DEG"),
+            (
+                "slope:ten",
+                TerrainError::BadSlope("ten".into()),
+                "not a number of degrees",
+            ),
+            (
+                "slope:80",
+                TerrainError::SlopeOutOfRange(80.0),
+                "within ±30",
+            ),
+            (
+                "slope:NaN",
+                TerrainError::SlopeOutOfRange(f32::NAN),
+                "within ±30",
+            ),
+            (
+                "rocks:big",
+                TerrainError::BadAmplitude("big".into()),
+                "not a number of metres",
+            ),
+            (
+                "rocks:0",
+                TerrainError::AmplitudeOutOfRange(0.0),
+                "above 0 m",
+            ),
+        ] {
+            let e = s.parse::<Terrain>().unwrap_err();
+            // NaN != NaN: compare the variant through its message.
+            assert_eq!(e.to_string(), want.to_string(), "{s:?}");
+            assert!(e.to_string().contains(msg), "{s:?}: {e}");
+        }
     }
 }

@@ -2,6 +2,7 @@
 //!
 //! - [`snake`]: the SEA snake on the ground among pegs (hand-written planar multibody model).
 //! - [`hexapod`]: the hexapod on flat ground, a slope or rocks (rapier3d).
+//! - [`world`]: the one builder of each robot's world (placement, terrain clearance, pegs).
 //! - [`node`]: virtual actuator, IMU and motion-capture modules on any [`CanBus`], with the
 //!   simulator as SYNC master (lockstep, or gated by the controller's commands over a real
 //!   bus) or on a wall clock (real time). Sensor and SYNC payloads are the protocol's
@@ -18,5 +19,6 @@ pub mod node;
 pub mod rng;
 pub mod run;
 pub mod snake;
+pub mod world;
 
 pub use ganglion_protocol as protocol;

@@ -9,7 +9,7 @@
 
 use crate::hexapod::{HexapodParams, HexapodWorld, HEX_JOINTS};
 use crate::node::{NodeConfig, SimNode, SimRobot};
-use crate::snake::{PegArray, PegArrayParams, Serpenoid, SnakeParams, SnakeWorld, JOINTS};
+use crate::snake::{PegArrayParams, Serpenoid, SnakeParams, SnakeWorld, JOINTS};
 use ganglion_protocol::actuator::Command;
 use ganglion_protocol::frame::{CanBus, Frame, Id};
 use ganglion_protocol::ids;
@@ -333,12 +333,8 @@ impl Default for SnakeRun {
 impl SnakeRun {
     /// The world: pegs from the seed, the body in the gait's start pose.
     pub fn world(&self) -> SnakeWorld {
-        let pegs = match &self.pegs {
-            Some(p) => PegArray::generate(p, self.seed),
-            None => PegArray::empty(),
-        };
         let pose = self.gait.pose(0.0, [0.0, 0.0], 0.0);
-        SnakeWorld::new(self.params, pegs, pose, self.seed)
+        crate::world::build_snake(self.params, self.pegs.as_ref(), pose, self.seed)
     }
     /// The built-in driver.
     pub fn driver(&self) -> Driver {
@@ -386,32 +382,27 @@ impl Default for HexapodRun {
             params: HexapodParams::default(),
             seed: 0,
             seconds: 10.0,
-            kp: 30.0,
-            kd: 0.5,
+            kp: HexapodDescription::MODULE_KP,
+            kd: HexapodDescription::MODULE_KD,
         }
     }
 }
 
 impl HexapodRun {
-    /// The world: the standing pose dropped onto the terrain (from 12 cm above the origin
-    /// unless flat), the modules holding it at `kp`, `kd` until the first command arrives
-    /// (so an external controller that connects a few ticks late finds the robot standing).
+    /// The world: the standing pose placed on the terrain as every path places it
+    /// ([`crate::world::build_hexapod`]: dropped to the terrain's clearance), the modules
+    /// holding it at `kp`, `kd` until the first command arrives (so an external controller
+    /// that connects a few ticks late finds the robot standing).
     pub fn world(&self) -> HexapodWorld {
-        use crate::hexapod::{default_stance, Terrain};
-        let q = default_stance(&self.params.desc);
-        let mut world = HexapodWorld::new(self.params, q, 0.5, 0.0, self.seed);
-        world.drop_to(if matches!(self.params.terrain, Terrain::Flat) {
-            0.0
-        } else {
-            0.12
-        });
+        let q = self.params.desc.standing_pose();
+        let mut world = crate::world::build_hexapod(self.params, &q, 0.0, self.seed);
         world.hold(&q, self.kp, self.kd);
         world
     }
     /// The built-in driver: the standing pose at `kp`, `kd`.
     pub fn driver(&self) -> Driver {
         Driver::Hexapod {
-            stance: crate::hexapod::default_stance(&self.params.desc),
+            stance: self.params.desc.standing_pose(),
             kp: self.kp,
             kd: self.kd,
             desc: self.params.desc,

@@ -5,16 +5,18 @@
 use ganglion_hil_sim::hexapod::*;
 use ganglion_protocol::robot::{HexapodDescription, HEX_LEGS};
 
-const KP: f32 = 30.0;
-const KD: f32 = 0.5;
+const KP: f32 = HexapodDescription::MODULE_KP;
+const KD: f32 = HexapodDescription::MODULE_KD;
 
 fn standing(terrain: Terrain, desc: HexapodDescription) -> HexapodWorld {
     let params = HexapodParams {
         terrain,
+        // The rocks of `rocks_and_determinism` (seed 3 since it was written).
+        terrain_seed: 3,
         desc,
         ..HexapodParams::default()
     };
-    let q = default_stance(&desc);
+    let q = desc.standing_pose();
     let mut w = HexapodWorld::new(params, q, 0.3, 0.0, 1);
     w.drop_to(0.0);
     w.hold(&q, KP, KD);
@@ -167,10 +169,7 @@ fn four_legged_variant_stands() {
 fn rocks_and_determinism() {
     let run = || {
         let mut w = standing(
-            Terrain::Rocks {
-                seed: 3,
-                amplitude: 0.02,
-            },
+            Terrain::Rocks { amplitude: 0.02 },
             HexapodDescription::PAPER,
         );
         w.drop_to(0.05);
@@ -190,7 +189,7 @@ fn rocks_and_determinism() {
 #[test]
 fn random_starts_have_three_feet_down() {
     for seed in 0..4 {
-        let mut w = HexapodWorld::random_start(HexapodParams::default(), seed, 0.0);
+        let mut w = HexapodWorld::random_start(HexapodParams::default(), seed);
         for _ in 0..5 {
             w.step();
         }
@@ -222,7 +221,7 @@ fn moving_legs_at(substeps: u32) {
             substeps,
             ..HexapodParams::default()
         };
-        let q0 = default_stance(&desc);
+        let q0 = desc.standing_pose();
         let mut w = HexapodWorld::new(params, q0, 0.3, 0.0, 1);
         w.drop_to(0.0);
         w.hold(&q0, KP, KD);

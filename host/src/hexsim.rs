@@ -17,8 +17,9 @@
 //! (`min_period_ns`), so a slow machine (the emulated vcan VM) slows time instead of making
 //! the controller miss deadlines, and a run on the in-memory bus repeats bit for bit.
 
-use ganglion_hil_sim::hexapod::{default_stance, HexapodParams, HexapodWorld, Terrain};
+use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
 use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode};
+use ganglion_hil_sim::world::HexapodSetup;
 use ganglion_protocol::actuator::{Command, Limits};
 use ganglion_protocol::frame::{CanBus, Frame, TxError};
 use ganglion_protocol::ids;
@@ -156,31 +157,15 @@ pub struct HexapodSim<B: CanBus> {
     stats: HexapodSimStats,
 }
 
-/// Height over the highest ground under the feet when the robot is placed (also the
-/// training environment's).
-pub fn clearance(t: Terrain) -> f32 {
-    match t {
-        Terrain::Flat => 0.0,
-        Terrain::Slope(deg) => 0.3 * deg.to_radians().tan().abs() + 0.01,
-        Terrain::Rocks { amplitude, .. } => amplitude + 0.01,
-    }
-}
-
 impl<B: CanBus> HexapodSim<B> {
     /// The robot standing in the default stance on `cfg.terrain`, on `bus`.
     pub fn new(bus: B, cfg: HexapodSimConfig) -> Self {
         let desc = HexapodDescription::PAPER;
-        let params = HexapodParams {
-            desc,
-            dt: 0.02,
-            // As in the training environment (host/src/env/hexapod.rs), so a policy meets
-            // the same physics in process and on the bus: hil-sim's default, the tested one.
-            substeps: crate::env::hexapod::HexapodEnvConfig::default().substeps,
-            terrain: cfg.terrain,
-            ..HexapodParams::default()
-        };
-        let mut world = HexapodWorld::new(params, default_stance(&desc), 0.5, 0.0, cfg.seed);
-        world.drop_to(clearance(cfg.terrain));
+        // hil-sim's one hexapod builder, as the training environment's
+        // (host/src/env/hexapod.rs): a policy meets the same physics and placement in process
+        // and on the bus. The rocks come from the party's seed.
+        let params = HexapodSetup::new(desc, cfg.terrain, cfg.seed).params();
+        let world = ganglion_hil_sim::world::standing_hexapod(params, cfg.seed);
         let mut bridge = SimBridge::snake(bus);
         bridge.virtual_modules = 0; // every hexapod joint is simulated
         let tap = EpisodeTap::new(bridge, cfg.node, &desc);
@@ -237,8 +222,7 @@ impl<B: CanBus> HexapodSim<B> {
         let yaw = (self.stats.placements as f64 * self.cfg.yaw_step as f64)
             .rem_euclid(core::f64::consts::TAU) as f32;
         let seed = self.cfg.seed ^ self.stats.placements.wrapping_mul(0x9E37_79B9);
-        let mut w = HexapodWorld::new(self.params, q, 0.5, yaw, seed);
-        w.drop_to(clearance(self.cfg.terrain));
+        let mut w = ganglion_hil_sim::world::build_hexapod(self.params, &q, yaw, seed);
         for (j, c) in last.iter().enumerate() {
             if let Some(c) = c {
                 w.set_command(j, *c);

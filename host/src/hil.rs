@@ -4,8 +4,9 @@
 //! classic CAN bus at 1 Mbit/s. Everything crosses the bus as frames.
 
 use anyhow::{bail, Result};
-use ganglion_hil_sim::hexapod::{default_stance, HexapodParams, HexapodWorld, Terrain};
+use ganglion_hil_sim::hexapod::Terrain;
 use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode};
+use ganglion_hil_sim::world::HexapodSetup;
 use ganglion_protocol::ids::Class;
 use ganglion_protocol::mem::{BusConfig, LoadReport, MemBus};
 use ganglion_protocol::msg::Mode;
@@ -81,12 +82,9 @@ pub fn upload_while_standing(
         .ok_or_else(|| anyhow::anyhow!("in-memory bus expected"))?;
     debug_assert_eq!(bus.config(), BusConfig::CLASSIC_1M);
     let desc = HexapodDescription::PAPER;
-    let params = HexapodParams {
-        dt: 0.02,
-        terrain: Terrain::Slope(10.0),
-        ..HexapodParams::default()
-    };
-    let world = HexapodWorld::new(params, default_stance(&desc), 0.25, 0.0, seed);
+    // Placed as training, eval and the bus simulator place it (dropped onto the slope at
+    // its clearance; it was built 0.25 m up and fell from there).
+    let world = HexapodSetup::new(desc, Terrain::Slope(10.0), seed).standing(seed);
     // hil-sim sends the protocol's sensor payloads itself: the node sits on the bus directly.
     let mut sim = SimNode::new(
         bus.endpoint("robot"),

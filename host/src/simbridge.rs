@@ -90,14 +90,11 @@ pub fn snake_sim_with<B: CanBus>(
     clock: ganglion_hil_sim::node::Clock,
 ) -> SnakeSim<B> {
     use ganglion_hil_sim::node::{NodeConfig as SimConfig, SimNode};
-    use ganglion_hil_sim::snake::{PegArray, PegArrayParams, Serpenoid, SnakeParams, SnakeWorld};
-    let peg_array = if pegs {
-        PegArray::generate(&PegArrayParams::default(), seed)
-    } else {
-        PegArray::empty()
-    };
+    use ganglion_hil_sim::snake::{PegArrayParams, Serpenoid, SnakeParams};
+    let pegs = pegs.then(PegArrayParams::default);
     let pose = Serpenoid::default().pose(0.0, [0.0, 0.0], 0.0);
-    let world = SnakeWorld::new(SnakeParams::default(), peg_array, pose, seed);
+    let world =
+        ganglion_hil_sim::world::build_snake(SnakeParams::default(), pegs.as_ref(), pose, seed);
     let cfg = SimConfig {
         clock,
         seed,

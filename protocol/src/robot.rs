@@ -199,6 +199,71 @@ impl HexapodDescription {
 
     /// The lower link's bend: atan(0.185 / 0.075) (SPEC B1).
     pub const THETA_E: f32 = 1.185_639;
+
+    /// Joint-1 offset of the standing pose, s1Off = pi/3 (SPEC B2): the front and rear legs
+    /// turned this far forward and back.
+    pub const S1_OFF: f32 = core::f32::consts::PI / 3.0;
+    /// Joint-2 offset of the standing pose, s2Off = pi/16: the upper links lifted this far.
+    pub const S2_OFF: f32 = core::f32::consts::PI / 16.0;
+    /// Side sign c = [1, -1, 1, -1, 1, -1] of the joint-1 offset (right legs +1).
+    pub const SIDE: [f32; HEX_LEGS] = [1.0, -1.0, 1.0, -1.0, 1.0, -1.0];
+    /// Fore/aft sign sigma1 = [-1, -1, 0, 0, 1, 1] of the joint-1 offset.
+    pub const FORE_AFT: [f32; HEX_LEGS] = [-1.0, -1.0, 0.0, 0.0, 1.0, 1.0];
+    /// The CPG's nominal radius r, m: it sets the standing pose's lateral reaches.
+    pub const STANCE_RADIUS: f32 = 0.10;
+
+    /// Module stiffness of the hexapod's running commands, N m/rad. The one home of the
+    /// value: the firmware's body config sends it, the simulators' standing hold and the
+    /// training environment use it, so a policy meets the same modules everywhere.
+    pub const MODULE_KP: f32 = 30.0;
+    /// Module damping of the hexapod's running commands, N m s/rad (see [`Self::MODULE_KP`]).
+    pub const MODULE_KD: f32 = 0.5;
+
+    /// Target lateral reaches r0s per leg (SPEC B1) for CPG radius `r` and joint-2 offset
+    /// `s2off`: r0 = 0.027 + [r, r, radC, radC, r, r] with radC = l1 cos(s2off) + 0.0508,
+    /// r0s = r0 r / r0_3 (the middle legs reach exactly `r`).
+    pub fn reaches(&self, r: f32, s2off: f32) -> [f32; HEX_LEGS] {
+        let rad_c = self.l1 * libm::cosf(s2off) + 0.0508;
+        let r0 = [r, r, rad_c, rad_c, r, r].map(|v| 0.027 + v);
+        let mid = 0.027 + rad_c;
+        r0.map(|v| v * r / mid)
+    }
+
+    /// The closed-form IK of the distal joint: q3 = asin(clip(arg, -1, 1)) - q2 - pi/2 +
+    /// THETA_E with arg = (r0s / cos q1 - l1 cos q2) / l2, which keeps the foot's lateral
+    /// reach at `r0s` (exactly when |arg| <= 1).
+    pub fn ik_q3(&self, q1: f32, q2: f32, r0s: f32) -> f32 {
+        libm::asinf(self.ik_argument(q1, q2, r0s).clamp(-1.0, 1.0))
+            - q2
+            - core::f32::consts::FRAC_PI_2
+            + Self::THETA_E
+    }
+
+    /// The argument of asin in [`Self::ik_q3`], before clipping: (r0s / cos q1 - l1 cos q2) / l2.
+    pub fn ik_argument(&self, q1: f32, q2: f32, r0s: f32) -> f32 {
+        (r0s / libm::cosf(q1) - self.l1 * libm::cosf(q2)) / self.l2
+    }
+
+    /// The standing pose, joint angles (q1, q2, q3) per leg: the CPG at rest (SPEC B2, B3),
+    /// q1 = sigma1 s1Off c, q2 = s2Off, q3 from the IK at the nominal radius's reaches. The
+    /// firmware's gait commands exactly this from its zero state and the simulators start
+    /// the robot in it. Every leg gets its angles, fitted or not (geometry only).
+    pub fn standing_pose(&self) -> [[f32; 3]; HEX_LEGS] {
+        let reach = self.reaches(Self::STANCE_RADIUS, Self::S2_OFF);
+        let mut out = [[0.0; 3]; HEX_LEGS];
+        for (((q, &r), &c), &sg) in out
+            .iter_mut()
+            .zip(&reach)
+            .zip(&Self::SIDE)
+            .zip(&Self::FORE_AFT)
+        {
+            // The gait's mapping (sigma1 s1Off d + x) c d at x = 0, direction d = 1.
+            let q1 = sg * Self::S1_OFF * c;
+            let q2 = Self::S2_OFF;
+            *q = [q1, q2, self.ik_q3(q1, q2, r)];
+        }
+        out
+    }
 }
 
 impl Default for HexapodDescription {
@@ -237,5 +302,23 @@ mod tests {
         let f1 = h.foot_position(0, [-core::f32::consts::FRAC_PI_3, q2, q3]);
         let f2 = h.foot_position(1, [core::f32::consts::FRAC_PI_3, q2, q3]);
         assert!(f1[0] > 0.135 && f1[1] > 0.097 && f2[0] < -0.135 && f2[1] > 0.097);
+    }
+
+    #[test]
+    fn standing_pose_stands_on_the_reaches() {
+        let h = HexapodDescription::PAPER;
+        let reach = h.reaches(
+            HexapodDescription::STANCE_RADIUS,
+            HexapodDescription::S2_OFF,
+        );
+        // The middle legs reach the nominal radius; the others the SPEC's 0.063374 m.
+        assert!((reach[2] - 0.1).abs() < 1e-7 && (reach[0] - 0.063_374).abs() < 1e-6);
+        for (l, q) in h.standing_pose().iter().enumerate() {
+            let f = h.foot_position(l, *q);
+            let lateral = (f[0] - h.shoulders[l][0]).abs();
+            assert!((lateral - reach[l]).abs() < 1e-5, "leg {l}: {f:?}");
+            // All feet on one plane about 0.17 m under the shoulders.
+            assert!((f[2] + 0.174).abs() < 0.01, "leg {l}: {f:?}");
+        }
     }
 }

@@ -5,12 +5,12 @@ use super::{LEGS, S1_OFF, S2_OFF};
 use core::f32::consts::FRAC_PI_2;
 use ganglion_protocol::robot::HexapodDescription;
 
-/// Side sign c = [1, −1, 1, −1, 1, −1] (right legs +1).
-pub const SIDE: [f32; LEGS] = [1.0, -1.0, 1.0, -1.0, 1.0, -1.0];
-/// Fore/aft sign σ1 = [−1, −1, 0, 0, 1, 1] of the joint-1 offset.
-pub const SIGMA1: [f32; LEGS] = [-1.0, -1.0, 0.0, 0.0, 1.0, 1.0];
-/// The CPG's nominal radius r, m.
-pub const R_NOMINAL: f32 = 0.10;
+/// Side sign c = [1, −1, 1, −1, 1, −1] (right legs +1; the robot description's).
+pub const SIDE: [f32; LEGS] = HexapodDescription::SIDE;
+/// Fore/aft sign σ1 = [−1, −1, 0, 0, 1, 1] of the joint-1 offset (the robot description's).
+pub const SIGMA1: [f32; LEGS] = HexapodDescription::FORE_AFT;
+/// The CPG's nominal radius r, m (the robot description's).
+pub const R_NOMINAL: f32 = HexapodDescription::STANCE_RADIUS;
 
 /// What bounds q2 (SPEC B3 [BUG]: standing, y integrates like θ2 but is never clipped).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -27,24 +27,18 @@ pub enum Q2Limit {
 /// Target lateral reaches r0s per leg (SPEC B1) for CPG radius `r` and offset `s2off`:
 /// r0 = 0.027 + [r, r, radC, radC, r, r] with radC = L1 cos(s2off) + 0.0508, r0s = r0 r / r0₃.
 pub fn r0s(r: f32, s2off: f32) -> [f32; LEGS] {
-    let l1 = HexapodDescription::PAPER.l1;
-    let rad_c = l1 * libm::cosf(s2off) + 0.0508;
-    let r0 = [r, r, rad_c, rad_c, r, r].map(|v| 0.027 + v);
-    let mid = 0.027 + rad_c;
-    r0.map(|v| v * r / mid)
+    HexapodDescription::PAPER.reaches(r, s2off)
 }
 
 /// The argument of asin in the IK, before clipping: (r0s / cos q1 − L1 cos q2) / L2.
 pub fn ik_argument(q1: f32, q2: f32, r0s: f32) -> f32 {
-    let d = HexapodDescription::PAPER;
-    (r0s / libm::cosf(q1) - d.l1 * libm::cosf(q2)) / d.l2
+    HexapodDescription::PAPER.ik_argument(q1, q2, r0s)
 }
 
 /// The distal joint: q3 = asin(clip(arg, −1, 1)) − q2 − π/2 + θ_e, which keeps the foot's
-/// lateral reach at r0s (exactly when |arg| ≤ 1).
+/// lateral reach at r0s (exactly when |arg| ≤ 1). The robot description's IK (one home).
 pub fn ik_q3(q1: f32, q2: f32, r0s: f32) -> f32 {
-    libm::asinf(ik_argument(q1, q2, r0s).clamp(-1.0, 1.0)) - q2 - FRAC_PI_2
-        + HexapodDescription::THETA_E
+    HexapodDescription::PAPER.ik_q3(q1, q2, r0s)
 }
 
 /// Joint angles from the CPG state for walking direction `direction` (±1), flat index
@@ -80,4 +74,31 @@ pub fn joint_angles(
         leg.copy_from_slice(&[q1, q2, q3]);
     }
     q
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The gait at rest commands the robot description's standing pose, bit for bit (the
+    /// simulators start the robot in that pose, so the first tick holds it).
+    #[test]
+    fn rest_state_is_the_description_standing_pose() {
+        let rest = CpgState {
+            x: [0.0; LEGS],
+            y: [0.0; LEGS],
+            theta2: [0.0; LEGS],
+        };
+        let q = joint_angles(
+            &rest,
+            1.0,
+            &r0s(R_NOMINAL, S2_OFF),
+            Q2Limit::Authors,
+            &[true; LEGS],
+        );
+        let want = HexapodDescription::PAPER.standing_pose();
+        for (l, leg) in q.chunks_exact(3).enumerate() {
+            assert_eq!(leg, &want[l][..], "leg {l}");
+        }
+    }
 }

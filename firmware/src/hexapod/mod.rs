@@ -58,7 +58,7 @@ pub mod estimator;
 pub mod joints;
 pub mod train;
 
-use core::f32::consts::{FRAC_2_PI, PI};
+use core::f32::consts::FRAC_2_PI;
 use cpg::{AuthorsCpg, CpgForm, CpgState, Integrator};
 use estimator::{HeightEstimate, HeightEstimator};
 use ganglion_protocol::robot::HexapodDescription;
@@ -68,10 +68,10 @@ use joints::Q2Limit;
 pub const LEGS: usize = 6;
 /// Number of joints.
 pub const JOINTS: usize = 18;
-/// Joint-1 offset s1Off = π/3.
-pub const S1_OFF: f32 = PI / 3.0;
-/// Joint-2 offset s2Off = π/16.
-pub const S2_OFF: f32 = PI / 16.0;
+/// Joint-1 offset s1Off = π/3 (the robot description's: one home of the standing pose).
+pub const S1_OFF: f32 = HexapodDescription::S1_OFF;
+/// Joint-2 offset s2Off = π/16 (the robot description's).
+pub const S2_OFF: f32 = HexapodDescription::S2_OFF;
 /// The controller's tick, s.
 pub const CONTROL_DT: f32 = 0.02;
 /// The authors' CPG step (reference vectors), s.

@@ -87,11 +87,12 @@ impl Default for HexapodConfig {
     fn default() -> Self {
         HexapodConfig {
             gait: HexapodOptions::deployment(HexapodDescription::PAPER),
-            // The module impedance the policies are trained with (host/src/env/hexapod.rs):
-            // the same robot in process and on the bus.
+            // The module impedance the policies are trained with (the robot description's,
+            // which the training environment and the simulators read too): the same robot
+            // in process and on the bus.
             gains: Gains {
-                kp: 30.0,
-                kd: 0.5,
+                kp: HexapodDescription::MODULE_KP,
+                kd: HexapodDescription::MODULE_KD,
                 hold_kp: 20.0,
                 hold_kd: 2.0,
             },

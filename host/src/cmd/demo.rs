@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use crate::cmd::eval_hexapod::FixedPolicy;
-use crate::env::hexapod::{parse_terrain, HexapodEnv, HexapodEnvConfig};
+use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::hexport;
 use crate::nn::SplitMix64;
 use crate::train::hexapod::{evaluate, EvalPolicy, EvalResult, HexapodTrainer, Mode, TrainOptions};
@@ -64,7 +64,8 @@ impl EvalPolicy for Hold {
 fn eval_env(legs: usize, terrain: &str, seed: u64) -> anyhow::Result<HexapodEnv> {
     HexapodEnv::new(HexapodEnvConfig {
         legs,
-        terrain: parse_terrain(terrain, seed)?,
+        terrain: terrain.parse()?,
+        terrain_seed: seed,
         ..Default::default()
     })
 }

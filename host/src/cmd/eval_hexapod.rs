@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use ganglion_firmware::nn::{AgentState, Output, PolicyBank, Workspace};
 
-use crate::env::hexapod::{parse_terrain, HexapodEnv, HexapodEnvConfig};
+use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::env::MultiAgentEnv;
 use crate::nn::SplitMix64;
 use crate::train::hexapod::{evaluate, load_policy, EvalPolicy, Mode};
@@ -113,7 +113,8 @@ impl EvalPolicy for Hold {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut env = HexapodEnv::new(HexapodEnvConfig {
         legs: args.legs,
-        terrain: parse_terrain(&args.terrain, args.seed)?,
+        terrain: args.terrain.parse()?,
+        terrain_seed: args.seed,
         max_ticks: args.max_ticks,
         action_rate: args.action_rate,
         ..Default::default()

@@ -137,23 +137,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if args.no_pegs {
                 bail!("--no-pegs applies to the snake only");
             }
-            let terrain = match args.terrain.as_str() {
-                "flat" => Terrain::Flat,
-                "rocks" => Terrain::Rocks {
-                    seed: args.seed,
-                    amplitude: 0.02,
-                },
-                t => match t.strip_prefix("slope:").map(str::parse::<f32>) {
-                    Some(Ok(deg)) if deg.is_finite() && deg.abs() <= 30.0 => Terrain::Slope(deg),
-                    Some(Ok(deg)) => {
-                        bail!("--terrain slope:{deg}: the slope must be within ±30 degrees")
-                    }
-                    _ => bail!("--terrain {t}: expected flat, slope:DEG or rocks"),
-                },
-            };
+            let terrain: Terrain = args
+                .terrain
+                .parse()
+                .map_err(|e| anyhow::anyhow!("--terrain: {e}"))?;
             let run = HexapodRun {
                 params: HexapodParams {
                     terrain,
+                    terrain_seed: args.seed,
                     ..HexapodParams::default()
                 },
                 seed: args.seed,
@@ -187,7 +178,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )
         }
         Robot::Snake => {
-            if !matches!(args.terrain.as_str(), "flat" | "rocks") {
+            // The planar snake's ground is the peg array: flat or plain rocks name it.
+            let terrain: Terrain = args
+                .terrain
+                .parse()
+                .map_err(|e| anyhow::anyhow!("--terrain: {e}"))?;
+            let plain_rocks = Terrain::Rocks {
+                amplitude: Terrain::ROCKS_AMPLITUDE,
+            };
+            if terrain != Terrain::Flat && terrain != plain_rocks {
                 bail!(
                     "--terrain {}: the planar snake takes flat or rocks (both the peg array unless --no-pegs)",
                     args.terrain

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use crate::env::hexapod::{parse_terrain, HexapodEnv, HexapodEnvConfig};
+use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::train::hexapod::{default_run_dir, HexapodTrainer, Mode, TrainOptions};
 use crate::train::{Preset, Schedule};
 
@@ -85,7 +85,8 @@ pub fn make_env(preset: &Preset, seed: u64) -> anyhow::Result<HexapodEnv> {
     let h = &preset.hexapod;
     HexapodEnv::new(HexapodEnvConfig {
         legs: h.legs,
-        terrain: parse_terrain(&h.terrain, seed)?,
+        terrain: h.terrain.parse()?,
+        terrain_seed: seed,
         max_ticks: h.max_ticks,
         yaw_step: h.yaw_step,
         action_rate: h.train_action_rate,
@@ -202,7 +203,8 @@ fn run_on_bus(
     let resume_after = (done_before > 0).then_some(done_before);
     let mut metrics = MetricsWriter::open(&run_dir.join("metrics.csv"), &colrefs, resume_after)?;
     let sim = HexapodSimConfig {
-        terrain: crate::env::hexapod::parse_terrain(&preset.hexapod.terrain, a.seed)?,
+        // The rocks come from `seed`, as the in-process environment's from its seed.
+        terrain: preset.hexapod.terrain.parse()?,
         seed: a.seed,
         ..HexapodSimConfig::default()
     };

@@ -32,52 +32,32 @@
 use ganglion_firmware::hexapod::train as fwtrain;
 use ganglion_firmware::hexapod::{HexapodGait, HexapodOptions, CONTROL_DT, JOINTS, LEGS};
 use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
+use ganglion_hil_sim::world::HexapodSetup;
 use ganglion_protocol::actuator::Command;
 use ganglion_protocol::robot::HexapodDescription;
 
 use super::MultiAgentEnv;
 use crate::nn::SplitMix64;
 
-/// Parses a terrain name: `flat`, `slope:DEG`, `rocks` or `rocks:AMPLITUDE_M`.
-pub fn parse_terrain(s: &str, seed: u64) -> anyhow::Result<Terrain> {
-    let s = s.trim();
-    if s == "flat" {
-        return Ok(Terrain::Flat);
-    }
-    if let Some(d) = s.strip_prefix("slope:") {
-        return Ok(Terrain::Slope(d.parse()?));
-    }
-    if s == "rocks" {
-        return Ok(Terrain::Rocks {
-            seed,
-            amplitude: 0.02,
-        });
-    }
-    if let Some(a) = s.strip_prefix("rocks:") {
-        return Ok(Terrain::Rocks {
-            seed,
-            amplitude: a.parse()?,
-        });
-    }
-    anyhow::bail!("unknown terrain {s:?} (flat, slope:DEG, rocks, rocks:AMPLITUDE)")
-}
-
 /// Settings of [`HexapodEnv`].
 #[derive(Clone, Debug)]
 pub struct HexapodEnvConfig {
     /// 6 legs, or 4 (middle pair removed).
     pub legs: usize,
-    /// Ground.
+    /// Ground (parsed from the CLI's spellings by `Terrain`'s `FromStr`).
     pub terrain: Terrain,
+    /// Seed of the rocks' heights (the run's seed: the same rocks every episode).
+    pub terrain_seed: u64,
     /// Tick limit of an episode.
     pub max_ticks: usize,
     /// Yaw added per episode, rad.
     pub yaw_step: f32,
     /// Action magnitude, rad/s (1 training, 0.3 deployed).
     pub action_rate: f32,
-    /// Module stiffness sent with every command, N m/rad.
+    /// Module stiffness sent with every command, N m/rad (default: the robot description's,
+    /// which the firmware sends).
     pub kp: f32,
-    /// Module damping, N m s/rad.
+    /// Module damping, N m s/rad (default: the robot description's).
     pub kd: f32,
     /// Ticks of settling (holding the start pose) before the episode's first tick.
     pub settle_ticks: usize,
@@ -90,11 +70,12 @@ impl Default for HexapodEnvConfig {
         Self {
             legs: 6,
             terrain: Terrain::Flat,
+            terrain_seed: 0,
             max_ticks: 250,
             yaw_step: core::f32::consts::FRAC_PI_4,
             action_rate: 1.0,
-            kp: 30.0,
-            kd: 0.5,
+            kp: HexapodDescription::MODULE_KP,
+            kd: HexapodDescription::MODULE_KD,
             settle_ticks: 25,
             // hil-sim's default (9): the step count its stability and step-size convergence
             // test covers. 8 kicked joints to 31 rad/s at touchdown (issue #21 item 12).
@@ -261,19 +242,17 @@ impl MultiAgentEnv for HexapodEnv {
         for (l, leg) in q.iter_mut().enumerate() {
             leg.copy_from_slice(&pose.q[3 * l..3 * l + 3]);
         }
-        let params = HexapodParams {
+        let setup = HexapodSetup {
             desc: self.desc,
+            terrain: self.cfg.terrain,
+            terrain_seed: self.cfg.terrain_seed,
             dt: CONTROL_DT,
             substeps: self.cfg.substeps,
-            terrain: self.cfg.terrain,
-            ..HexapodParams::default()
         };
         let yaw =
             (episode as f64 * self.cfg.yaw_step as f64).rem_euclid(core::f64::consts::TAU) as f32;
-        let mut w = HexapodWorld::new(params, q, 0.5, yaw, rng.next_u64());
-        // Clearance above the highest ground under the feet (slopes and rocks), then settle.
-        w.drop_to(crate::hexsim::clearance(self.cfg.terrain));
-        self.world = Some(w);
+        // hil-sim's one placement (dropped to the terrain's clearance), then settle.
+        self.world = Some(setup.build(&q, yaw, rng.next_u64()));
         self.gait = HexapodGait::with_state(self.gait_options(), pose.cpg);
         let hold = self.gait.commands();
         self.command(&hold);

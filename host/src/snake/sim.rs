@@ -18,9 +18,7 @@ use ganglion_firmware::snake::{
     SHAPE_DIM, WINDOWS,
 };
 use ganglion_hil_sim::protocol::actuator::Command;
-use ganglion_hil_sim::snake::{
-    PegArray, PegArrayParams, SnakeParams, SnakePose, SnakeWorld, JOINTS,
-};
+use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams, SnakePose, SnakeWorld, JOINTS};
 
 /// The simulated setting shared by collection and evaluation.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -82,8 +80,12 @@ pub fn start_pose(gait: &SnakeGait) -> SnakePose {
 
 /// The world of one trial: the peg array of `peg_seed` around the start pose.
 pub fn world(setting: &SimSetting, gait: &SnakeGait, peg_seed: u64) -> SnakeWorld {
-    let pegs = PegArray::generate(&setting.pegs, peg_seed);
-    SnakeWorld::new(setting.params, pegs, start_pose(gait), peg_seed)
+    ganglion_hil_sim::world::build_snake(
+        setting.params,
+        Some(&setting.pegs),
+        start_pose(gait),
+        peg_seed,
+    )
 }
 
 fn sensed_torques(w: &SnakeWorld) -> [f32; MODULES] {
