@@ -40,7 +40,7 @@ pub struct Args {
     /// Training preset: `stable-hexapod`, `paper-hexapod` or a TOML file.
     #[arg(long, default_value = "stable-hexapod")]
     pub preset: String,
-    /// Training terrain: flat, slope:DEG or rocks.
+    /// Training terrain: flat, slope:DEG (within ±30), rocks or rocks:AMPLITUDE_M.
     #[arg(long, default_value = "slope:10")]
     pub terrain: String,
     /// Write a can-utils (`candump -L`) log of the upload's bus traffic to this file.

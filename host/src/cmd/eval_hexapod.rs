@@ -28,7 +28,7 @@ pub struct Args {
     /// Legs fitted: 6, or 4 (middle pair removed; the same per-leg policy, not retrained).
     #[arg(long, default_value_t = 6)]
     pub legs: usize,
-    /// Terrain: flat, slope:DEG, rocks, rocks:AMPLITUDE.
+    /// Terrain: flat, slope:DEG (within ±30), rocks or rocks:AMPLITUDE_M.
     #[arg(long, default_value = "flat")]
     pub terrain: String,
     /// Random starts.

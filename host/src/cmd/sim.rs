@@ -72,8 +72,8 @@ pub struct Args {
     /// Simulated time, s.
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
-    /// Terrain: flat, slope:DEG or rocks (the planar snake: flat or rocks, both the peg
-    /// array unless `--no-pegs`).
+    /// Terrain: flat, slope:DEG (within ±30), rocks or rocks:AMPLITUDE_M (the planar snake:
+    /// flat or rocks, both the peg array unless `--no-pegs`).
     #[arg(long, default_value = "flat")]
     pub terrain: String,
     /// Open ground for the snake instead of the peg array.

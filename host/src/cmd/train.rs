@@ -49,7 +49,8 @@ pub struct HexapodArgs {
     /// Legs fitted (6, or 4 without the middle pair).
     #[arg(long)]
     pub legs: Option<usize>,
-    /// Terrain: flat, slope:DEG, rocks (overrides the preset).
+    /// Terrain: flat, slope:DEG (within ±30), rocks or rocks:AMPLITUDE_M (overrides the
+    /// preset).
     #[arg(long)]
     pub terrain: Option<String>,
     /// Trunk and LSTM width (128 in the paper).

@@ -101,7 +101,8 @@ pub struct HexapodConfig {
     pub on_ground_decay_start: f64,
     /// Decay constant of the on-ground BCE weight, episodes.
     pub on_ground_decay_tau: f64,
-    /// Terrain: `flat`, `slope:DEG` or `rocks`.
+    /// Terrain: `flat`, `slope:DEG` (within ±30), `rocks` or `rocks:AMPLITUDE_M` (parsed by
+    /// hil-sim's `Terrain`).
     pub terrain: String,
     /// Legs fitted (6, or 4 for the variant without the middle pair).
     pub legs: usize,
