@@ -163,7 +163,8 @@ fn thread_cpu_ns() -> Option<u64> {
 }
 
 fn hexapod(c: &mut Criterion) {
-    let mut w = ganglion_hil_sim::world::standing_hexapod(HexapodParams::default(), 1);
+    let params = HexapodParams::default();
+    let mut w = ganglion_hil_sim::world::standing_hexapod(params, 1);
     // The same robot on the bus: `HexapodRun::world` places it and holds the stance too.
     let spec = HexapodRun::default();
     let mut bus_run = BusRun::new(spec.world(), spec.driver(), spec.seed);
