@@ -19,8 +19,9 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use ganglion_hil_sim::hexapod::{default_stance, HexapodParams, HexapodWorld, Terrain};
+use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
 use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode, StepHook};
+use ganglion_hil_sim::world::HexapodSetup;
 use ganglion_protocol::actuator::{Command, Limits};
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids;
@@ -90,8 +91,7 @@ impl StepHook<HexapodWorld> for EpisodeOperator {
         let n = self.placements.fetch_add(1, Ordering::Relaxed) + 1;
         let yaw = (n as f64 * self.cfg.yaw_step as f64).rem_euclid(core::f64::consts::TAU) as f32;
         let seed = self.cfg.seed ^ n.wrapping_mul(0x9E37_79B9);
-        let mut w = HexapodWorld::new(self.params, q, 0.5, yaw, seed);
-        w.drop_to(clearance(self.cfg.terrain));
+        let mut w = ganglion_hil_sim::world::build_hexapod(self.params, &q, yaw, seed);
         for (j, c) in self.last.iter().enumerate() {
             if let Some(c) = c {
                 w.set_command(j, *c);
@@ -148,30 +148,15 @@ pub struct HexapodSim<B: CanBus> {
     placements: Arc<AtomicU64>,
 }
 
-/// Height over the highest ground under the feet when the robot is placed (also the
-/// training environment's).
-pub fn clearance(t: Terrain) -> f32 {
-    match t {
-        Terrain::Flat => 0.0,
-        Terrain::Slope(deg) => 0.3 * deg.to_radians().tan().abs() + 0.01,
-        Terrain::Rocks { amplitude, .. } => amplitude + 0.01,
-    }
-}
-
 impl<B: CanBus> HexapodSim<B> {
     /// The robot standing in the default stance on `cfg.terrain`, on `bus`.
     pub fn new(bus: B, cfg: HexapodSimConfig) -> Self {
         let desc = HexapodDescription::PAPER;
-        let params = HexapodParams {
-            desc,
-            dt: 0.02,
-            // hil-sim's default substeps, the tested ones, as the training environment's: a
-            // policy meets the same physics in process and on the bus.
-            terrain: cfg.terrain,
-            ..HexapodParams::default()
-        };
-        let mut world = HexapodWorld::new(params, default_stance(&desc), 0.5, 0.0, cfg.seed);
-        world.drop_to(clearance(cfg.terrain));
+        // hil-sim's one hexapod builder, as the training environment's
+        // (host/src/env/hexapod.rs): a policy meets the same physics and placement in process
+        // and on the bus. The rocks come from the party's seed.
+        let params = HexapodSetup::new(desc, cfg.terrain, cfg.seed).params();
+        let world = ganglion_hil_sim::world::standing_hexapod(params, cfg.seed);
         let placements = Arc::new(AtomicU64::new(0));
         let mut sim = SimNode::new(
             bus,

@@ -90,7 +90,7 @@ const LOCKSTEP_TIMEOUT_NS: u64 = 1_000_000_000;
 
 /// Run `world` in lockstep on a fresh in-memory bus with `driver`, `ticks` control ticks,
 /// writing the CSV log to `out`; returns the node (for the final state and counters).
-pub fn run_lockstep_mem<R: Logged + Send>(
+pub fn run_lockstep_mem<R: Logged>(
     world: R,
     driver: Driver,
     cfg: SimConfig,
@@ -100,6 +100,64 @@ pub fn run_lockstep_mem<R: Logged + Send>(
     let bus = MemBus::new(BusConfig::CLASSIC_1M);
     let (sim, drv) = (bus.endpoint("sim"), bus.endpoint("driver"));
     run_lockstep_on(&bus, sim, drv, world, driver, cfg, ticks, out)
+}
+
+/// A lockstep run built and ready: the node (the SYNC master through the one gate) and the
+/// driver on the scheduler. [`LockstepRun::tick`] runs one control tick; the whole-run
+/// functions and the simulator bench both step it.
+pub struct LockstepRun<B: CanBus, D: CanBus, R: Logged> {
+    /// The simulated robot.
+    pub node: SimNode<B, R>,
+    /// The open-loop driver.
+    pub driver: DriverNode<D>,
+    sched: Scheduler,
+    logged: u64,
+}
+
+impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
+    /// `world` behind `node_bus`, `driver` behind `driver_bus`, both endpoints of `bus`
+    /// (possibly wrapped); `cfg.clock` is replaced by the lockstep gate.
+    pub fn new(
+        bus: &MemBus,
+        node_bus: B,
+        driver_bus: D,
+        world: R,
+        driver: Driver,
+        cfg: SimConfig,
+    ) -> Self {
+        let dt = world.dt();
+        let cfg = SimConfig {
+            clock: SimClock::Gated {
+                timeout_ns: LOCKSTEP_TIMEOUT_NS,
+                min_period_ns: 0,
+            },
+            ..cfg
+        };
+        let mut node = SimNode::new(node_bus, world, cfg);
+        node.gate_mut().set_first_waits(true);
+        LockstepRun {
+            node,
+            driver: DriverNode::new(driver_bus, driver, dt),
+            sched: Scheduler::virtual_time(bus.clone()),
+            logged: 0,
+        }
+    }
+
+    /// Run until the physics stepped once more, then write its CSV row to `out`.
+    pub fn tick(&mut self, out: &mut dyn Write) -> Result<(), RunError> {
+        let target = self.logged + 1;
+        while u64::from(self.node.ticks()) < target {
+            self.sched
+                .step(
+                    &mut [&mut self.driver as &mut dyn Party, &mut self.node],
+                    u64::MAX,
+                )
+                .map_err(|e| bus_err(&e))?;
+        }
+        self.logged = target;
+        self.node.robot().log_row(target, out)?;
+        Ok(())
+    }
 }
 
 /// [`run_lockstep_mem`] on a given in-memory bus (e.g. one with a capture tap), through
@@ -117,30 +175,12 @@ pub fn run_lockstep_on<R: Logged, B: CanBus, D: CanBus>(
     ticks: u64,
     out: &mut dyn Write,
 ) -> Result<SimNode<B, R>, RunError> {
-    let dt = world.dt();
     writeln!(out, "{}", world.log_header())?;
-    let cfg = SimConfig {
-        clock: SimClock::Gated {
-            timeout_ns: LOCKSTEP_TIMEOUT_NS,
-            min_period_ns: 0,
-        },
-        ..cfg
-    };
-    let mut node = SimNode::new(node_bus, world, cfg);
-    node.gate_mut().set_first_waits(true);
-    let mut drv = DriverNode::new(driver_bus, driver, dt);
-    let mut sched = Scheduler::virtual_time(bus.clone());
-    let mut logged = 0u64;
-    while logged < ticks {
-        sched
-            .step(&mut [&mut drv as &mut dyn Party, &mut node], u64::MAX)
-            .map_err(|e| bus_err(&e))?;
-        while logged < u64::from(node.ticks()) && logged < ticks {
-            logged += 1;
-            node.robot().log_row(logged, out)?;
-        }
+    let mut run = LockstepRun::new(bus, node_bus, driver_bus, world, driver, cfg);
+    for _ in 0..ticks {
+        run.tick(out)?;
     }
-    Ok(node)
+    Ok(run.node)
 }
 
 /// Run the snake on an in-memory bus in lockstep with the built-in serpenoid driver,

@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use crate::cmd::eval_hexapod::FixedPolicy;
-use crate::env::hexapod::{parse_terrain, HexapodEnv, HexapodEnvConfig};
+use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::hexport;
 use crate::nn::SplitMix64;
 use crate::train::hexapod::{evaluate, EvalPolicy, EvalResult, HexapodTrainer, Mode, TrainOptions};
@@ -40,7 +40,7 @@ pub struct Args {
     /// Training preset: `stable-hexapod`, `paper-hexapod` or a TOML file.
     #[arg(long, default_value = "stable-hexapod")]
     pub preset: String,
-    /// Training terrain: flat, slope:DEG or rocks.
+    /// Training terrain: flat, slope:DEG (within ±30), rocks or rocks:AMPLITUDE_M.
     #[arg(long, default_value = "slope:10")]
     pub terrain: String,
     /// Write a can-utils (`candump -L`) log of the upload's bus traffic to this file.
@@ -64,7 +64,8 @@ impl EvalPolicy for Hold {
 fn eval_env(legs: usize, terrain: &str, seed: u64) -> anyhow::Result<HexapodEnv> {
     HexapodEnv::new(HexapodEnvConfig {
         legs,
-        terrain: parse_terrain(terrain, seed)?,
+        terrain: terrain.parse()?,
+        terrain_seed: seed,
         ..Default::default()
     })
 }

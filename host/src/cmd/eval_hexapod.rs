@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use ganglion_firmware::nn::{AgentState, Output, PolicyBank, Workspace};
 
-use crate::env::hexapod::{parse_terrain, HexapodEnv, HexapodEnvConfig};
+use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::env::MultiAgentEnv;
 use crate::nn::SplitMix64;
 use crate::train::hexapod::{evaluate, load_policy, EvalPolicy, Mode};
@@ -28,7 +28,7 @@ pub struct Args {
     /// Legs fitted: 6, or 4 (middle pair removed; the same per-leg policy, not retrained).
     #[arg(long, default_value_t = 6)]
     pub legs: usize,
-    /// Terrain: flat, slope:DEG, rocks, rocks:AMPLITUDE.
+    /// Terrain: flat, slope:DEG (within ±30), rocks or rocks:AMPLITUDE_M.
     #[arg(long, default_value = "flat")]
     pub terrain: String,
     /// Random starts.
@@ -113,7 +113,8 @@ impl EvalPolicy for Hold {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut env = HexapodEnv::new(HexapodEnvConfig {
         legs: args.legs,
-        terrain: parse_terrain(&args.terrain, args.seed)?,
+        terrain: args.terrain.parse()?,
+        terrain_seed: args.seed,
         max_ticks: args.max_ticks,
         action_rate: args.action_rate,
         ..Default::default()

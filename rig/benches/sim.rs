@@ -4,11 +4,12 @@
 //! settled) before timing began, in process and over the bus alike, so the two figures
 //! differ by the bus only, not by world construction.
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_hil_sim::hexapod::*;
-use ganglion_hil_sim::node::{NodeConfig, SimNode};
-use ganglion_hil_sim::protocol::mem::{BusConfig, MemBus, MemEndpoint};
-use ganglion_hil_sim::run::{Driver, DriverNode, HexapodRun, Logged, SnakeRun};
+use ganglion_hil_sim::node::NodeConfig;
+use ganglion_hil_sim::run::{Driver, HexapodRun, Logged, SnakeRun};
 use ganglion_hil_sim::snake::*;
+use ganglion_rig::run::LockstepRun;
 
 /// Ticks every world (in process and on the bus) runs after it is built and before any
 /// timing, about 0.5 s simulated: the dropped hexapod lands (the training environment settles
@@ -16,16 +17,12 @@ use ganglion_hil_sim::snake::*;
 /// first.
 const WARM_UP: u64 = 25;
 
-/// A lockstep run on the in-memory bus, built once, stepped tick by tick: the per-tick loop
-/// of `run::run_lockstep_on` (driver frames, replies after the node's latency, tick, the CSV
+/// A lockstep run on the in-memory bus, built once, stepped tick by tick: the rig's
+/// [`LockstepRun`] (driver frames, replies after the node's latency, the gate's tick, the CSV
 /// row written to a sink as `ganglion sim` writes it to its log), without the construction
 /// that `run_snake_mem` / `run_hexapod_mem` do on every call.
 struct BusRun<R: Logged> {
-    bus: MemBus,
-    node: SimNode<MemEndpoint, R>,
-    driver: DriverNode<MemEndpoint>,
-    latency_ns: u64,
-    k: u64,
+    run: LockstepRun<MemEndpoint, MemEndpoint, R>,
 }
 
 impl<R: Logged> BusRun<R> {
@@ -35,16 +32,15 @@ impl<R: Logged> BusRun<R> {
             ..NodeConfig::default()
         };
         let bus = MemBus::new(BusConfig::CLASSIC_1M);
-        let dt = world.dt();
-        let node = SimNode::new(bus.endpoint("sim"), world, cfg);
-        let driver = DriverNode::new(bus.endpoint("driver"), driver, dt);
-        BusRun {
-            bus,
-            node,
+        let run = LockstepRun::new(
+            &bus,
+            bus.endpoint("sim"),
+            bus.endpoint("driver"),
+            world,
             driver,
-            latency_ns: cfg.latency_ns,
-            k: 0,
-        }
+            cfg,
+        );
+        BusRun { run }
     }
 
     /// The timed over-bus region ran `ticks` ticks of this run, which had been stepped
@@ -52,27 +48,14 @@ impl<R: Logged> BusRun<R> {
     fn assert_warm_ticks(&self, warm: u32, ticks: u64) {
         assert!(warm > 0, "the over-bus world was not stepped before timing");
         assert_eq!(
-            i64::from(self.node.ticks()) - i64::from(warm),
+            i64::from(self.run.node.ticks()) - i64::from(warm),
             ticks as i64,
             "the timed over-bus region did not step the warm world {ticks} times"
         );
     }
 
     fn tick(&mut self) {
-        let bus = &self.bus;
-        self.driver.poll().unwrap();
-        bus.run_until_idle();
-        self.node.poll(bus.now_ns()).unwrap();
-        bus.run_until(bus.now_ns() + self.latency_ns);
-        self.node.poll(bus.now_ns()).unwrap();
-        bus.run_until_idle();
-        self.node.tick(bus.now_ns()).unwrap();
-        bus.run_until_idle();
-        self.k += 1;
-        self.node
-            .robot()
-            .log_row(self.k, &mut std::io::sink())
-            .unwrap();
+        self.run.tick(&mut std::io::sink()).unwrap();
     }
 }
 
@@ -107,7 +90,7 @@ fn snake(c: &mut Criterion) {
         params.dt, params.dt
     );
     let ticks = 2000u64;
-    let warm = bus_run.node.ticks();
+    let warm = bus_run.run.node.ticks();
     cpu_figures(
         "snake",
         params.dt,
@@ -164,11 +147,8 @@ fn thread_cpu_ns() -> Option<u64> {
 
 fn hexapod(c: &mut Criterion) {
     let params = HexapodParams::default();
-    let q = default_stance(&params.desc);
-    let mut w = HexapodWorld::new(params, q, 0.5, 0.0, 1);
-    w.drop_to(0.0);
-    w.hold(&q, 30.0, 0.5);
-    // The same robot on the bus: `HexapodRun::world` drops it and holds the stance too.
+    let mut w = ganglion_hil_sim::world::standing_hexapod(params, 1);
+    // The same robot on the bus: `HexapodRun::world` places it and holds the stance too.
     let spec = HexapodRun::default();
     let mut bus_run = BusRun::new(spec.world(), spec.driver(), spec.seed);
     for _ in 0..WARM_UP {
@@ -183,7 +163,7 @@ fn hexapod(c: &mut Criterion) {
     g.finish();
     // Wall time above counts the other processes sharing the cores; CPU time does not.
     let ticks = 2000;
-    let warm = bus_run.node.ticks();
+    let warm = bus_run.run.node.ticks();
     cpu_figures(
         "hexapod",
         params.dt as f64,
