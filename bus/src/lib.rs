@@ -18,3 +18,8 @@ pub mod socketcan;
 
 pub use fault::{FaultControl, FaultSpec, Faults};
 pub use open::{BusSpec, Endpoint, OpenBus};
+
+/// The README's examples, compiled and run as doctests so they stay true.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

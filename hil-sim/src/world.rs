@@ -1,5 +1,5 @@
 //! One way to build each simulated robot's world, for every path that runs one: the bus
-//! simulators ([`crate::run`], the host's `hexsim` and demo bus step), the in-process
+//! simulators (`ganglion_rig`'s hexapod party and lockstep runs, the demo's bus step), the in-process
 //! training environment, evaluation and the HIL tests. A policy must meet the same physics
 //! in process and on the bus, so dt, sub-steps, the start height, the drop onto the terrain
 //! and the peg array are decided here and nowhere else.

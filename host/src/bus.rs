@@ -9,8 +9,8 @@ use ganglion_bus::{BusSpec, FaultSpec, OpenBus};
 /// The `--bus`, `--candump` and `--faults` options, flattened into each command's arguments.
 #[derive(clap::Args, Clone, Debug)]
 pub struct BusArgs {
-    /// `mem` for an in-memory bus inside this process, or a SocketCAN interface (`can0`,
-    /// `vcan0`).
+    /// `mem` for an in-memory bus inside this process (`mem-fd`: CAN FD, 1/5 Mbit/s), or a
+    /// SocketCAN interface (`can0`, `vcan0`).
     #[arg(long, default_value = "mem")]
     pub bus: String,
     /// Write a can-utils (`candump -L`) log of the bus traffic to this file.
@@ -26,7 +26,8 @@ pub struct BusArgs {
     pub fault_seed: u64,
 }
 
-fn parse_faults(s: &str) -> Result<FaultSpec, String> {
+/// `--faults` for clap: the spec, or its error message.
+pub(crate) fn parse_faults(s: &str) -> Result<FaultSpec, String> {
     s.parse::<FaultSpec>().map_err(|e| e.to_string())
 }
 

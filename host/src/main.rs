@@ -36,7 +36,7 @@ enum Cli {
 #[derive(Subcommand)]
 enum TrainTarget {
     /// The hexapod, online, in the in-process simulator (or over a bus with `--bus`).
-    Hexapod(cmd::train::HexapodArgs),
+    Hexapod(Box<cmd::train::HexapodArgs>),
     /// The snake, offline, from a replay database.
     Snake(cmd::train_snake::Args),
 }
@@ -57,7 +57,7 @@ fn main() -> anyhow::Result<()> {
         Cli::Upload(a) => cmd::upload::run(a),
         Cli::Collect(a) => cmd::collect::run(a),
         Cli::Train(TrainTarget::Hexapod(a)) => cmd::train::run(cmd::train::Args {
-            target: cmd::train::Target::Hexapod(a),
+            target: cmd::train::Target::Hexapod(*a),
         }),
         Cli::Train(TrainTarget::Snake(a)) => cmd::train_snake::run(a),
         Cli::Eval(EvalTarget::Snake(a)) => cmd::eval_snake::run(a),

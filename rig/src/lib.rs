@@ -28,3 +28,8 @@ pub mod sched;
 pub use controller::{node_config, Banks, RobotKind, SoftController};
 pub use robots::RobotParty;
 pub use sched::{Party, RigError, Scheduler};
+
+/// The README's examples, compiled and run as doctests so they stay true.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -75,12 +75,13 @@ impl<B: CanBus> Party for DriverNode<B> {
         DriverNode::poll(self, now_ns).map_err(|e| RigError::new("driver", e))
     }
     fn next_wakeup(&self, _now_ns: u64) -> Option<u64> {
-        // It acts on SYNC frames only (and once at the start).
-        if self.started {
-            None
-        } else {
-            Some(0)
-        }
+        // It acts on SYNC frames only (and once at the start), and on frames its endpoint
+        // holds back (a fault injector's delay).
+        let start = (!self.started).then_some(0);
+        [start, self.bus.next_release_ns()]
+            .into_iter()
+            .flatten()
+            .min()
     }
 }
 

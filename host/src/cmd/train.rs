@@ -67,6 +67,13 @@ pub struct HexapodArgs {
     /// Write a can-utils log of the bus traffic (with `--bus`).
     #[arg(long, requires = "bus")]
     pub candump: Option<PathBuf>,
+    /// Faults on every endpoint this command opens (with `--bus`), e.g.
+    /// `loss=0.05,busoff=2s+100ms` (see `ganglion sim --help`).
+    #[arg(long, requires = "bus", value_parser = crate::bus::parse_faults)]
+    pub faults: Option<ganglion_bus::FaultSpec>,
+    /// Seed of the fault draws.
+    #[arg(long, default_value_t = 0)]
+    pub fault_seed: u64,
     /// Controller node number (with `--bus`).
     #[arg(long, default_value_t = 0)]
     pub node: u8,
@@ -183,7 +190,12 @@ fn run_on_bus(
         "--bus trains the distributed per-leg policy (the centralized baselines train in process)"
     );
     let spec = BusSpec::parse(bus);
-    let mut open = OpenBus::open(&spec, a.candump.as_deref())?;
+    let mut open = OpenBus::open_with(
+        &spec,
+        a.candump.as_deref(),
+        a.faults.clone().unwrap_or_default(),
+        a.fault_seed,
+    )?;
     let done_before = trainer.episode;
     let remaining = preset.hexapod.episodes.saturating_sub(done_before);
     anyhow::ensure!(
