@@ -63,6 +63,17 @@ impl FaultConfig {
         latency_ns: 0,
     };
 
+    /// True when some fault can happen (a probability above 0, or added latency).
+    pub fn is_active(&self) -> bool {
+        self.drop > 0.0
+            || self.duplicate > 0.0
+            || self.delay > 0.0
+            || self.reorder > 0.0
+            || self.bit_flip > 0.0
+            || self.bus_off > 0.0
+            || self.latency_ns > 0
+    }
+
     /// Loss and bit flips only.
     pub const fn lossy(drop: f64, bit_flip: f64) -> FaultConfig {
         FaultConfig {
@@ -318,6 +329,15 @@ impl State {
     fn bus_off(&self, now: u64) -> bool {
         self.in_window(now) || self.rx.is_bus_off(now) || self.tx.is_bus_off(now)
     }
+    /// Nothing to do on receive: no fault can happen and nothing is held (the wrapper is then
+    /// a plain pass-through, as cheap as the adapter under it).
+    fn rx_idle(&self) -> bool {
+        self.windows.is_empty() && !self.rx.config().is_active() && self.rx.pending() == 0
+    }
+    /// Nothing to do on transmit.
+    fn tx_idle(&self) -> bool {
+        self.windows.is_empty() && self.silent == 0 && !self.tx.config().is_active()
+    }
 }
 
 /// The handle that switches an endpoint's faults at run time (cheap to clone; every clone
@@ -468,6 +488,13 @@ impl<B: CanBus> CanBus for Faults<B> {
 
     fn try_send(&mut self, now_ns: u64, frame: &Frame) -> Result<(), TxError<Self::Error>> {
         let mut g = self.control.lock();
+        if g.tx_idle() {
+            drop(g);
+            return self.inner.try_send(now_ns, frame).map_err(|e| match e {
+                TxError::Full => TxError::Full,
+                TxError::Bus(e) => TxError::Bus(FaultError::Inner(e)),
+            });
+        }
         if g.in_window(now_ns) {
             g.report.window_lost_tx += 1;
             return Err(TxError::Bus(FaultError::BusOff));
@@ -503,6 +530,10 @@ impl<B: CanBus> CanBus for Faults<B> {
 
     fn try_recv(&mut self, now_ns: u64) -> Result<Option<Frame>, Self::Error> {
         let mut g = self.control.lock();
+        if g.rx_idle() {
+            drop(g);
+            return self.inner.try_recv(now_ns).map_err(FaultError::Inner);
+        }
         while let Some(f) = self.inner.try_recv(now_ns).map_err(FaultError::Inner)? {
             if g.in_window(now_ns) {
                 g.report.window_lost_rx += 1;

@@ -671,7 +671,22 @@ pub fn run_with_simulated_robot(
         };
         if let Some(e) = host_side.error.take() {
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
-            return Err(e);
+            // Say where the parties were: a host error is often a robot or a controller that
+            // stopped ticking.
+            let sim = match robot_thread.take() {
+                Some(t) => t.join().ok().and_then(|r| r.ok()),
+                None => robot.as_ref().map(|r| r.stats()),
+            };
+            let st = ctl.stats();
+            return Err(e.context(format!(
+                "after {:.2} s of bus time: controller {} ticks ({} overruns, {} trips, {} swaps), robot {:?}",
+                sched.now() as f64 / 1e9,
+                st.ticks,
+                st.overruns,
+                st.trips,
+                st.swaps,
+                sim
+            )));
         }
         r?;
         each(&*host_side.host);
