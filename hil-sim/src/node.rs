@@ -97,7 +97,7 @@ impl SimRobot for crate::snake::SnakeWorld {
 
 /// Who keeps time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Clock {
+pub enum SimClock {
     /// The caller advances the simulation with [`SimNode::tick`]; the node sends SYNC after
     /// each step and the controller ticks on it. Bit-for-bit repeatable.
     Lockstep,
@@ -109,7 +109,7 @@ pub enum Clock {
     /// or after `timeout_ns`, but never sooner than `min_period_ns` after the last SYNC. A
     /// slow controller (or an emulated machine) then slows simulated time instead of missing
     /// ticks, and as long as the gate never times out the run is the same as in
-    /// [`Clock::Lockstep`] whatever the wall clock does. The first SYNC goes out at
+    /// [`SimClock::Lockstep`] whatever the wall clock does. The first SYNC goes out at
     /// `now >= min_period_ns`.
     Gated {
         /// Longest wait for the commands of a tick, ns (a missing controller still lets the
@@ -123,9 +123,9 @@ pub enum Clock {
 
 /// Virtual module behaviour and faults.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct NodeConfig {
+pub struct SimNodeConfig {
     /// Who keeps time.
-    pub clock: Clock,
+    pub clock: SimClock,
     /// Delay between a command's arrival and the module's reply, ns.
     pub latency_ns: u64,
     /// Extra Gaussian noise on the reported angle, rad.
@@ -146,10 +146,10 @@ pub struct NodeConfig {
     pub seed: u64,
 }
 
-impl Default for NodeConfig {
+impl Default for SimNodeConfig {
     fn default() -> Self {
-        NodeConfig {
-            clock: Clock::Lockstep,
+        SimNodeConfig {
+            clock: SimClock::Lockstep,
             latency_ns: 50_000,
             position_noise: 0.0,
             torque_noise: 0.0,
@@ -165,7 +165,7 @@ impl Default for NodeConfig {
 
 /// Counters of what the node saw and did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct NodeStats {
+pub struct SimNodeStats {
     /// Commands applied (simulated and virtual modules).
     pub commands: u64,
     /// Replies sent.
@@ -203,7 +203,7 @@ const MAX_PENDING: usize = 128;
 pub struct SimNode<B: CanBus, R: SimRobot> {
     bus: B,
     robot: R,
-    cfg: NodeConfig,
+    cfg: SimNodeConfig,
     /// module id -> joint index
     joint_of: [Option<u8>; 64],
     /// Modules answered without a model (bit m), see [`SimRobot::virtual_modules`].
@@ -223,12 +223,12 @@ pub struct SimNode<B: CanBus, R: SimRobot> {
     next_tick_ns: u64,
     tick: u32,
     rng: SimRng,
-    stats: NodeStats,
+    stats: SimNodeStats,
 }
 
 impl<B: CanBus, R: SimRobot> SimNode<B, R> {
     /// Put `robot` on `bus`.
-    pub fn new(bus: B, mut robot: R, cfg: NodeConfig) -> SimNode<B, R> {
+    pub fn new(bus: B, mut robot: R, cfg: SimNodeConfig) -> SimNode<B, R> {
         let mut joint_of = [None; 64];
         let mut simulated = 0u64;
         let n = robot.joint_count();
@@ -253,7 +253,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             virtual_mask,
             virtual_p: [0.0; 64],
             gate: match cfg.clock {
-                Clock::Gated {
+                SimClock::Gated {
                     timeout_ns,
                     min_period_ns,
                 } => SyncGate::new(
@@ -270,7 +270,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             next_tick_ns: dt_ns,
             tick: 0,
             rng: SimRng::new(cfg.seed, 0x6e6f_6465), // "node"
-            stats: NodeStats::default(),
+            stats: SimNodeStats::default(),
         }
     }
 
@@ -287,7 +287,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
         &mut self.bus
     }
     /// Counters.
-    pub fn stats(&self) -> NodeStats {
+    pub fn stats(&self) -> SimNodeStats {
         self.stats
     }
     /// Ticks done.
@@ -305,7 +305,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
 
     /// Take every received frame (applying commands and scheduling replies), step the
     /// physics if the clock says so (real time: `now_ns` reached the next tick; gated: the
-    /// tick's commands are in, see [`Clock::Gated`]), and send what is due.
+    /// tick's commands are in, see [`SimClock::Gated`]), and send what is due.
     pub fn poll(&mut self, now_ns: u64) -> Result<(), NodeError<B::Error>> {
         while let Some(f) = self.bus.try_recv(now_ns).map_err(NodeError::Bus)? {
             if let Some(h) = self.hook.as_mut() {
@@ -314,8 +314,8 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
             self.handle(&f, now_ns);
         }
         match self.cfg.clock {
-            Clock::Lockstep => {}
-            Clock::RealTime => {
+            SimClock::Lockstep => {}
+            SimClock::RealTime => {
                 let dt_ns = (self.robot.dt() * 1e9).round() as u64;
                 // Catch up at most a few ticks: a stalled host should not spin the physics.
                 let mut n = 0;
@@ -328,7 +328,7 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
                     self.next_tick_ns = now_ns + dt_ns;
                 }
             }
-            Clock::Gated { .. } => {
+            SimClock::Gated { .. } => {
                 // Replies already due go out before the gate is judged, so that they precede
                 // the next SYNC on the bus.
                 self.flush(now_ns)?;
@@ -346,14 +346,14 @@ impl<B: CanBus, R: SimRobot> SimNode<B, R> {
     /// When the node next wants to be polled, ns (absolute; may be `<= now_ns` if something
     /// is overdue, e.g. a frame the full transmit queue refused): the earliest queued frame,
     /// and the next tick of the real-time clock or the gated clock's earliest possible SYNC
-    /// (its timeout while commands are missing). `None` in [`Clock::Lockstep`] with nothing
+    /// (its timeout while commands are missing). `None` in [`SimClock::Lockstep`] with nothing
     /// queued: the caller owns the ticks. An event-driven caller sleeps until this or until a
     /// frame arrives.
     pub fn next_wakeup(&self, _now_ns: u64) -> Option<u64> {
         let clock = match self.cfg.clock {
-            Clock::Lockstep => None,
-            Clock::RealTime => Some(self.next_tick_ns),
-            Clock::Gated { .. } => Some(self.gate.next_wakeup()),
+            SimClock::Lockstep => None,
+            SimClock::RealTime => Some(self.next_tick_ns),
+            SimClock::Gated { .. } => Some(self.gate.next_wakeup()),
         };
         [clock, self.next_due_ns(), self.bus.next_release_ns()]
             .into_iter()
@@ -616,7 +616,7 @@ mod tests {
     /// controller's due time and the bus's next event, so a wrong `next_wakeup` shows up as
     /// late SYNCs.
     fn run_gated(
-        clock: Clock,
+        clock: SimClock,
         compute_ns: Option<u64>,
         dead: u64,
         ticks: u32,
@@ -628,10 +628,10 @@ mod tests {
         let mut node = SimNode::new(
             bus.endpoint("sim"),
             world,
-            NodeConfig {
+            SimNodeConfig {
                 clock,
                 dead_modules: dead,
-                ..NodeConfig::default()
+                ..SimNodeConfig::default()
             },
         );
         let mut ctl = FakeController {
@@ -674,7 +674,7 @@ mod tests {
     fn gated_clock_steps_on_the_commands_and_matches_lockstep_bit_for_bit() {
         let params = SnakeParams::default();
         let period = (params.dt * 1e9).round() as u64;
-        let clock = Clock::Gated {
+        let clock = SimClock::Gated {
             timeout_ns: 100_000_000,
             min_period_ns: period,
         };
@@ -716,7 +716,7 @@ mod tests {
     #[test]
     fn gated_clock_follows_a_slow_controller_and_times_out_without_one() {
         let period = 19_634_954;
-        let clock = Clock::Gated {
+        let clock = SimClock::Gated {
             timeout_ns: 100_000_000,
             min_period_ns: period,
         };
@@ -732,7 +732,7 @@ mod tests {
         assert_eq!(node.stats().gate_timeouts, 5);
         assert!(intervals(&ctl).iter().all(|&d| d == 100_000_000));
         // min_period 0: as fast as the controller answers (here 1 ms + the bus).
-        let fast = Clock::Gated {
+        let fast = SimClock::Gated {
             timeout_ns: 100_000_000,
             min_period_ns: 0,
         };
@@ -752,7 +752,7 @@ mod tests {
             1,
         );
         let bus = MemBus::new(BusConfig::CLASSIC_1M);
-        let node = SimNode::new(bus.endpoint("sim"), world, NodeConfig::default());
+        let node = SimNode::new(bus.endpoint("sim"), world, SimNodeConfig::default());
         assert_eq!(
             node.next_wakeup(0),
             None,

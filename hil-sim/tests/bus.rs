@@ -3,7 +3,7 @@
 //! (quantised) commands bit for bit.
 
 use ganglion_bus::mem::{BusConfig, MemBus};
-use ganglion_hil_sim::node::{NodeConfig, SimNode};
+use ganglion_hil_sim::node::{SimNode, SimNodeConfig};
 use ganglion_hil_sim::snake::*;
 use ganglion_protocol::actuator::{Command, Feedback};
 use ganglion_protocol::frame::{CanBus, Frame};
@@ -25,10 +25,10 @@ fn lockstep_over_mem_bus_matches_in_process() {
     let mut node = SimNode::new(
         bus.endpoint("sim"),
         SnakeWorld::new(params, pegs.clone(), pose, 3),
-        NodeConfig {
+        SimNodeConfig {
             // One simulated and one virtual (even, vertical) module dead.
             dead_modules: (1 << 5) | (1 << 6),
-            ..NodeConfig::default()
+            ..SimNodeConfig::default()
         },
     );
     let mut ctrl = bus.endpoint("ctrl");

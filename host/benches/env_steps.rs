@@ -8,7 +8,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use ganglion_host::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use ganglion_host::env::MultiAgentEnv;
 use ganglion_host::nn::{RecurrentNet, SplitMix64};
-use ganglion_host::train::hexapod::{EvalPolicy, FloatPolicy, Mode};
+use ganglion_host::train::hexapod::{EvalPolicy, FloatPolicy, TrainMode};
 
 fn bench(c: &mut Criterion) {
     let mut env = HexapodEnv::new(HexapodEnvConfig {
@@ -27,7 +27,7 @@ fn bench(c: &mut Criterion) {
         })
     });
     let net = RecurrentNet::hexapod(&mut SplitMix64::new(2));
-    let mut pol = FloatPolicy::new(net, Mode::Distributed, 3);
+    let mut pol = FloatPolicy::new(net, TrainMode::Distributed, 3);
     pol.reset(6);
     let mut obs = vec![0.0; 42];
     let mut act = vec![1usize; 6];

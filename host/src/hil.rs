@@ -6,7 +6,7 @@
 use anyhow::{bail, Result};
 use ganglion_bus::mem::{BusConfig, LoadReport, MemBus};
 use ganglion_hil_sim::hexapod::Terrain;
-use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode};
+use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig};
 use ganglion_hil_sim::world::HexapodSetup;
 use ganglion_protocol::ids::Class;
 use ganglion_protocol::msg::Mode;
@@ -89,11 +89,11 @@ pub fn upload_while_standing(
     let mut sim = SimNode::new(
         bus.endpoint("robot"),
         world,
-        SimConfig {
+        SimNodeConfig {
             // The robot's own 20 ms tick; it sends SYNC and the controller ticks on it.
             clock: SimClock::RealTime,
             seed,
-            ..SimConfig::default()
+            ..SimNodeConfig::default()
         },
     );
     let mut banks = Banks::new();

@@ -9,7 +9,7 @@
 
 use ganglion_host::nn::loss::{self, A3cCoefs, A3cTargets};
 use ganglion_host::nn::{
-    Activation, LstmState, Mlp, Parameterized, RecurrentConfig, RecurrentNet, SplitMix64,
+    LayerActivation, LstmState, Mlp, Parameterized, RecurrentConfig, RecurrentNet, SplitMix64,
 };
 
 const H: f64 = 1e-5;
@@ -79,7 +79,7 @@ fn mlp_linear_loss(net: &Mlp<f64>, x: &[f64], batch: usize, c: &[f64]) -> (f64, 
 
 #[test]
 fn dense_with_every_activation() {
-    use Activation::*;
+    use LayerActivation::*;
     for (k, act) in [Identity, Relu, Relu6, Sigmoid, Tanh]
         .into_iter()
         .enumerate()
@@ -109,7 +109,7 @@ fn mlp_input_gradient() {
     let net = Mlp::<f64>::new(
         "t",
         &[4, 6, 3],
-        &[Activation::Tanh, Activation::Sigmoid],
+        &[LayerActivation::Tanh, LayerActivation::Sigmoid],
         &mut rng,
     );
     let mut x = randv(&mut rng, 2 * 4, -1.0, 1.0);

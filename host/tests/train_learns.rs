@@ -2,7 +2,7 @@
 //! the greedy success rate rises well above the untrained policy's.
 
 use ganglion_host::env::toy::LevelToy;
-use ganglion_host::train::hexapod::{HexapodTrainer, Mode, TrainOptions};
+use ganglion_host::train::hexapod::{HexapodTrainer, TrainMode, TrainOptions};
 use ganglion_host::train::Preset;
 
 #[test]
@@ -14,7 +14,7 @@ fn distributed_a3c_learns_the_toy_task() {
     p.hexapod.eval_starts = 0;
     p.hexapod.checkpoint_every = 1000;
     p.optimizer.lr = 2e-3;
-    let mut o = TrainOptions::new(p, Mode::Distributed, 3);
+    let mut o = TrainOptions::new(p, TrainMode::Distributed, 3);
     o.hidden = 16;
     o.lstm = 16;
     let mut t = HexapodTrainer::new(LevelToy::new(3), o).unwrap();

@@ -5,10 +5,10 @@
 
 use ganglion_host::env::toy::LevelToy;
 use ganglion_host::train::checkpoint;
-use ganglion_host::train::hexapod::{HexapodTrainer, Mode, TrainOptions};
+use ganglion_host::train::hexapod::{HexapodTrainer, TrainMode, TrainOptions};
 use ganglion_host::train::Preset;
 
-fn opts(mode: Mode, episodes: u64) -> TrainOptions {
+fn opts(mode: TrainMode, episodes: u64) -> TrainOptions {
     let mut p = Preset::named("paper-hexapod").unwrap();
     p.hexapod.episodes = episodes;
     p.hexapod.sequence = 16;
@@ -33,7 +33,7 @@ fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
-fn check_resume(mode: Mode) {
+fn check_resume(mode: TrainMode) {
     let (n, m) = (3, 3);
     let one = tmp(&format!("one-{}", mode.name()));
     let mut t = HexapodTrainer::new(LevelToy::new(3), opts(mode, n + m)).unwrap();
@@ -75,13 +75,13 @@ fn check_resume(mode: Mode) {
 
 #[test]
 fn resume_is_bit_exact_distributed() {
-    check_resume(Mode::Distributed);
+    check_resume(TrainMode::Distributed);
 }
 
 #[test]
 fn resume_is_bit_exact_centralized() {
-    check_resume(Mode::Joint729);
-    check_resume(Mode::Factored);
+    check_resume(TrainMode::Joint729);
+    check_resume(TrainMode::Factored);
 }
 
 #[test]
@@ -89,7 +89,7 @@ fn same_seed_same_run_and_nan_reward_is_skipped() {
     let run = |nan: Option<u64>| {
         let mut env = LevelToy::new(3);
         env.nan_episode = nan;
-        let mut t = HexapodTrainer::new(env, opts(Mode::Distributed, 4)).unwrap();
+        let mut t = HexapodTrainer::new(env, opts(TrainMode::Distributed, 4)).unwrap();
         let d = tmp(&format!("nan-{nan:?}"));
         let s = t.run(&d).unwrap();
         std::fs::remove_dir_all(&d).unwrap();

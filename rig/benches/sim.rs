@@ -6,7 +6,7 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_hil_sim::hexapod::*;
-use ganglion_hil_sim::node::NodeConfig;
+use ganglion_hil_sim::node::SimNodeConfig;
 use ganglion_hil_sim::run::{Driver, HexapodRun, Logged, SnakeRun};
 use ganglion_hil_sim::snake::*;
 use ganglion_rig::run::LockstepRun;
@@ -27,9 +27,9 @@ struct BusRun<R: Logged> {
 
 impl<R: Logged> BusRun<R> {
     fn new(world: R, driver: Driver, seed: u64) -> Self {
-        let cfg = NodeConfig {
+        let cfg = SimNodeConfig {
             seed,
-            ..NodeConfig::default()
+            ..SimNodeConfig::default()
         };
         let bus = MemBus::new(BusConfig::CLASSIC_1M);
         let run = LockstepRun::new(

@@ -399,7 +399,7 @@ mod tests {
     use crate::robots::{snake_sim, ScriptedRobot};
     use crate::sched::Scheduler;
     use ganglion_bus::mem::{BusConfig, MemBus};
-    use ganglion_hil_sim::node::Clock as SimClock;
+    use ganglion_hil_sim::node::SimClock;
 
     #[test]
     fn jitter_percentiles_and_missed_ticks() {

@@ -20,7 +20,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
-use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode, StepHook};
+use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig, StepHook};
 use ganglion_hil_sim::world::HexapodSetup;
 use ganglion_protocol::actuator::{Command, Limits};
 use ganglion_protocol::frame::{CanBus, Frame};
@@ -161,13 +161,13 @@ impl<B: CanBus> HexapodSim<B> {
         let mut sim = SimNode::new(
             bus,
             world,
-            SimConfig {
+            SimNodeConfig {
                 clock: SimClock::Gated {
                     timeout_ns: cfg.timeout_ns,
                     min_period_ns: cfg.min_period_ns,
                 },
                 seed: cfg.seed,
-                ..SimConfig::default()
+                ..SimNodeConfig::default()
             },
         );
         sim.set_hook(Box::new(EpisodeOperator {

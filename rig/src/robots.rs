@@ -175,7 +175,7 @@ impl<B: CanBus> RobotParty<B> {
     /// snake's period), for a controller ticking on its SYNC.
     pub fn snake_gated(bus: B, seed: u64, timeout_ns: u64) -> RobotParty<B> {
         let period = (core::f64::consts::PI / 160.0 * 1e9).round() as u64;
-        let clock = ganglion_hil_sim::node::Clock::Gated {
+        let clock = ganglion_hil_sim::node::SimClock::Gated {
             timeout_ns,
             min_period_ns: period,
         };
@@ -193,7 +193,7 @@ impl<B: CanBus> RobotParty<B> {
                 bus,
                 false,
                 seed,
-                ganglion_hil_sim::node::Clock::RealTime,
+                ganglion_hil_sim::node::SimClock::RealTime,
             ))),
         }
     }
@@ -229,18 +229,18 @@ pub fn snake_sim<B: CanBus>(
     bus: B,
     pegs: bool,
     seed: u64,
-    clock: ganglion_hil_sim::node::Clock,
+    clock: ganglion_hil_sim::node::SimClock,
 ) -> SnakeSim<B> {
-    use ganglion_hil_sim::node::NodeConfig as SimConfig;
+    use ganglion_hil_sim::node::SimNodeConfig;
     use ganglion_hil_sim::snake::{PegArrayParams, Serpenoid, SnakeParams};
     let pegs = pegs.then(PegArrayParams::default);
     let pose = Serpenoid::default().pose(0.0, [0.0, 0.0], 0.0);
     let world =
         ganglion_hil_sim::world::build_snake(SnakeParams::default(), pegs.as_ref(), pose, seed);
-    let cfg = SimConfig {
+    let cfg = SimNodeConfig {
         clock,
         seed,
-        ..SimConfig::default()
+        ..SimNodeConfig::default()
     };
     SimNode::new(bus, world, cfg)
 }

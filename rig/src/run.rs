@@ -9,7 +9,7 @@
 use std::io::Write;
 
 use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
-use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig as SimConfig, SimNode};
+use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig};
 use ganglion_hil_sim::run::{Driver, HexapodRun, Logged, RunError, SnakeRun};
 use ganglion_protocol::frame::{CanBus, Id};
 use ganglion_protocol::ids;
@@ -93,7 +93,7 @@ const LOCKSTEP_TIMEOUT_NS: u64 = 1_000_000_000;
 pub fn run_lockstep_mem<R: Logged>(
     world: R,
     driver: Driver,
-    cfg: SimConfig,
+    cfg: SimNodeConfig,
     ticks: u64,
     out: &mut dyn Write,
 ) -> Result<SimNode<MemEndpoint, R>, RunError> {
@@ -123,10 +123,10 @@ impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
         driver_bus: D,
         world: R,
         driver: Driver,
-        cfg: SimConfig,
+        cfg: SimNodeConfig,
     ) -> Self {
         let dt = world.dt();
-        let cfg = SimConfig {
+        let cfg = SimNodeConfig {
             clock: SimClock::Gated {
                 timeout_ns: LOCKSTEP_TIMEOUT_NS,
                 min_period_ns: 0,
@@ -171,7 +171,7 @@ pub fn run_lockstep_on<R: Logged, B: CanBus, D: CanBus>(
     driver_bus: D,
     world: R,
     driver: Driver,
-    cfg: SimConfig,
+    cfg: SimNodeConfig,
     ticks: u64,
     out: &mut dyn Write,
 ) -> Result<SimNode<B, R>, RunError> {
@@ -186,9 +186,9 @@ pub fn run_lockstep_on<R: Logged, B: CanBus, D: CanBus>(
 /// Run the snake on an in-memory bus in lockstep with the built-in serpenoid driver,
 /// writing the CSV log to `out`. Returns the final mocap position.
 pub fn run_snake_mem(spec: &SnakeRun, out: &mut dyn Write) -> Result<[f64; 3], RunError> {
-    let cfg = SimConfig {
+    let cfg = SimNodeConfig {
         seed: spec.seed,
-        ..SimConfig::default()
+        ..SimNodeConfig::default()
     };
     let node = run_lockstep_mem(spec.world(), spec.driver(), cfg, spec.ticks(), out)?;
     Ok(node.robot().mocap())
@@ -197,9 +197,9 @@ pub fn run_snake_mem(spec: &SnakeRun, out: &mut dyn Write) -> Result<[f64; 3], R
 /// Run the hexapod standing (see [`HexapodRun`]), logging to `out`; returns the final body
 /// position.
 pub fn run_hexapod_mem(spec: &HexapodRun, out: &mut dyn Write) -> Result<[f64; 3], RunError> {
-    let cfg = SimConfig {
+    let cfg = SimNodeConfig {
         seed: spec.seed,
-        ..SimConfig::default()
+        ..SimNodeConfig::default()
     };
     let node = run_lockstep_mem(spec.world(), spec.driver(), cfg, spec.ticks(), out)?;
     Ok(node.robot().body_position().map(f64::from))
@@ -249,7 +249,7 @@ mod tests {
         let node = run_lockstep_mem(
             spec.world(),
             spec.driver(),
-            SimConfig::default(),
+            SimNodeConfig::default(),
             spec.ticks(),
             &mut std::io::sink(),
         )

@@ -62,7 +62,7 @@ impl std::error::Error for RigError {}
 
 /// Where time comes from.
 #[derive(Clone, Debug)]
-pub enum Clock {
+pub enum TimeBase {
     /// The in-memory bus's virtual time: jump from event to event.
     Virtual(MemBus),
     /// The wall clock since `start`.
@@ -86,7 +86,7 @@ const MAX_PASSES_AT_ONE_INSTANT: u32 = 64;
 /// The scheduler (see the module doc).
 #[derive(Debug)]
 pub struct Scheduler {
-    clock: Clock,
+    clock: TimeBase,
     now: u64,
     passes_here: u32,
     passes: u64,
@@ -98,7 +98,7 @@ impl Scheduler {
     pub fn virtual_time(bus: MemBus) -> Scheduler {
         let now = bus.now_ns();
         Scheduler {
-            clock: Clock::Virtual(bus),
+            clock: TimeBase::Virtual(bus),
             now,
             passes_here: 0,
             passes: 0,
@@ -116,7 +116,7 @@ impl Scheduler {
     /// keep their own time, as sockets do).
     pub fn real_time_on(mem: Option<MemBus>) -> Scheduler {
         Scheduler {
-            clock: Clock::RealTime {
+            clock: TimeBase::RealTime {
                 mem,
                 start: Instant::now(),
                 poll_ns: 500_000,
@@ -140,14 +140,14 @@ impl Scheduler {
     /// Current time, ns.
     pub fn now(&self) -> u64 {
         match &self.clock {
-            Clock::Virtual(_) => self.now,
-            Clock::RealTime { start, .. } => start.elapsed().as_nanos() as u64,
+            TimeBase::Virtual(_) => self.now,
+            TimeBase::RealTime { start, .. } => start.elapsed().as_nanos() as u64,
         }
     }
 
     /// True on the wall clock.
     pub fn is_real_time(&self) -> bool {
-        matches!(self.clock, Clock::RealTime { .. })
+        matches!(self.clock, TimeBase::RealTime { .. })
     }
 
     /// Wall-clock time the last pass spent in the parties, ns (the compute share of a tick).
@@ -205,7 +205,7 @@ impl Scheduler {
 
     fn advance(&mut self, now: u64, wake: Option<u64>, until_ns: u64) -> u64 {
         match &mut self.clock {
-            Clock::Virtual(bus) => {
+            TimeBase::Virtual(bus) => {
                 // Every party had its turn at `now`: what they queued enters arbitration.
                 bus.run_through(now);
                 let next = [wake, bus.next_event_ns(), Some(until_ns)]
@@ -229,7 +229,7 @@ impl Scheduler {
                 self.now = next;
                 next
             }
-            Clock::RealTime {
+            TimeBase::RealTime {
                 mem,
                 start,
                 poll_ns,

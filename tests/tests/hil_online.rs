@@ -12,7 +12,7 @@ use ganglion_bus::OpenBus;
 use ganglion_host::bustrain::{train_with_simulated_robot, BusTrainOptions, SimRunResult};
 use ganglion_host::cmd::train::make_env;
 use ganglion_host::env::hexapod::HexapodEnv;
-use ganglion_host::train::hexapod::{HexapodTrainer, Mode, TrainOptions};
+use ganglion_host::train::hexapod::{HexapodTrainer, TrainMode, TrainOptions};
 use ganglion_host::train::{Preset, Schedule};
 use ganglion_rig::hexapod::HexapodSimConfig;
 use ganglion_tests::{bus_spec, on_vcan};
@@ -30,7 +30,7 @@ fn online_run(episodes: u64, seed: u64, lr: Option<f64>, label: &str) -> SimRunR
     if let Some(lr) = lr {
         preset.optimizer.lr = lr;
     }
-    let mut topts = TrainOptions::new(preset.clone(), Mode::Distributed, seed);
+    let mut topts = TrainOptions::new(preset.clone(), TrainMode::Distributed, seed);
     topts.schedule = Schedule::Deterministic;
     topts.progress = false;
     if on_vcan() {

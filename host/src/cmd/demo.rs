@@ -19,7 +19,9 @@ use crate::cmd::eval_hexapod::FixedPolicy;
 use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::hexport;
 use crate::nn::SplitMix64;
-use crate::train::hexapod::{evaluate, EvalPolicy, EvalResult, HexapodTrainer, Mode, TrainOptions};
+use crate::train::hexapod::{
+    evaluate, EvalPolicy, EvalResult, HexapodTrainer, TrainMode, TrainOptions,
+};
 use crate::train::Preset;
 
 /// Arguments of `ganglion demo`.
@@ -104,7 +106,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // from every side): the policy then also holds flat ground, rocks and 4 legs, while one
     // trained on flat ground does not hold the slope (5 % of starts in our runs).
     preset.hexapod.terrain = a.terrain.clone();
-    let mut opts = TrainOptions::new(preset.clone(), Mode::Distributed, a.seed);
+    let mut opts = TrainOptions::new(preset.clone(), TrainMode::Distributed, a.seed);
     opts.progress = !a.quiet;
     let env = crate::cmd::train::make_env(&preset, a.seed)?;
     let mut trainer = HexapodTrainer::new(env, opts)?;

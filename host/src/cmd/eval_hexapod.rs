@@ -14,7 +14,7 @@ use ganglion_firmware::nn::{AgentState, Output, PolicyBank, Workspace};
 use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::env::MultiAgentEnv;
 use crate::nn::SplitMix64;
-use crate::train::hexapod::{evaluate, load_policy, EvalPolicy, Mode};
+use crate::train::hexapod::{evaluate, load_policy, EvalPolicy, TrainMode};
 
 /// Arguments of `ganglion eval hexapod`.
 #[derive(clap::Args, Debug, Clone)]
@@ -128,7 +128,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, Some(c)) => {
             let (pol, mode, agents) = load_policy(c)?;
             anyhow::ensure!(
-                mode == Mode::Distributed || agents == env.agents(),
+                mode == TrainMode::Distributed || agents == env.agents(),
                 "a centralized {} policy only runs on the {agents}-legged robot it was trained on",
                 mode.name()
             );

@@ -17,7 +17,7 @@ use crate::snake::db::Db;
 use crate::snake::policy::{calibration_states, export_blob};
 use crate::snake::train::{load_nets, NET_KIND as SNAKE_KIND};
 use crate::train::checkpoint;
-use crate::train::hexapod::{load_policy, Mode};
+use crate::train::hexapod::{load_policy, TrainMode};
 use anyhow::{bail, Context};
 use clap::{Args as ClapArgs, ValueEnum};
 use ganglion_firmware::nn::FloatNet;
@@ -101,7 +101,7 @@ pub fn export(a: &Args) -> anyhow::Result<Exported> {
     let (kind, _) = checkpoint::load_weights(&c)?;
     if kind == SNAKE_KIND {
         export_snake(a)
-    } else if let Ok(mode) = Mode::parse(&kind) {
+    } else if let Ok(mode) = TrainMode::parse(&kind) {
         export_hexapod(a, mode)
     } else {
         bail!("{}: unknown network kind {kind:?}", a.ckpt.display())
@@ -161,9 +161,9 @@ fn export_snake(a: &Args) -> anyhow::Result<Exported> {
     })
 }
 
-fn export_hexapod(a: &Args, mode: Mode) -> anyhow::Result<Exported> {
+fn export_hexapod(a: &Args, mode: TrainMode) -> anyhow::Result<Exported> {
     let (mut policy, mode_read, agents) = load_policy(&a.ckpt)?;
-    if mode != Mode::Distributed || mode_read != Mode::Distributed {
+    if mode != TrainMode::Distributed || mode_read != TrainMode::Distributed {
         bail!(
             "{}: a centralized {} network has no per-leg firmware form; export the \
              distributed (hexapod-leg) policy",
@@ -252,7 +252,7 @@ mod tests {
         preset.hexapod.episodes = 1;
         preset.hexapod.max_ticks = 30;
         preset.hexapod.eval_every = 0;
-        let mut opts = TrainOptions::new(preset.clone(), Mode::Distributed, 5);
+        let mut opts = TrainOptions::new(preset.clone(), TrainMode::Distributed, 5);
         opts.hidden = 16;
         opts.lstm = 16;
         let env = crate::cmd::train::make_env(&preset, 5).unwrap();

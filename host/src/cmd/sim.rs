@@ -22,7 +22,7 @@ use std::io::Write;
 
 use anyhow::{bail, Context};
 use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
-use ganglion_hil_sim::node::{Clock as SimClock, NodeConfig, SimNode};
+use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig};
 use ganglion_hil_sim::run::{Driver, HexapodRun, Logged, SnakeRun};
 use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams, SnakeWorld};
 use ganglion_rig::run::{run_lockstep_on, DriverNode};
@@ -292,9 +292,9 @@ fn run_on<R: Logged>(
     ticks: u64,
     out: &mut dyn Write,
 ) -> anyhow::Result<(SimNode<Endpoint, R>, WallStats)> {
-    let mut cfg = NodeConfig {
+    let mut cfg = SimNodeConfig {
         seed,
-        ..NodeConfig::default()
+        ..SimNodeConfig::default()
     };
     if let Pace::Gated {
         timeout_ns,

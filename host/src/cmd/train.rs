@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
-use crate::train::hexapod::{default_run_dir, HexapodTrainer, Mode, TrainOptions};
+use crate::train::hexapod::{default_run_dir, HexapodTrainer, TrainMode, TrainOptions};
 use crate::train::{Preset, Schedule};
 
 /// What to train.
@@ -109,8 +109,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         preset.hexapod.terrain = t.clone();
     }
     let mode = match a.centralized.as_deref() {
-        None => Mode::Distributed,
-        Some(s) => Mode::parse(s)?,
+        None => TrainMode::Distributed,
+        Some(s) => TrainMode::parse(s)?,
     };
     let run_dir = a
         .run_dir
@@ -179,7 +179,7 @@ fn run_on_bus(
     use ganglion_bus::{BusSpec, OpenBus};
     use ganglion_rig::hexapod::HexapodSimConfig;
     anyhow::ensure!(
-        trainer.opts.mode == Mode::Distributed,
+        trainer.opts.mode == TrainMode::Distributed,
         "--bus trains the distributed per-leg policy (the centralized baselines train in process)"
     );
     let spec = BusSpec::parse(bus);

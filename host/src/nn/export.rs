@@ -13,9 +13,9 @@
 //! firmware parses itself) applies the same [`WeightRule`]. The weight type of every layer
 //! is decided by [`WeightRule`] alone.
 
-use super::{Activation, Float, Mlp, RecurrentNet};
+use super::{Float, LayerActivation, Mlp, RecurrentNet};
 use anyhow::{bail, Result};
-use ganglion_firmware::nn::{Activation as FwAct, FloatNet, FloatOp, WeightType};
+use ganglion_firmware::nn::{Activation, FloatNet, FloatOp, WeightType};
 
 /// The weight type of every layer of an exported network: one rule for every export path.
 ///
@@ -94,11 +94,11 @@ impl Default for WeightRule {
     }
 }
 
-fn fw_act(a: Activation) -> Result<FwAct> {
+fn fw_act(a: LayerActivation) -> Result<Activation> {
     Ok(match a {
-        Activation::Identity => FwAct::None,
-        Activation::Relu => FwAct::Relu,
-        Activation::Relu6 => FwAct::Relu6,
+        LayerActivation::Identity => Activation::None,
+        LayerActivation::Relu => Activation::Relu,
+        LayerActivation::Relu6 => Activation::Relu6,
         other => bail!("the firmware has no fused {} activation", other.name()),
     })
 }
@@ -184,12 +184,12 @@ impl<T: Float> RecurrentNet<T> {
         }
         let (hd, n) = (cfg.hidden, cfg.lstm);
         let acts = [
-            FwAct::None,
-            FwAct::Relu,
-            FwAct::Relu,
-            FwAct::Relu,
-            FwAct::None,
-            FwAct::Relu,
+            Activation::None,
+            Activation::Relu,
+            Activation::Relu,
+            Activation::Relu,
+            Activation::None,
+            Activation::Relu,
         ];
         let mut ops = Vec::new();
         let inputs = [0usize, 1, 2, 3, 4, 6];
@@ -208,7 +208,7 @@ impl<T: Float> RecurrentNet<T> {
                 ops.push(FloatOp::Add {
                     a: 5,
                     b: 1,
-                    act: FwAct::Relu,
+                    act: Activation::Relu,
                 });
             }
         }
@@ -249,7 +249,7 @@ impl<T: Float> RecurrentNet<T> {
                 out_dim: m,
                 weights: transpose(kk, n, m),
                 bias: f32s(bb),
-                act: FwAct::None,
+                act: Activation::None,
                 weight_type: weights.layer(value_layer),
             });
         };
@@ -319,7 +319,7 @@ mod tests {
 
     #[test]
     fn snake_and_hexapod_shaped_mlps_match_the_engine_through_one_converter() {
-        use Activation::*;
+        use LayerActivation::*;
         let mut rng = SplitMix64::new(21);
         let snake: Mlp = Mlp::snake_actor(&mut rng);
         // The hexapod leg's observation and action sizes through a 128-wide dense trunk.

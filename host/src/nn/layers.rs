@@ -12,7 +12,7 @@ use super::Float;
 
 /// Element-wise activation functions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
+pub enum LayerActivation {
     /// y = x.
     Identity,
     /// y = max(x, 0).
@@ -25,15 +25,15 @@ pub enum Activation {
     Tanh,
 }
 
-impl Activation {
+impl LayerActivation {
     /// Short name (used in layer descriptions).
     pub fn name(self) -> &'static str {
         match self {
-            Activation::Identity => "identity",
-            Activation::Relu => "relu",
-            Activation::Relu6 => "relu6",
-            Activation::Sigmoid => "sigmoid",
-            Activation::Tanh => "tanh",
+            LayerActivation::Identity => "identity",
+            LayerActivation::Relu => "relu",
+            LayerActivation::Relu6 => "relu6",
+            LayerActivation::Sigmoid => "sigmoid",
+            LayerActivation::Tanh => "tanh",
         }
     }
 }
@@ -50,39 +50,39 @@ pub fn sigmoid<T: Float>(x: T) -> T {
 }
 
 /// Applies `act` in place.
-pub fn activate<T: Float>(act: Activation, v: &mut [T]) {
+pub fn activate<T: Float>(act: LayerActivation, v: &mut [T]) {
     let six = T::from_f64(6.0);
     match act {
-        Activation::Identity => {}
-        Activation::Relu => v.iter_mut().for_each(|x| *x = x.max(T::ZERO)),
-        Activation::Relu6 => v.iter_mut().for_each(|x| *x = x.max(T::ZERO).min(six)),
-        Activation::Sigmoid => v.iter_mut().for_each(|x| *x = sigmoid(*x)),
-        Activation::Tanh => v.iter_mut().for_each(|x| *x = x.tanh()),
+        LayerActivation::Identity => {}
+        LayerActivation::Relu => v.iter_mut().for_each(|x| *x = x.max(T::ZERO)),
+        LayerActivation::Relu6 => v.iter_mut().for_each(|x| *x = x.max(T::ZERO).min(six)),
+        LayerActivation::Sigmoid => v.iter_mut().for_each(|x| *x = sigmoid(*x)),
+        LayerActivation::Tanh => v.iter_mut().for_each(|x| *x = x.tanh()),
     }
 }
 
 /// Turns `d` (gradient w.r.t. the activation's output `y`) into the gradient w.r.t. its
 /// input, in place, using only the output (every supported activation's derivative is a
 /// function of its output). ReLU/ReLU6 have derivative 0 at their kinks.
-pub fn activate_backward<T: Float>(act: Activation, y: &[T], d: &mut [T]) {
+pub fn activate_backward<T: Float>(act: LayerActivation, y: &[T], d: &mut [T]) {
     let six = T::from_f64(6.0);
     match act {
-        Activation::Identity => {}
-        Activation::Relu => d.iter_mut().zip(y).for_each(|(g, &y)| {
+        LayerActivation::Identity => {}
+        LayerActivation::Relu => d.iter_mut().zip(y).for_each(|(g, &y)| {
             if y <= T::ZERO {
                 *g = T::ZERO
             }
         }),
-        Activation::Relu6 => d.iter_mut().zip(y).for_each(|(g, &y)| {
+        LayerActivation::Relu6 => d.iter_mut().zip(y).for_each(|(g, &y)| {
             if y <= T::ZERO || y >= six {
                 *g = T::ZERO
             }
         }),
-        Activation::Sigmoid => d
+        LayerActivation::Sigmoid => d
             .iter_mut()
             .zip(y)
             .for_each(|(g, &y)| *g *= y * (T::ONE - y)),
-        Activation::Tanh => d.iter_mut().zip(y).for_each(|(g, &y)| *g *= T::ONE - y * y),
+        LayerActivation::Tanh => d.iter_mut().zip(y).for_each(|(g, &y)| *g *= T::ONE - y * y),
     }
 }
 

@@ -1,6 +1,6 @@
 //! Multi-layer perceptrons: the snake actor and critics.
 
-use super::layers::{activate, activate_backward, dense_backward, dense_forward, Activation};
+use super::layers::{activate, activate_backward, dense_backward, dense_forward, LayerActivation};
 use super::params::{glorot_uniform, Layout, Parameterized, SplitMix64};
 use super::Float;
 
@@ -11,7 +11,7 @@ use super::Float;
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp<T: Float = f32> {
     sizes: Vec<usize>,
-    acts: Vec<Activation>,
+    acts: Vec<LayerActivation>,
     layout: Layout,
     /// Flat parameters (see [`Mlp::layout`]).
     pub params: Vec<T>,
@@ -45,7 +45,12 @@ impl<T: Float> MlpWorkspace<T> {
 impl<T: Float> Mlp<T> {
     /// A network with layer widths `sizes` (`sizes[0]` = inputs) and one activation per
     /// layer (`acts.len() == sizes.len() - 1`), Glorot-uniform kernels and zero biases.
-    pub fn new(prefix: &str, sizes: &[usize], acts: &[Activation], rng: &mut SplitMix64) -> Self {
+    pub fn new(
+        prefix: &str,
+        sizes: &[usize],
+        acts: &[LayerActivation],
+        rng: &mut SplitMix64,
+    ) -> Self {
         assert!(
             sizes.len() >= 2 && acts.len() == sizes.len() - 1,
             "one activation per layer"
@@ -73,7 +78,7 @@ impl<T: Float> Mlp<T> {
     /// The paper's snake actor: 7 -> 9 -> 9 -> 9 (ReLU6) -> 9 logits (softmax in the loss).
     /// Tensor `actor.dense0` is the authors' `layer4`, then `layer3`, `layer2`, `ap`.
     pub fn snake_actor(rng: &mut SplitMix64) -> Self {
-        use Activation::*;
+        use LayerActivation::*;
         Self::new(
             "actor",
             &[7, 9, 9, 9, 9],
@@ -89,7 +94,7 @@ impl<T: Float> Mlp<T> {
     /// as soon as one unit's pre-activation is negative on all inputs: every gradient below
     /// it is then exactly 0. The authors' trained critic outputs 0 on every logged state.
     pub fn paper_snake_critic(rng: &mut SplitMix64) -> Self {
-        use Activation::*;
+        use LayerActivation::*;
         Self::new(
             "critic",
             &[7, 1, 1, 1, 1],
@@ -101,7 +106,7 @@ impl<T: Float> Mlp<T> {
     /// Our default snake critic: 7 -> 64 -> 64 (ReLU) -> 1 linear, which can represent
     /// negative returns and has no single-unit bottleneck that can die.
     pub fn snake_critic(rng: &mut SplitMix64) -> Self {
-        use Activation::*;
+        use LayerActivation::*;
         Self::new("critic", &[7, 64, 64, 1], &[Relu, Relu, Identity], rng)
     }
 
@@ -109,8 +114,8 @@ impl<T: Float> Mlp<T> {
     pub fn sizes(&self) -> &[usize] {
         &self.sizes
     }
-    /// Activation of each layer.
-    pub fn activations(&self) -> &[Activation] {
+    /// LayerActivation of each layer.
+    pub fn activations(&self) -> &[LayerActivation] {
         &self.acts
     }
     /// Number of inputs.

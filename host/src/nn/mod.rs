@@ -51,7 +51,7 @@ mod recurrent;
 pub use export::WeightRule;
 pub use float::Float;
 pub use ftz::{enable_flush_to_zero, flush_to_zero_enabled};
-pub use layers::Activation;
+pub use layers::LayerActivation;
 pub use mlp::{Mlp, MlpWorkspace};
 pub use optim::{clip_global_norm, global_norm, Adam};
 pub use params::{glorot_uniform, Layout, ParamSpec, Parameterized, SplitMix64};

@@ -21,7 +21,7 @@
 
 use super::layers::{
     activate, activate_backward, dense_backward, dense_forward, dot, matmul_acc, sigmoid,
-    Activation,
+    LayerActivation,
 };
 use super::params::{glorot_uniform, Layout, Parameterized, SplitMix64};
 use super::Float;
@@ -81,13 +81,13 @@ impl RecurrentConfig {
 }
 
 const N_DENSE: usize = 6;
-const DENSE_ACTS: [Activation; N_DENSE] = [
-    Activation::Identity,
-    Activation::Relu,
-    Activation::Relu,
-    Activation::Relu,
-    Activation::Identity,
-    Activation::Relu,
+const DENSE_ACTS: [LayerActivation; N_DENSE] = [
+    LayerActivation::Identity,
+    LayerActivation::Relu,
+    LayerActivation::Relu,
+    LayerActivation::Relu,
+    LayerActivation::Identity,
+    LayerActivation::Relu,
 ];
 
 /// Recurrent state of the LSTM (one agent).
@@ -556,7 +556,7 @@ impl<T: Float> RecurrentNet<T> {
             let y = &a[i][..s * n_out];
             if i == 4 {
                 // cur = dL/d r (post-relu residual sum): through the relu, then to a4 and a0.
-                activate_backward(Activation::Relu, &a[6][..s * hd], cur);
+                activate_backward(LayerActivation::Relu, &a[6][..s * hd], cur);
                 d_a0[..s * hd].copy_from_slice(cur);
             } else {
                 activate_backward(DENSE_ACTS[i], y, cur);

@@ -50,7 +50,7 @@ impl Default for SimSetting {
 
 /// What one control tick of a compliant run gives (all in the gait's f32 except positions).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TickRecord {
+pub struct SnakeTick {
     /// Modular time ph of the step (the observation's first value).
     pub phase: f32,
     /// Motion-capture centroid after the step, m.
@@ -120,7 +120,7 @@ pub fn run_compliant(
     peg_seed: u64,
     ticks: usize,
     gains: &AdmittanceGains,
-    on_tick: impl FnMut(&TickRecord),
+    on_tick: impl FnMut(&SnakeTick),
 ) -> [f64; 3] {
     let o = SnakeOptions::data_collection();
     run_compliant_from(
@@ -144,7 +144,7 @@ pub fn run_compliant_from(
     gains: &AdmittanceGains,
     beta_nom: [f32; SHAPE_DIM],
     beta_init: [f32; SHAPE_DIM],
-    mut on_tick: impl FnMut(&TickRecord),
+    mut on_tick: impl FnMut(&SnakeTick),
 ) -> [f64; 3] {
     let mut opts = SnakeOptions::data_collection();
     opts.beta_nom = beta_nom;
@@ -167,7 +167,7 @@ pub fn run_compliant_from(
         }
         let theta = gait.compliant_tick(&tau, gains);
         step_world(&mut w, setting, &theta);
-        on_tick(&TickRecord {
+        on_tick(&SnakeTick {
             phase: obs[0][0],
             pos: w.mocap(),
             obs,

@@ -9,7 +9,7 @@
 
 use serde::Serialize;
 
-use super::hexapod::{EpisodeSummary, Mode};
+use super::hexapod::{EpisodeSummary, TrainMode};
 use crate::env::MultiAgentEnv;
 use crate::nn::loss::argmax;
 use crate::nn::{LstmState, RecurrentNet, RecurrentWorkspace, SplitMix64};
@@ -26,7 +26,7 @@ pub trait EvalPolicy {
 #[derive(Debug)]
 pub struct FloatPolicy {
     net: RecurrentNet,
-    mode: Mode,
+    mode: TrainMode,
     ws: RecurrentWorkspace,
     states: Vec<LstmState>,
     actions_per_agent: usize,
@@ -34,7 +34,7 @@ pub struct FloatPolicy {
 
 impl FloatPolicy {
     /// Wraps a network of the given mode; `actions_per_agent` is 3 for the hexapod.
-    pub fn new(net: RecurrentNet, mode: Mode, actions_per_agent: usize) -> Self {
+    pub fn new(net: RecurrentNet, mode: TrainMode, actions_per_agent: usize) -> Self {
         let ws = net.workspace(1);
         Self {
             net,
@@ -62,7 +62,7 @@ pub(super) fn decode_joint(mut idx: usize, k: usize, out: &mut [usize]) {
 
 impl EvalPolicy for FloatPolicy {
     fn reset(&mut self, agents: usize) {
-        let n = if self.mode == Mode::Distributed {
+        let n = if self.mode == TrainMode::Distributed {
             agents
         } else {
             1
@@ -73,7 +73,7 @@ impl EvalPolicy for FloatPolicy {
         let agents = actions.len();
         let no = obs.len() / agents.max(1);
         match self.mode {
-            Mode::Distributed => {
+            TrainMode::Distributed => {
                 for (l, a) in actions.iter_mut().enumerate() {
                     let out = self.net.forward(
                         &obs[l * no..(l + 1) * no],
@@ -85,9 +85,9 @@ impl EvalPolicy for FloatPolicy {
                     self.states[l] = self.ws.final_state();
                 }
             }
-            Mode::Joint729 | Mode::Factored => {
+            TrainMode::Joint729 | TrainMode::Factored => {
                 let out = self.net.forward(obs, 1, &self.states[0], &mut self.ws);
-                if self.mode == Mode::Joint729 {
+                if self.mode == TrainMode::Joint729 {
                     decode_joint(argmax(out.policy_logits), self.actions_per_agent, actions);
                 } else {
                     for (a, z) in actions

@@ -47,7 +47,7 @@ mod persist;
 
 /// Which policy structure is trained.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Mode {
+pub enum TrainMode {
     /// The paper's: one shared per-leg policy, one worker per leg.
     Distributed,
     /// Centralized baseline: all legs' observations in, one 3^legs-way joint action head.
@@ -56,21 +56,21 @@ pub enum Mode {
     Factored,
 }
 
-impl Mode {
+impl TrainMode {
     /// The name used on the command line and in checkpoints.
     pub fn name(self) -> &'static str {
         match self {
-            Mode::Distributed => "hexapod-leg",
-            Mode::Joint729 => "joint729",
-            Mode::Factored => "factored",
+            TrainMode::Distributed => "hexapod-leg",
+            TrainMode::Joint729 => "joint729",
+            TrainMode::Factored => "factored",
         }
     }
-    /// Parses [`Mode::name`] (also accepts `distributed`).
+    /// Parses [`TrainMode::name`] (also accepts `distributed`).
     pub fn parse(s: &str) -> anyhow::Result<Self> {
         match s {
-            "hexapod-leg" | "distributed" => Ok(Mode::Distributed),
-            "joint729" => Ok(Mode::Joint729),
-            "factored" => Ok(Mode::Factored),
+            "hexapod-leg" | "distributed" => Ok(TrainMode::Distributed),
+            "joint729" => Ok(TrainMode::Joint729),
+            "factored" => Ok(TrainMode::Factored),
             _ => Err(anyhow!(
                 "unknown network kind {s:?} (hexapod-leg, joint729, factored)"
             )),
@@ -80,7 +80,7 @@ impl Mode {
 
 /// The network shape for a mode and environment (width `hidden`, LSTM `lstm`).
 pub fn net_config(
-    mode: Mode,
+    mode: TrainMode,
     agents: usize,
     obs: usize,
     actions: usize,
@@ -89,21 +89,21 @@ pub fn net_config(
     lstm: usize,
 ) -> RecurrentConfig {
     match mode {
-        Mode::Distributed => RecurrentConfig {
+        TrainMode::Distributed => RecurrentConfig {
             inputs: obs,
             hidden,
             lstm,
             policy_heads: vec![actions],
             aux,
         },
-        Mode::Joint729 => RecurrentConfig {
+        TrainMode::Joint729 => RecurrentConfig {
             inputs: obs * agents,
             hidden,
             lstm,
             policy_heads: vec![actions.pow(agents as u32)],
             aux: aux * agents,
         },
-        Mode::Factored => RecurrentConfig {
+        TrainMode::Factored => RecurrentConfig {
             inputs: obs * agents,
             hidden,
             lstm,
@@ -119,7 +119,7 @@ pub struct TrainOptions {
     /// The preset (optimizer, loss, hexapod settings).
     pub preset: Preset,
     /// Distributed or a centralized baseline.
-    pub mode: Mode,
+    pub mode: TrainMode,
     /// Seed of everything.
     pub seed: u64,
     /// Push schedule.
@@ -134,7 +134,7 @@ pub struct TrainOptions {
 
 impl TrainOptions {
     /// The paper's network with a preset, a mode and a seed (deterministic schedule).
-    pub fn new(preset: Preset, mode: Mode, seed: u64) -> Self {
+    pub fn new(preset: Preset, mode: TrainMode, seed: u64) -> Self {
         Self {
             preset,
             mode,
@@ -222,7 +222,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
     pub fn new(env: E, opts: TrainOptions) -> anyhow::Result<Self> {
         let (na, no, nact, naux) = (env.agents(), env.obs_size(), env.actions(), env.aux_size());
         ensure!(na > 0 && no > 0 && nact > 0, "environment has no agents");
-        if opts.mode == Mode::Joint729 {
+        if opts.mode == TrainMode::Joint729 {
             ensure!(
                 nact.pow(na as u32) <= 100_000,
                 "joint action space too large"
@@ -239,7 +239,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         );
         let rng_env = SplitMix64::new(seeder.next_u64());
         let rng_act = SplitMix64::new(seeder.next_u64());
-        let n_workers = if opts.mode == Mode::Distributed {
+        let n_workers = if opts.mode == TrainMode::Distributed {
             na
         } else {
             1
@@ -275,7 +275,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
     /// all leg workers together, so both see the same number of training samples).
     pub fn updates_per_round(&self) -> usize {
         let u = self.opts.preset.hexapod.updates_per_episode;
-        if self.opts.mode == Mode::Distributed {
+        if self.opts.mode == TrainMode::Distributed {
             u
         } else {
             u * self.env.agents()
@@ -306,8 +306,12 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         let override_on = self.opts.preset.hexapod.label_override;
         self.env.reset(self.episode, &mut self.rng_env);
         let cfg = self.acting.config().clone();
-        let n_rec = if mode == Mode::Distributed { na } else { 1 };
-        let (obs_rec, heads_rec, aux_rec) = if mode == Mode::Distributed {
+        let n_rec = if mode == TrainMode::Distributed {
+            na
+        } else {
+            1
+        };
+        let (obs_rec, heads_rec, aux_rec) = if mode == TrainMode::Distributed {
             (no, 1, naux)
         } else {
             (no * na, cfg.policy_heads.len(), naux * na)
@@ -325,7 +329,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
             self.env.observe(&mut obs);
             self.env.labels(&mut labels);
             for r in 0..n_rec {
-                let x = if mode == Mode::Distributed {
+                let x = if mode == TrainMode::Distributed {
                     &obs[r * no..(r + 1) * no]
                 } else {
                     &obs[..]
@@ -337,16 +341,16 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                 let out = self.acting.forward(x, 1, &states[r], &mut self.acting_ws);
                 // Sample the policy, leg by leg.
                 match mode {
-                    Mode::Distributed => {
+                    TrainMode::Distributed => {
                         softmax(out.policy_logits, &mut probs);
                         leg_actions[r] = sample_categorical(&probs, self.rng_act.next_f64());
                     }
-                    Mode::Joint729 => {
+                    TrainMode::Joint729 => {
                         softmax(out.policy_logits, &mut probs);
                         let j = sample_categorical(&probs, self.rng_act.next_f64());
                         decode_joint(j, nact, &mut leg_actions);
                     }
-                    Mode::Factored => {
+                    TrainMode::Factored => {
                         for (l, z) in out.policy_logits.chunks_exact(nact).enumerate() {
                             softmax(z, &mut probs[..nact]);
                             leg_actions[l] =
@@ -355,13 +359,13 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                     }
                 }
                 // The B6 exploration rule on the auxiliary predictions.
-                let legs: Vec<usize> = if mode == Mode::Distributed {
+                let legs: Vec<usize> = if mode == TrainMode::Distributed {
                     vec![r]
                 } else {
                     (0..na).collect()
                 };
                 let aux_off = |l: usize| {
-                    if mode == Mode::Distributed {
+                    if mode == TrainMode::Distributed {
                         0
                     } else {
                         l * naux
@@ -391,14 +395,14 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                 }
                 states[r] = self.acting_ws.final_state();
                 match mode {
-                    Mode::Distributed => rec.actions.push(leg_actions[r]),
-                    Mode::Joint729 => rec
+                    TrainMode::Distributed => rec.actions.push(leg_actions[r]),
+                    TrainMode::Joint729 => rec
                         .actions
                         .push(leg_actions.iter().rev().fold(0, |acc, &a| acc * nact + a)),
-                    Mode::Factored => rec.actions.extend_from_slice(&leg_actions),
+                    TrainMode::Factored => rec.actions.extend_from_slice(&leg_actions),
                 }
                 rec.value_weights.push(vw);
-                if mode == Mode::Distributed {
+                if mode == TrainMode::Distributed {
                     rec.aux_labels
                         .extend_from_slice(&labels[r * naux..(r + 1) * naux]);
                 } else {
@@ -419,7 +423,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
             aux_w_leg[1] = og;
         }
         for (r, rec) in recs.iter_mut().enumerate() {
-            rec.rewards = if mode == Mode::Distributed {
+            rec.rewards = if mode == TrainMode::Distributed {
                 rewards[r].clone()
             } else {
                 // The team reward: the mean of the legs' rewards (same scale as one leg's).
@@ -428,7 +432,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                     .collect()
             };
             rec.terminal = success;
-            rec.final_obs = if mode == Mode::Distributed {
+            rec.final_obs = if mode == TrainMode::Distributed {
                 obs[r * no..(r + 1) * no].to_vec()
             } else {
                 obs.clone()
@@ -496,7 +500,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
     ) -> Option<(usize, bool, Vec<f64>)> {
         use ganglion_firmware::hexapod::train as fwtrain;
         const MIN_PIECE: usize = 16;
-        if self.opts.mode != Mode::Distributed {
+        if self.opts.mode != TrainMode::Distributed {
             return None;
         }
         self.acting.params.copy_from_slice(&self.global.params());
@@ -716,6 +720,6 @@ pub fn metrics_row(s: &EpisodeSummary, wall_s: f64) -> Vec<f64> {
 }
 
 /// The default run directory for a mode and seed.
-pub fn default_run_dir(mode: Mode, seed: u64) -> PathBuf {
+pub fn default_run_dir(mode: TrainMode, seed: u64) -> PathBuf {
     PathBuf::from(format!("runs/hexapod-{}-s{seed}", mode.name()))
 }

@@ -8,7 +8,7 @@ use anyhow::{anyhow, ensure, Context};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-use super::{net_config, FloatPolicy, HexapodTrainer, Mode, TrainOptions};
+use super::{net_config, FloatPolicy, HexapodTrainer, TrainMode, TrainOptions};
 use crate::env::MultiAgentEnv;
 use crate::nn::{Parameterized, RecurrentNet, SplitMix64};
 use crate::train::checkpoint::{self, Checkpoint, NamedTensor};
@@ -20,7 +20,7 @@ use crate::train::pool::AgentEpisode;
 #[derive(Serialize, Deserialize)]
 struct Meta {
     format: String,
-    mode: Mode,
+    mode: TrainMode,
     seed: u64,
     hidden: usize,
     lstm: usize,
@@ -180,7 +180,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
 }
 
 /// Loads the greedy float policy of a checkpoint (any mode) and its mode.
-pub fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, Mode, usize)> {
+pub fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, TrainMode, usize)> {
     let c = checkpoint::locate(dir)?;
     let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
         .context("checkpoint metadata")?;
