@@ -1,5 +1,7 @@
 //! Host benchmarks of the fixed-point kernels: one int8 x int16 dense 128x128 layer, one
 //! LSTM-128 step, the hexapod network for 6 legs, the snake actor for 6 windows.
+// `criterion_group!` defines an undocumented `pub fn`.
+#![allow(missing_docs)]
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use ganglion_firmware::nn::dense::{dense_i8, pack_i8, Clamp, MAX_ROWS};

@@ -305,7 +305,7 @@ impl HexapodWorld {
                         h[i * n + j] = amplitude * s / c;
                     }
                 }
-                let heights = rapier3d::parry::utils::Array2::new(n, n, h);
+                let heights = Array2::new(n, n, h);
                 // Heightfields live on rapier's x-z plane (y up): turn y up into z up.
                 let rot = Rotation::from_axis_angle(Vector::X, core::f32::consts::FRAC_PI_2);
                 colliders.insert(

@@ -1,5 +1,7 @@
 //! Segmentation + reassembly throughput (MB/s of payload) for classic and FD frames, and
 //! in-memory bus throughput (frames/s of simulation).
+// `criterion_group!` defines an undocumented `pub fn`.
+#![allow(missing_docs)]
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use ganglion_bus::mem::{BusConfig, MemBus};

@@ -605,9 +605,9 @@ mod tests {
     use std::vec;
 
     fn roundtrip(kind: FrameKind, len: usize) {
-        let payload: std::vec::Vec<u8> = (0..len).map(|i| (i * 31 + 7) as u8).collect();
+        let payload: Vec<u8> = (0..len).map(|i| (i * 31 + 7) as u8).collect();
         let id = Id::Standard(0x700);
-        let frames: std::vec::Vec<Frame> = Segmenter::new(id, kind, 3, &payload).collect();
+        let frames: Vec<Frame> = Segmenter::new(id, kind, 3, &payload).collect();
         assert_eq!(frames.len(), frame_count(kind, len));
         let mut r: Reassembler<5000, 2> = Reassembler::new();
         let mut got = None;
@@ -637,7 +637,7 @@ mod tests {
     fn fd_pad_layout() {
         // 20 payload bytes, single FD frame: 20 + pad count + tail = 22 -> 24 (2 pad bytes).
         let p = [0xAAu8; 20];
-        let f: std::vec::Vec<Frame> =
+        let f: Vec<Frame> =
             Segmenter::new(Id::Standard(1), FrameKind::Fd { brs: false }, 0, &p).collect();
         assert_eq!(f.len(), 1);
         assert_eq!(f[0].len(), 24);
@@ -651,7 +651,7 @@ mod tests {
     fn errors_are_typed() {
         let id = Id::Standard(0x700);
         let p = [5u8; 30];
-        let frames: std::vec::Vec<Frame> = Segmenter::new(id, FrameKind::Classic, 9, &p).collect();
+        let frames: Vec<Frame> = Segmenter::new(id, FrameKind::Classic, 9, &p).collect();
         let mut r: Reassembler<64, 1> = Reassembler::new();
         // Missing start.
         assert_eq!(r.push(&frames[1]), Err(TransferError::MissingStart));
@@ -669,11 +669,9 @@ mod tests {
             &p
         );
         // Restart in the middle.
-        let frames2: std::vec::Vec<Frame> =
-            Segmenter::new(id, FrameKind::Classic, 10, &p).collect();
+        let frames2: Vec<Frame> = Segmenter::new(id, FrameKind::Classic, 10, &p).collect();
         assert_eq!(r.push(&frames2[0]), Ok(None));
-        let frames3: std::vec::Vec<Frame> =
-            Segmenter::new(id, FrameKind::Classic, 11, &p).collect();
+        let frames3: Vec<Frame> = Segmenter::new(id, FrameKind::Classic, 11, &p).collect();
         assert_eq!(r.push(&frames3[0]), Err(TransferError::UnexpectedStart));
         for f in &frames3[1..frames3.len() - 1] {
             assert_eq!(r.push(f), Ok(None));
@@ -682,7 +680,7 @@ mod tests {
         // Overlong.
         let big = [1u8; 100];
         let mut r2: Reassembler<64, 1> = Reassembler::new();
-        let res: std::vec::Vec<_> = Segmenter::new(id, FrameKind::Classic, 0, &big)
+        let res: Vec<_> = Segmenter::new(id, FrameKind::Classic, 0, &big)
             .map(|f| r2.push(&f).map(|o| o.is_some()))
             .collect();
         assert!(res.contains(&Err(TransferError::Overlong)));
@@ -701,12 +699,12 @@ mod tests {
     fn sources_kept_apart() {
         let a = [1u8; 40];
         let b = [2u8; 40];
-        let fa: std::vec::Vec<Frame> =
+        let fa: Vec<Frame> =
             Segmenter::new(Id::Standard(0x101), FrameKind::Classic, 0, &a).collect();
-        let fb: std::vec::Vec<Frame> =
+        let fb: Vec<Frame> =
             Segmenter::new(Id::Standard(0x102), FrameKind::Classic, 0, &b).collect();
         let mut r: Reassembler<64, 2> = Reassembler::new();
-        let mut out = std::vec::Vec::new();
+        let mut out = Vec::new();
         for (x, y) in fa.iter().zip(&fb) {
             if let Some(t) = r.push(x).unwrap() {
                 out.push((t.source, t.payload.to_vec()));

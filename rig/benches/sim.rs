@@ -3,6 +3,8 @@
 //! Every timed region steps a world that was built (and, for the hexapod, dropped and
 //! settled) before timing began, in process and over the bus alike, so the two figures
 //! differ by the bus only, not by world construction.
+// `criterion_group!` defines an undocumented `pub fn`.
+#![allow(missing_docs)]
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_hil_sim::hexapod::*;

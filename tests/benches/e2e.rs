@@ -30,6 +30,7 @@ fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
 
 /// Real-time scheduling for this thread (SCHED_FIFO at `prio`) and locked memory, as a
 /// deployment runs the soft controller (`chrt -f 50`). Returns what was obtained.
+#[allow(unsafe_code)] // sched_setscheduler and mlockall have no safe wrapper in libc.
 fn realtime(prio: i32) -> String {
     // SAFETY: plain syscalls on the calling thread / process with valid arguments.
     unsafe {

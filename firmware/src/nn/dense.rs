@@ -24,6 +24,8 @@ use super::fixed::{requant_clamp, rq_i64, sat16};
 /// On ARM with word-aligned `w` and `x` this is one call of the hand-written kernel
 /// `arm::ganglion_matvec_i8`; otherwise (and on the host) [`matvec_i8_portable`], which
 /// gives the same sums bit for bit.
+// Calls the hand-written ARM kernel (see `arm`); portable code elsewhere.
+#[cfg_attr(target_arch = "arm", allow(unsafe_code))]
 pub fn matvec_i8(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
     #[cfg(target_arch = "arm")]
     {
@@ -108,6 +110,8 @@ pub(crate) fn block_i8_portable(blk: &[u8], x: &[i16]) -> [i32; 4] {
 /// mat-vec needs 14 registers live in its inner loop (4 accumulators, 4 weight words, 2
 /// activation words, a temporary, 2 pointers, a counter): every core register but SP and PC,
 /// including r6/r7 (reserved by LLVM inside `asm!`), saved and restored here.
+// The kernels are `global_asm!` functions declared in an `unsafe extern` block.
+#[allow(unsafe_code)]
 #[cfg(target_arch = "arm")]
 pub mod arm {
     /// One group of 4 columns for one block of 4 rows: 1 LDRD of activations (x[k..k+2] in
@@ -402,6 +406,8 @@ fn block_i16(blk: &[u8], x: &[i16], _groups: usize) -> [i64; 4] {
     block_i16_portable(blk, x)
 }
 
+// SMLALD through `asm!` (`pair_i16_asm`).
+#[allow(unsafe_code)]
 #[cfg(target_arch = "arm")]
 #[inline(always)]
 fn block_i16(blk: &[u8], x: &[i16], groups: usize) -> [i64; 4] {
@@ -423,6 +429,8 @@ fn block_i16(blk: &[u8], x: &[i16], groups: usize) -> [i64; 4] {
 }
 
 /// Two rows of an int16 block: per group 1 LDRD of activations, 2 LDRD of weights, 4 SMLALD.
+// An `asm!` block; the caller checks the lengths.
+#[allow(unsafe_code)]
 #[cfg(target_arch = "arm")]
 #[inline(always)]
 unsafe fn pair_i16_asm(wp: *const u8, xp: *const i16, groups: usize) -> (i64, i64) {
@@ -490,6 +498,8 @@ pub(crate) fn le_i32s(b: &[u8]) -> impl Iterator<Item = i32> + '_ {
 /// instructions a row); the others, and every row on the host, through
 /// [`requant_rows_portable`]'s arithmetic: the results are the same bit for bit.
 #[inline]
+// Calls the hand-written ARM kernel (see `arm`); portable code elsewhere.
+#[cfg_attr(target_arch = "arm", allow(unsafe_code))]
 pub fn requant_rows(
     acc: &[i32],
     bias: &[u8],

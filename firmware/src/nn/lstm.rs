@@ -154,6 +154,8 @@ fn tanh(x: i32) -> i32 {
 /// On ARM, rows whose two shifts are both in 33..=62 (all of them in practice) go through
 /// the hand-written `dense::arm::ganglion_lstm_gates`; the others, and every row on
 /// the host, through [`gates_q12_portable`]'s arithmetic, with the same results bit for bit.
+// Calls the hand-written ARM gate kernel; portable code elsewhere.
+#[cfg_attr(target_arch = "arm", allow(unsafe_code))]
 pub fn gates_q12(ax: &mut [i32], ah: &[i32], p: &LstmParams<'_>) {
     #[cfg(target_arch = "arm")]
     {

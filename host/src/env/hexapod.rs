@@ -221,7 +221,7 @@ impl MultiAgentEnv for HexapodEnv {
     }
 
     fn reset(&mut self, episode: u64, rng: &mut SplitMix64) {
-        let mut fw = fwtrain::SplitMix64::new(rng.next_u64());
+        let mut fw = SplitMix64::new(rng.next_u64());
         // B7 pose, redrawn until ≥ 3 fitted feet are within 1 cm of the lowest.
         let pose = loop {
             let p = fwtrain::random_initial_pose(&mut fw);

@@ -10,6 +10,9 @@
 //! FTZ changes results only for values below 1.2e-38 (f32) / 2.2e-308 (f64): the gradient
 //! checks, which run with and without it, are unaffected.
 
+// MXCSR is only reachable through `ldmxcsr`/`stmxcsr` inline assembly.
+#![allow(unsafe_code)]
+
 /// MXCSR bits: FTZ (flush results) | DAZ (treat denormal inputs as zero).
 #[cfg(target_arch = "x86_64")]
 const FTZ_DAZ: u32 = (1 << 15) | (1 << 6);

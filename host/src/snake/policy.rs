@@ -344,7 +344,7 @@ pub fn calibration_states(db: &Db, n: usize) -> Vec<Vec<f32>> {
 
 /// The float network behind `path`: a blob's sidecar, a sidecar itself, the authors' JSON,
 /// or a snake checkpoint directory.
-pub fn load_float(path: &Path) -> anyhow::Result<FloatNet> {
+pub fn load_float(path: &Path) -> Result<FloatNet> {
     if path.is_dir() {
         let (nets, _) = load_nets(path)?;
         // The weight types do not matter to the float network (int8, the default export).
@@ -370,11 +370,7 @@ pub fn load_float(path: &Path) -> anyhow::Result<FloatNet> {
     }
 }
 
-fn calib_states(
-    files: &[PathBuf],
-    db: Option<&Path>,
-    weights: &Path,
-) -> anyhow::Result<Vec<Vec<f32>>> {
+fn calib_states(files: &[PathBuf], db: Option<&Path>, weights: &Path) -> Result<Vec<Vec<f32>>> {
     if let Some(d) = db {
         return Ok(calibration_states(&Db::load(d)?, 20000));
     }
@@ -411,7 +407,7 @@ pub fn import_paper(
     calib: &[PathBuf],
     db: Option<&Path>,
     int16: bool,
-) -> anyhow::Result<Parity> {
+) -> Result<Parity> {
     let text = ganglion_data::read_text(weights)?;
     let mut net = FloatNet::from_paper_snake_json(&text).map_err(|e| anyhow::anyhow!("{e}"))?;
     // The firmware parses the authors' JSON into a float network itself; its weight types
@@ -434,12 +430,7 @@ pub fn import_paper(
 }
 
 /// `policy probs`: returns the probabilities written.
-pub fn probs(
-    policy: &Path,
-    input: &Path,
-    output: &Path,
-    float: bool,
-) -> anyhow::Result<Vec<Vec<f64>>> {
+pub fn probs(policy: &Path, input: &Path, output: &Path, float: bool) -> Result<Vec<Vec<f64>>> {
     let states = read_states_csv(input)?;
     let mut rows = Vec::with_capacity(states.len());
     if float {
