@@ -223,7 +223,7 @@ impl<E: MultiAgentEnv + Send + 'static> Engine<E> {
 }
 
 /// The trainer's side of online training over the bus.
-pub struct BusTrainer<E: MultiAgentEnv + Send + 'static> {
+pub(crate) struct BusTrainer<E: MultiAgentEnv + Send + 'static> {
     opts: BusTrainOptions,
     engine: Engine<E>,
     collector: ExperienceCollector,
@@ -249,7 +249,7 @@ pub struct BusTrainer<E: MultiAgentEnv + Send + 'static> {
 
 impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
     /// Train `trainer`'s network with the robot behind controller `opts.node`.
-    pub fn new(trainer: HexapodTrainer<E>, opts: BusTrainOptions) -> Self {
+    pub(crate) fn new(trainer: HexapodTrainer<E>, opts: BusTrainOptions) -> Self {
         let learner = Learner {
             trainer,
             recent: VecDeque::new(),
@@ -340,7 +340,7 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
     }
 
     /// Counters.
-    pub fn stats(&self) -> BusTrainStats {
+    pub(crate) fn stats(&self) -> BusTrainStats {
         let c = self.collector.stats();
         let mut s = self.stats.clone();
         s.records_lost = c.lost;
@@ -350,35 +350,27 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
     }
 
     /// One summary per learned episode.
-    pub fn summaries(&self) -> &[EpisodeSummary] {
+    pub(crate) fn summaries(&self) -> &[EpisodeSummary] {
         &self.summaries
     }
 
     /// The completed uploads.
-    pub fn uploads(&self) -> &[UploadReport] {
+    pub(crate) fn uploads(&self) -> &[UploadReport] {
         &self.uploads
     }
 
     /// Quantization reports of the exports, by version.
-    pub fn export_reports(&self) -> &[(u32, ExportReport)] {
+    pub(crate) fn export_reports(&self) -> &[(u32, ExportReport)] {
         &self.export_reports
     }
 
-    /// Upload progress, if one is running: (version, chunks confirmed, chunks total).
-    pub fn upload_progress(&self) -> Option<(u32, u32, u32)> {
-        self.uploader.as_ref().map(|u| {
-            let p = u.progress();
-            (self.exported, p.chunks_confirmed, p.chunks_total)
-        })
-    }
-
     /// True when the run has learned from all its episodes.
-    pub fn is_done(&self) -> bool {
+    pub(crate) fn is_done(&self) -> bool {
         self.stats.learned >= self.opts.episodes
     }
 
     /// Offer a frame from the bus.
-    pub fn on_frame(&mut self, now: u64, f: &Frame) {
+    pub(crate) fn on_frame(&mut self, now: u64, f: &Frame) {
         self.collector.on_frame(f);
         if let Some(u) = self.uploader.as_mut() {
             u.on_frame(now, f);
@@ -405,7 +397,7 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
 
     /// Send what is due, learn from closed episodes, start uploads. Returns when it wants to
     /// run again (`None`: only when a frame arrives).
-    pub fn poll<B: CanBus>(&mut self, now: u64, bus: &mut B) -> Result<Option<u64>> {
+    pub(crate) fn poll<B: CanBus>(&mut self, now: u64, bus: &mut B) -> Result<Option<u64>> {
         if let Some(e) = self.error.take() {
             return Err(e);
         }
@@ -495,7 +487,7 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
     }
 
     /// Stop: wait for the learner and hand back the trainer (for its checkpoint).
-    pub fn finish(self) -> Result<HexapodTrainer<E>> {
+    pub(crate) fn finish(self) -> Result<HexapodTrainer<E>> {
         if let Some(u) = &self.uploader {
             let p = u.progress();
             if p.chunks_confirmed < p.chunks_total {
@@ -512,7 +504,7 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
 
 /// Fails with a clear message when a run cannot learn (e.g. the controller never
 /// announced an episode).
-pub fn check_progress(stats: &BusTrainStats, waited_s: f64) -> Result<()> {
+pub(crate) fn check_progress(stats: &BusTrainStats, waited_s: f64) -> Result<()> {
     if stats.announced == 0 && waited_s > 60.0 {
         bail!(
             "no episode announced by the controller in {waited_s:.0} s: is a controller on the \
@@ -567,7 +559,7 @@ pub struct RigReport {
 
 /// A [`HostParty`] on its endpoint: a rig [`Party`]. An error of the host ends the run (it
 /// is kept for the caller, as the scheduler knows only [`RigError`]).
-pub struct OnBus<'h> {
+pub(crate) struct OnBus<'h> {
     host: &'h mut dyn HostParty,
     bus: ganglion_bus::Endpoint,
     wake: Option<u64>,
@@ -959,7 +951,7 @@ fn announced(reasm: &mut Reassembler<64, 1>, node: u8, f: &Frame) -> Option<(u32
 }
 
 /// Queue a host message to controller `node` as a link transfer.
-pub fn send_host_msg(
+pub(crate) fn send_host_msg(
     node: u8,
     kind: ganglion_protocol::transfer::FrameKind,
     tid: &mut u8,
@@ -984,7 +976,7 @@ pub fn send_host_msg(
 /// or hardware): the trainer alone on its endpoint, on the wall clock, learning on a worker
 /// thread so the telemetry keeps being read. Prints a status line now and then; fails with a
 /// clear message when no controller announces an episode.
-pub fn train_alone<E: MultiAgentEnv + Send + 'static>(
+pub(crate) fn train_alone<E: MultiAgentEnv + Send + 'static>(
     open: &mut ganglion_bus::OpenBus,
     trainer: HexapodTrainer<E>,
     mut opts: BusTrainOptions,

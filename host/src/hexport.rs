@@ -26,7 +26,7 @@ pub struct ExportReport {
 }
 
 /// Per-leg observation sequences from `episodes` greedy roll-outs of `policy` in `env`.
-pub fn calibration<E: MultiAgentEnv + ?Sized>(
+pub(crate) fn calibration<E: MultiAgentEnv + ?Sized>(
     env: &mut E,
     policy: &mut FloatPolicy,
     episodes: usize,
@@ -57,7 +57,7 @@ pub fn calibration<E: MultiAgentEnv + ?Sized>(
 }
 
 /// Quantize `net` (a per-leg network) into a blob and measure it on `calib`.
-pub fn export(
+pub(crate) fn export(
     net: &RecurrentNet,
     calib: &[Vec<Vec<f32>>],
     policy_id: u32,
@@ -70,7 +70,7 @@ pub fn export(
 /// [`export`] for a firmware float network (its weight types already chosen, e.g. int16):
 /// quantize on `calib` and compare the fixed-point engine with float64, sequence by
 /// sequence through the recurrent state.
-pub fn export_floatnet(
+pub(crate) fn export_floatnet(
     fnet: &FloatNet,
     calib: &[Vec<Vec<f32>>],
     policy_id: u32,

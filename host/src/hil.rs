@@ -4,7 +4,7 @@
 //! classic CAN bus at 1 Mbit/s. Everything crosses the bus as frames.
 
 use anyhow::{bail, Result};
-use ganglion_bus::mem::{BusConfig, LoadReport, MemBus};
+use ganglion_bus::mem::{BusConfig, MemBus};
 use ganglion_hil_sim::hexapod::Terrain;
 use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig};
 use ganglion_hil_sim::world::HexapodSetup;
@@ -17,7 +17,7 @@ use ganglion_rig::{node_config, Banks, Party, RobotKind, Scheduler, SoftControll
 
 /// What the bus step measured.
 #[derive(Clone, Debug)]
-pub struct UploadSummary {
+pub(crate) struct UploadSummary {
     /// The uploader's report.
     pub report: UploadReport,
     /// Controller ticks during the run.
@@ -30,8 +30,6 @@ pub struct UploadSummary {
     pub swap_tick: u32,
     /// Longest queue wait of an actuator command or feedback frame, ns.
     pub worst_control_wait_ns: u64,
-    /// Bus load over the run.
-    pub load: LoadReport,
     /// Bus utilisation by everything but the upload's bulk frames (control, sensors, SYNC,
     /// heartbeats, telemetry, link answers).
     pub control_share: f64,
@@ -42,14 +40,14 @@ impl UploadSummary {
     /// free bus time times the data-field byte rate of back-to-back 8-byte frames
     /// (8 bytes per 125 bits at 1 Mbit/s: the bit count of an 8-byte frame with typical
     /// stuffing, as the protocol README defines it).
-    pub fn fraction_of_free(&self) -> f64 {
+    pub(crate) fn fraction_of_free(&self) -> f64 {
         let free = (1.0 - self.control_share).max(1e-9);
         let capacity = free * 1e6 / 125.0 * 8.0;
         self.report.throughput() / capacity
     }
 
     /// One line for tables.
-    pub fn summary(&self) -> String {
+    pub(crate) fn summary(&self) -> String {
         format!(
             "{} B in {:.2} s ({:.1} kB/s, {:.2} of the capacity the other traffic leaves free, bus share {:.0} %); \
              live at tick {}; {} ticks, {} deadline misses, {} watchdog trips, worst control-frame wait {:.0} us",
@@ -69,7 +67,7 @@ impl UploadSummary {
 
 /// Upload `blob` to the soft controller while it holds the simulated hexapod standing on a
 /// 10° slope (baseline CPG until the policy goes live, then the policy).
-pub fn upload_while_standing(
+pub(crate) fn upload_while_standing(
     blob: &[u8],
     seed: u64,
     candump: Option<&std::path::Path>,
@@ -141,6 +139,5 @@ pub fn upload_while_standing(
         swap_tick: st.last_swap_tick,
         worst_control_wait_ns: worst,
         control_share: control as f64 / load.elapsed_ns.max(1) as f64,
-        load,
     })
 }

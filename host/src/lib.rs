@@ -1,15 +1,16 @@
 //! The `ganglion` host library: everything the CLI does, callable from tests.
 #![deny(missing_docs)]
+#![warn(unreachable_pub)]
 
-pub mod bus;
+pub(crate) mod bus;
 pub mod bustrain;
 pub mod cmd;
 pub mod env;
-pub mod hexport;
-pub mod hil;
+pub(crate) mod hexport;
+pub(crate) mod hil;
 pub mod logs;
 pub mod nn;
-pub mod online;
+pub(crate) mod online;
 pub mod snake;
 pub mod train;
 pub mod uploader;

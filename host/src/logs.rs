@@ -20,16 +20,16 @@ use std::path::Path;
 pub const GAIT_CYCLE_TICKS: usize = 177;
 
 /// Position columns read from a log.
-pub const POSITION_COLUMNS: [&str; 3] = ["currentpos_x", "currentpos_y", "currentpos_z"];
+pub(crate) const POSITION_COLUMNS: [&str; 3] = ["currentpos_x", "currentpos_y", "currentpos_z"];
 
 /// Reads the `currentpos_x/y/z` columns of a CSV log; missing values (`nan`, empty) are NaN.
-pub fn read_positions(path: &Path) -> Result<Vec<[f64; 3]>> {
+pub(crate) fn read_positions(path: &Path) -> Result<Vec<[f64; 3]>> {
     let text = ganglion_data::read_text(path)?; // plain or .csv.gz (the authors' logs ship compressed)
     parse_positions(&text).with_context(|| format!("in {}", path.display()))
 }
 
 /// [`read_positions`] on CSV text.
-pub fn parse_positions(text: &str) -> Result<Vec<[f64; 3]>> {
+pub(crate) fn parse_positions(text: &str) -> Result<Vec<[f64; 3]>> {
     let mut lines = text.lines();
     let header = lines.next().context("empty file: no CSV header")?;
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();

@@ -83,7 +83,7 @@ impl Episode {
 
 /// Counters of the collector.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct CollectStats {
+pub(crate) struct CollectStats {
     /// Records received.
     pub records: u64,
     /// Records missing from closed episodes.
@@ -99,7 +99,7 @@ pub struct CollectStats {
 }
 
 /// Collects episodes from a controller's telemetry stream.
-pub struct ExperienceCollector {
+pub(crate) struct ExperienceCollector {
     node: u8,
     agents: usize,
     episode_ticks: u32,
@@ -124,7 +124,7 @@ impl std::fmt::Debug for ExperienceCollector {
 
 impl ExperienceCollector {
     /// Collect from controller `node`, `agents` agents, episodes of `episode_ticks` ticks.
-    pub fn new(node: u8, agents: usize, episode_ticks: u32) -> ExperienceCollector {
+    pub(crate) fn new(node: u8, agents: usize, episode_ticks: u32) -> ExperienceCollector {
         ExperienceCollector {
             node,
             agents,
@@ -140,18 +140,18 @@ impl ExperienceCollector {
 
     /// The first `settle` ticks of every episode send no telemetry (the controller holds
     /// the start stance): they are not counted as lost.
-    pub fn with_settle(mut self, settle: u32) -> Self {
+    pub(crate) fn with_settle(mut self, settle: u32) -> Self {
         self.settle = settle.min(self.episode_ticks.saturating_sub(1));
         self
     }
 
     /// Counters.
-    pub fn stats(&self) -> CollectStats {
+    pub(crate) fn stats(&self) -> CollectStats {
         self.stats
     }
 
     /// Offer any frame seen on the bus (others than the node's telemetry are ignored).
-    pub fn on_frame(&mut self, f: &Frame) {
+    pub(crate) fn on_frame(&mut self, f: &Frame) {
         if Some(f.id()) != ids::telemetry(self.node) {
             return;
         }
@@ -167,7 +167,7 @@ impl ExperienceCollector {
     }
 
     /// Offer a decoded record (e.g. from [`ganglion_firmware::node::Node::last_telemetry`]).
-    pub fn on_record(&mut self, rec: TelemetryRecord) {
+    pub(crate) fn on_record(&mut self, rec: TelemetryRecord) {
         let agent = rec.agent as usize;
         if agent >= self.agents {
             self.stats.bad_transfers += 1;
@@ -242,7 +242,7 @@ impl ExperienceCollector {
     /// Close every open episode that ends at or before `tick` (the controller's current
     /// tick, e.g. from its heartbeat), so the last one need not wait for the next episode's
     /// telemetry.
-    pub fn close_through(&mut self, tick: u32) {
+    pub(crate) fn close_through(&mut self, tick: u32) {
         let done: Vec<u64> = self
             .open
             .keys()
@@ -255,7 +255,7 @@ impl ExperienceCollector {
     }
 
     /// The next complete episode.
-    pub fn pop_episode(&mut self) -> Option<Episode> {
+    pub(crate) fn pop_episode(&mut self) -> Option<Episode> {
         self.ready.pop_front()
     }
 }

@@ -31,7 +31,7 @@ use ganglion_rig::{Party, RigError, Scheduler};
 /// Chunk size for a link: the protocol's full-frame defaults on a clean link; on a lossy one
 /// small chunks, because a chunk is lost when any of its frames is (at 5 % loss a 73-frame
 /// classic chunk survives 1 time in 40; a 48-byte chunk, 8 frames, 2 times in 3).
-pub fn chunk_size_for(kind: FrameKind, lossy: bool) -> u16 {
+pub(crate) fn chunk_size_for(kind: FrameKind, lossy: bool) -> u16 {
     match (kind, lossy) {
         (FrameKind::Classic, false) => SenderConfig::classic(0).chunk_size,
         (FrameKind::Classic, true) => 48,
@@ -169,7 +169,7 @@ impl std::fmt::Display for UploadReport {
 
 /// The architecture descriptor the sender announces: a hash of the blob's layer table, its
 /// layer count, input width and the width of its last layer.
-pub fn arch_of(blob: &[u8]) -> anyhow::Result<ArchDescriptor> {
+pub(crate) fn arch_of(blob: &[u8]) -> anyhow::Result<ArchDescriptor> {
     let b = Blob::parse(blob).map_err(|e| anyhow!("not a policy blob: {e:?}"))?;
     let n = b.n_ops();
     let outputs = b.ops().last().map_or(0, |o| o.desc.out_dim);
@@ -446,7 +446,7 @@ impl<'b> Uploader<'b> {
 
 /// The host's side of an upload as a rig [`Party`]: the uploader on the host's endpoint. Its
 /// outcome is in [`UploadParty::outcome`] once it finished.
-pub struct UploadParty<'b, B: CanBus> {
+pub(crate) struct UploadParty<'b, B: CanBus> {
     /// The host's endpoint.
     pub bus: B,
     up: Uploader<'b>,
@@ -455,7 +455,7 @@ pub struct UploadParty<'b, B: CanBus> {
 
 impl<'b, B: CanBus> UploadParty<'b, B> {
     /// Upload with `up` over `bus`.
-    pub fn new(bus: B, up: Uploader<'b>) -> Self {
+    pub(crate) fn new(bus: B, up: Uploader<'b>) -> Self {
         UploadParty {
             bus,
             up,
@@ -463,15 +463,15 @@ impl<'b, B: CanBus> UploadParty<'b, B> {
         }
     }
     /// The uploader.
-    pub fn uploader(&self) -> &Uploader<'b> {
+    pub(crate) fn uploader(&self) -> &Uploader<'b> {
         &self.up
     }
     /// True once the upload finished (done or failed).
-    pub fn finished(&self) -> bool {
+    pub(crate) fn finished(&self) -> bool {
         self.outcome.is_some()
     }
     /// The outcome, once finished (taken).
-    pub fn take_outcome(&mut self) -> Option<anyhow::Result<UploadReport>> {
+    pub(crate) fn take_outcome(&mut self) -> Option<anyhow::Result<UploadReport>> {
         self.outcome.take()
     }
 }

@@ -53,7 +53,7 @@ pub struct Args {
 }
 
 /// The firmware's fixed-point engine as an [`EvalPolicy`] (one LSTM state per leg).
-pub struct FixedPolicy {
+pub(crate) struct FixedPolicy {
     bank: Box<PolicyBank>,
     ws: Box<Workspace>,
     states: Vec<AgentState>,
@@ -61,7 +61,7 @@ pub struct FixedPolicy {
 
 impl FixedPolicy {
     /// Loads a blob.
-    pub fn load(blob: &[u8]) -> anyhow::Result<Self> {
+    pub(crate) fn load(blob: &[u8]) -> anyhow::Result<Self> {
         let mut bank = Box::new(PolicyBank::new());
         bank.load_from(blob)
             .map_err(|e| anyhow::anyhow!("policy blob: {e}"))?;

@@ -64,7 +64,7 @@ fn load_bank(p: &std::path::Path) -> anyhow::Result<Box<PolicyBank>> {
 }
 
 /// Runs the evaluation and returns the scores (compliant first).
-pub fn evaluate_all(a: &Args) -> anyhow::Result<Vec<Scores>> {
+pub(crate) fn evaluate_all(a: &Args) -> anyhow::Result<Vec<Scores>> {
     let mut setting = SimSetting::default();
     if let Some(d) = a.peg_density {
         setting.pegs.density = d;

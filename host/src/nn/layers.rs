@@ -50,7 +50,7 @@ pub fn sigmoid<T: Float>(x: T) -> T {
 }
 
 /// Applies `act` in place.
-pub fn activate<T: Float>(act: LayerActivation, v: &mut [T]) {
+pub(crate) fn activate<T: Float>(act: LayerActivation, v: &mut [T]) {
     let six = T::from_f64(6.0);
     match act {
         LayerActivation::Identity => {}
@@ -64,7 +64,7 @@ pub fn activate<T: Float>(act: LayerActivation, v: &mut [T]) {
 /// Turns `d` (gradient w.r.t. the activation's output `y`) into the gradient w.r.t. its
 /// input, in place, using only the output (every supported activation's derivative is a
 /// function of its output). ReLU/ReLU6 have derivative 0 at their kinks.
-pub fn activate_backward<T: Float>(act: LayerActivation, y: &[T], d: &mut [T]) {
+pub(crate) fn activate_backward<T: Float>(act: LayerActivation, y: &[T], d: &mut [T]) {
     let six = T::from_f64(6.0);
     match act {
         LayerActivation::Identity => {}
@@ -90,7 +90,7 @@ pub fn activate_backward<T: Float>(act: LayerActivation, y: &[T], d: &mut [T]) {
 /// floating-point non-associativity; the summation order is fixed, so results are
 /// deterministic).
 #[inline]
-pub fn dot<T: Float>(a: &[T], b: &[T]) -> T {
+pub(crate) fn dot<T: Float>(a: &[T], b: &[T]) -> T {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [T::ZERO; 8];
@@ -111,7 +111,7 @@ pub fn dot<T: Float>(a: &[T], b: &[T]) -> T {
 
 /// y += a * x.
 #[inline]
-pub fn axpy<T: Float>(a: T, x: &[T], y: &mut [T]) {
+pub(crate) fn axpy<T: Float>(a: T, x: &[T], y: &mut [T]) {
     for (yv, xv) in y.iter_mut().zip(x) {
         *yv += a * *xv;
     }
@@ -120,7 +120,7 @@ pub fn axpy<T: Float>(a: T, x: &[T], y: &mut [T]) {
 /// Dense forward for `batch` rows: `y[b] = x[b] K + bias` (overwrites `y`).
 ///
 /// `x`: `[batch, n_in]`, `k`: `[n_in, n_out]`, `bias`: `[n_out]`, `y`: `[batch, n_out]`.
-pub fn dense_forward<T: Float>(
+pub(crate) fn dense_forward<T: Float>(
     x: &[T],
     k: &[T],
     bias: &[T],
@@ -146,7 +146,7 @@ pub fn dense_forward<T: Float>(
 }
 
 /// `y[b] += x[b] K` without bias (the LSTM's recurrent half).
-pub fn matmul_acc<T: Float>(
+pub(crate) fn matmul_acc<T: Float>(
     x: &[T],
     k: &[T],
     y: &mut [T],
@@ -170,7 +170,7 @@ pub fn matmul_acc<T: Float>(
 /// Dense backward: given `dy = dL/dy` (`[batch, n_out]`), ADDS `x^T dy` into `dk`,
 /// `sum_b dy[b]` into `db` (if given) and `dy K^T` into `dx` (if given).
 #[allow(clippy::too_many_arguments)]
-pub fn dense_backward<T: Float>(
+pub(crate) fn dense_backward<T: Float>(
     x: &[T],
     k: &[T],
     dy: &[T],
@@ -212,7 +212,7 @@ pub fn dense_backward<T: Float>(
 }
 
 /// Row-wise softmax of `[rows, n]` logits into `p` (max-subtracted, so large logits are safe).
-pub fn softmax_rows<T: Float>(logits: &[T], p: &mut [T], n: usize) {
+pub(crate) fn softmax_rows<T: Float>(logits: &[T], p: &mut [T], n: usize) {
     for (zr, pr) in logits.chunks_exact(n).zip(p.chunks_exact_mut(n)) {
         softmax(zr, pr);
     }
@@ -241,12 +241,5 @@ pub fn log_softmax<T: Float>(z: &[T], lp: &mut [T]) {
     let lse = m + s.ln();
     for (o, &v) in lp.iter_mut().zip(z) {
         *o = v - lse;
-    }
-}
-
-/// Residual add: `y += r` (its backward passes the gradient unchanged to both inputs).
-pub fn residual_add<T: Float>(y: &mut [T], r: &[T]) {
-    for (a, &b) in y.iter_mut().zip(r) {
-        *a += b;
     }
 }

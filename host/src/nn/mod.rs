@@ -53,8 +53,9 @@ pub use float::Float;
 pub use ftz::{enable_flush_to_zero, flush_to_zero_enabled};
 pub use layers::LayerActivation;
 pub use mlp::{Mlp, MlpWorkspace};
-pub use optim::{clip_global_norm, global_norm, Adam};
-pub use params::{glorot_uniform, Layout, ParamSpec, Parameterized, SplitMix64};
+pub(crate) use optim::global_norm;
+pub use optim::{clip_global_norm, Adam};
+pub use params::{Layout, ParamSpec, Parameterized, SplitMix64};
 pub use recurrent::{
     LstmState, RecurrentConfig, RecurrentNet, RecurrentOutput, RecurrentWorkspace,
 };

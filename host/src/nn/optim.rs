@@ -101,7 +101,7 @@ fn flush_denormal<T: Float>(x: &mut T) {
 
 /// Global L2 norm of a gradient vector (accumulated in f64 so the result does not depend on
 /// the vector's length in any surprising way).
-pub fn global_norm<T: Float>(grads: &[T]) -> f64 {
+pub(crate) fn global_norm<T: Float>(grads: &[T]) -> f64 {
     grads
         .iter()
         .map(|g| g.to_f64() * g.to_f64())

@@ -104,7 +104,12 @@ pub use ganglion_protocol::rng::SplitMix64;
 
 /// Glorot/Xavier-uniform fill (TensorFlow's default dense initialiser, which the authors used):
 /// U(-a, a) with a = sqrt(6 / (fan_in + fan_out)).
-pub fn glorot_uniform<T: Float>(w: &mut [T], fan_in: usize, fan_out: usize, rng: &mut SplitMix64) {
+pub(crate) fn glorot_uniform<T: Float>(
+    w: &mut [T],
+    fan_in: usize,
+    fan_out: usize,
+    rng: &mut SplitMix64,
+) {
     let a = (6.0 / (fan_in + fan_out) as f64).sqrt();
     for v in w {
         *v = T::from_f64(rng.uniform(-a, a));

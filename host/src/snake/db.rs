@@ -51,13 +51,13 @@ const HEADER_LEN: usize = 32;
 const TRIAL_HEADER_LEN: usize = 4 + 4 + 8 + 12 + 3 * SHAPE_DIM * 4;
 
 /// Offset of the position in a record.
-pub const R_POS: usize = 1;
+pub(crate) const R_POS: usize = 1;
 /// Offset of the observations in a record.
-pub const R_OBS: usize = 4;
+pub(crate) const R_OBS: usize = 4;
 /// Offset of the shape change in a record.
-pub const R_CHANGE: usize = R_OBS + WINDOWS * OBS;
+pub(crate) const R_CHANGE: usize = R_OBS + WINDOWS * OBS;
 /// Offset of β after the step in a record.
-pub const R_SHAPE: usize = R_CHANGE + SHAPE_DIM;
+pub(crate) const R_SHAPE: usize = R_CHANGE + SHAPE_DIM;
 
 /// One trial of the compliant controller.
 #[derive(Clone, Debug, PartialEq)]
@@ -434,7 +434,7 @@ pub fn trial_setup(spec: &CollectSpec, i: usize) -> TrialSetup {
 }
 
 /// Runs one trial.
-pub fn run_trial(setting: &super::sim::SimSetting, spec: &CollectSpec, i: usize) -> Trial {
+pub(crate) fn run_trial(setting: &super::sim::SimSetting, spec: &CollectSpec, i: usize) -> Trial {
     let TrialSetup {
         peg_seed: seed,
         gains,

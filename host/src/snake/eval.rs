@@ -23,7 +23,7 @@ pub fn array_seed(seed: u64, i: usize) -> u64 {
 /// fifteenth of the compliant controller's ~0.3 m per cycle in the simulated arrays). The
 /// cycles-per-metre metric is a 3-D displacement, so a snake that only sways or turns away
 /// still scores; a run that does not advance along its start direction is a failure.
-pub const STALL_FORWARD_PER_CYCLE: f64 = 0.02;
+pub(crate) const STALL_FORWARD_PER_CYCLE: f64 = 0.02;
 
 /// One controller's scores.
 #[derive(Clone, Debug, PartialEq)]
@@ -227,7 +227,7 @@ pub fn table(scores: &[Scores]) -> String {
 
 /// The per-array lines under the table: cycles per metre (`stall` where the run stalled)
 /// and forward progress of every controller.
-pub fn per_array_lines(scores: &[Scores]) -> String {
+pub(crate) fn per_array_lines(scores: &[Scores]) -> String {
     let mut t = String::from("per array (cycles/m; stall = no forward progress):\n");
     for s in scores {
         let v: Vec<String> = (0..s.evaluated())

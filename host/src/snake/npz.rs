@@ -102,7 +102,7 @@ pub fn crc32(data: &[u8]) -> u32 {
 }
 
 /// The `.npy` bytes of one array.
-pub fn npy_bytes(a: &Array) -> Vec<u8> {
+pub(crate) fn npy_bytes(a: &Array) -> Vec<u8> {
     let shape = match a.shape.len() {
         1 => format!("({},)", a.shape[0]),
         _ => format!(

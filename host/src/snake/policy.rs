@@ -26,10 +26,10 @@ pub const OBS_HEADER: [&str; 7] = [
 ];
 
 /// Format tag of the float sidecar.
-pub const FLOAT_FORMAT: &str = "ganglion-float-mlp/1";
+pub(crate) const FLOAT_FORMAT: &str = "ganglion-float-mlp/1";
 
 /// The float sidecar (JSON) of an MLP-with-softmax network.
-pub fn floatnet_to_json(net: &FloatNet) -> Result<serde_json::Value> {
+pub(crate) fn floatnet_to_json(net: &FloatNet) -> Result<serde_json::Value> {
     let mut layers = Vec::new();
     for op in &net.ops {
         match op {
@@ -50,7 +50,7 @@ pub fn floatnet_to_json(net: &FloatNet) -> Result<serde_json::Value> {
 }
 
 /// Parses a float sidecar.
-pub fn floatnet_from_json(v: &serde_json::Value) -> Result<FloatNet> {
+pub(crate) fn floatnet_from_json(v: &serde_json::Value) -> Result<FloatNet> {
     ensure!(
         v.get("format").and_then(|f| f.as_str()) == Some(FLOAT_FORMAT),
         "not a {FLOAT_FORMAT} file"
@@ -101,7 +101,7 @@ pub fn floatnet_from_json(v: &serde_json::Value) -> Result<FloatNet> {
 }
 
 /// Path of the float sidecar of a blob.
-pub fn sidecar_path(blob: &Path) -> PathBuf {
+pub(crate) fn sidecar_path(blob: &Path) -> PathBuf {
     let mut s = blob.as_os_str().to_owned();
     s.push(".float.json");
     PathBuf::from(s)
@@ -172,7 +172,7 @@ impl Engine {
 }
 
 /// Float probabilities and argmax of one observation.
-pub fn float_probs(net: &FloatNet, obs: &[f32]) -> Result<(Vec<f64>, usize)> {
+pub(crate) fn float_probs(net: &FloatNet, obs: &[f32]) -> Result<(Vec<f64>, usize)> {
     let mut st = net.new_state();
     let x: Vec<f64> = obs.iter().map(|v| *v as f64).collect();
     let o = net
@@ -231,13 +231,13 @@ pub fn compare(net: &FloatNet, blob: &[u8], states: &[Vec<f32>]) -> Result<Parit
 }
 
 /// Reads a CSV of snake observations with the header [`OBS_HEADER`] (exactly, in order).
-pub fn read_states_csv(path: &Path) -> Result<Vec<Vec<f32>>> {
+pub(crate) fn read_states_csv(path: &Path) -> Result<Vec<Vec<f32>>> {
     let text = ganglion_data::read_text(path)?; // plain or gzip
     parse_states_csv(&text).with_context(|| format!("in {}", path.display()))
 }
 
 /// [`read_states_csv`] on text.
-pub fn parse_states_csv(text: &str) -> Result<Vec<Vec<f32>>> {
+pub(crate) fn parse_states_csv(text: &str) -> Result<Vec<Vec<f32>>> {
     let mut lines = text.lines();
     let head: Vec<&str> = lines
         .next()
@@ -272,7 +272,7 @@ pub fn parse_states_csv(text: &str) -> Result<Vec<Vec<f32>>> {
 }
 
 /// Writes probabilities with the header `p0,...,p{n-1}`.
-pub fn write_probs_csv(path: &Path, rows: &[Vec<f64>]) -> Result<()> {
+pub(crate) fn write_probs_csv(path: &Path, rows: &[Vec<f64>]) -> Result<()> {
     use std::fmt::Write as _;
     let n = rows.first().map_or(9, |r| r.len());
     let mut s = (0..n)
@@ -344,7 +344,7 @@ pub fn calibration_states(db: &Db, n: usize) -> Vec<Vec<f32>> {
 
 /// The float network behind `path`: a blob's sidecar, a sidecar itself, the authors' JSON,
 /// or a snake checkpoint directory.
-pub fn load_float(path: &Path) -> Result<FloatNet> {
+pub(crate) fn load_float(path: &Path) -> Result<FloatNet> {
     if path.is_dir() {
         let (nets, _) = load_nets(path)?;
         // The weight types do not matter to the float network (int8, the default export).

@@ -201,7 +201,7 @@ pub struct RunTick {
 /// Runs the learned loop (`setting.learned_gait`, by default [`SnakeOptions::deployment`]): every tick the six window
 /// observations go through the FIRMWARE fixed-point engine (`policy`), the actions through
 /// `SnakeGait::apply_actions`. Returns the start position and one record per tick.
-pub fn run_learned(
+pub(crate) fn run_learned(
     setting: &SimSetting,
     peg_seed: u64,
     ticks: usize,
@@ -280,7 +280,7 @@ pub fn run_compliant_log(
 
 /// Header of a per-run CSV log (positions under the robot logs' `currentpos_*` names, so
 /// `ganglion log cycles` reads it).
-pub fn log_header() -> String {
+pub(crate) fn log_header() -> String {
     let mut h = String::from("step,current_time_s,currentpos_x,currentpos_y,currentpos_z");
     for w in 0..WINDOWS {
         h.push_str(&format!(",amp_w{w}"));
@@ -295,7 +295,11 @@ pub fn log_header() -> String {
 }
 
 /// Writes a per-run CSV log.
-pub fn write_log(path: &std::path::Path, start: [f64; 3], log: &[RunTick]) -> anyhow::Result<()> {
+pub(crate) fn write_log(
+    path: &std::path::Path,
+    start: [f64; 3],
+    log: &[RunTick],
+) -> anyhow::Result<()> {
     use std::fmt::Write as _;
     let mut s = log_header();
     s.push('\n');

@@ -119,7 +119,7 @@ pub enum Weighting {
 
 /// Per-component mean and standard deviation of the observations.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct InputNorm {
+pub(crate) struct InputNorm {
     /// μ.
     pub mean: [f32; OBS],
     /// σ (at least [`InputNorm::MIN_STD`]; a constant component gets 1, so it maps to 0).
@@ -128,11 +128,11 @@ pub struct InputNorm {
 
 impl InputNorm {
     /// Components whose σ is below this are constants (the nominal shape).
-    pub const MIN_STD: f64 = 1e-4;
+    pub(crate) const MIN_STD: f64 = 1e-4;
 
     /// The statistics of every window observation of `db` (amplitude force shifted by
     /// `torque_offset`), in f64.
-    pub fn of_db(db: &Db, torque_offset: f32) -> InputNorm {
+    pub(crate) fn of_db(db: &Db, torque_offset: f32) -> InputNorm {
         let (mut s1, mut s2, mut n) = ([0f64; OBS], [0f64; OBS], 0f64);
         for t in &db.trials {
             for k in 0..t.ticks() {
@@ -160,7 +160,7 @@ impl InputNorm {
     }
 
     /// Standardises one observation in place.
-    pub fn apply(&self, o: &mut [f32]) {
+    pub(crate) fn apply(&self, o: &mut [f32]) {
         for ((x, m), s) in o.iter_mut().zip(&self.mean).zip(&self.std) {
             *x = (*x - m) / s;
         }
@@ -168,7 +168,7 @@ impl InputNorm {
 
     /// Folds the standardisation into `net`'s first layer, so that `net` then takes raw
     /// observations: W' = W / σ (per input row), b' = b − Σ_r W_r μ_r / σ_r.
-    pub fn fold_into(&self, net: &mut Mlp) -> Result<()> {
+    pub(crate) fn fold_into(&self, net: &mut Mlp) -> Result<()> {
         let (n_in, n_out) = (net.sizes()[0], net.sizes()[1]);
         ensure!(n_in == OBS, "network takes {n_in} inputs, not {OBS}");
         // Layer 0's kernel is the first tensor, its bias the second (Mlp::new's layout).
@@ -219,7 +219,7 @@ impl InputNorm {
 /// against the database; in the learned loop τ_D enters nothing but the observation. On
 /// the simulated database most windows touch no peg and read exactly τ_DA (the median is
 /// 3.000, the 10–90 % range 2.85–3.21), so 3.5 is far outside what the policy saw.
-pub fn deployment_torque_offset() -> f32 {
+pub(crate) fn deployment_torque_offset() -> f32 {
     use ganglion_firmware::snake::SnakeOptions;
     SnakeOptions::deployment().tau_d_amp - SnakeOptions::data_collection().tau_d_amp
 }
@@ -318,7 +318,7 @@ impl SnakeNets {
 
 /// Statistics of one episode of one worker.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct EpisodeStat {
+pub(crate) struct EpisodeStat {
     /// Sum of the rewards.
     pub reward: f64,
     /// Policy loss.
@@ -330,7 +330,7 @@ pub struct EpisodeStat {
 }
 
 /// One offline worker: window `window`, its own RNG and networks.
-pub struct SnakeWorker<'a> {
+pub(crate) struct SnakeWorker<'a> {
     db: &'a Db,
     window: usize,
     nets: SnakeNets,
@@ -365,7 +365,7 @@ pub struct SnakeWorker<'a> {
 
 impl<'a> SnakeWorker<'a> {
     /// Worker `window` over `db`.
-    pub fn new(
+    pub(crate) fn new(
         db: &'a Db,
         window: usize,
         nets: SnakeNets,
@@ -637,7 +637,7 @@ impl Worker for SnakeWorker<'_> {
 }
 
 /// The network kind written into snake checkpoints.
-pub const NET_KIND: &str = "snake-actor-critic";
+pub(crate) const NET_KIND: &str = "snake-actor-critic";
 
 /// What a training run ended with.
 #[derive(Clone, Debug, PartialEq)]

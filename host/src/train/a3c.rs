@@ -97,7 +97,7 @@ pub struct OptimizerState {
 
 /// The inside of the global network (under its mutex).
 #[derive(Clone, Debug)]
-pub struct GlobalState {
+pub(crate) struct GlobalState {
     /// Flat weights.
     pub params: Vec<f32>,
     /// Optimizer.
@@ -286,7 +286,7 @@ impl Global {
 }
 
 /// One A3C worker (one body part): owns its local network, its data and its RNG.
-pub trait Worker: Send {
+pub(crate) trait Worker: Send {
     /// Number of parameters of its network (must equal the global network's).
     fn param_count(&self) -> usize;
     /// Sets the local copy's weights (a pull).
@@ -298,7 +298,7 @@ pub trait Worker: Send {
 
 /// What one worker did in a round.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct WorkerReport {
+pub(crate) struct WorkerReport {
     /// Sum of the loss terms of its applied pushes.
     pub stats: UpdateStats,
     /// Pushes applied.
@@ -368,7 +368,7 @@ fn run_one<W: Worker>(global: &Global, w: &mut W, start: &[f32], slot: Slot) -> 
 
 /// Runs every worker on its own thread for `updates` pushes each and waits for all of them.
 /// Returns one report per worker, in worker order.
-pub fn run_workers<W: Worker>(
+pub(crate) fn run_workers<W: Worker>(
     global: &Global,
     workers: &mut [W],
     updates: usize,

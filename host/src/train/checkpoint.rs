@@ -26,7 +26,7 @@ use super::a3c::OptimizerState;
 use crate::nn::Layout;
 
 /// Format tag in the weights file's header.
-pub const WEIGHTS_FORMAT: &str = "ganglion-weights/1";
+pub(crate) const WEIGHTS_FORMAT: &str = "ganglion-weights/1";
 
 /// A named f32 tensor.
 #[derive(Clone, Debug, PartialEq)]

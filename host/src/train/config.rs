@@ -189,13 +189,13 @@ pub struct Preset {
 }
 
 /// The `paper-hexapod` preset's text.
-pub const PAPER_HEXAPOD: &str = include_str!("../../presets/paper-hexapod.toml");
+pub(crate) const PAPER_HEXAPOD: &str = include_str!("../../presets/paper-hexapod.toml");
 /// `stable-hexapod`: the paper's hexapod settings at a lower learning rate (see the file).
-pub const STABLE_HEXAPOD: &str = include_str!("../../presets/stable-hexapod.toml");
+pub(crate) const STABLE_HEXAPOD: &str = include_str!("../../presets/stable-hexapod.toml");
 /// The `paper-snake` preset's text.
-pub const PAPER_SNAKE: &str = include_str!("../../presets/paper-snake.toml");
+pub(crate) const PAPER_SNAKE: &str = include_str!("../../presets/paper-snake.toml");
 /// `lookahead-snake`: the snake recipe that learns in our simulator (see the file).
-pub const LOOKAHEAD_SNAKE: &str = include_str!("../../presets/lookahead-snake.toml");
+pub(crate) const LOOKAHEAD_SNAKE: &str = include_str!("../../presets/lookahead-snake.toml");
 
 impl Preset {
     /// Parses a preset from TOML text.

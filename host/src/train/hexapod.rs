@@ -41,7 +41,7 @@ use crate::nn::{
 use super::evaluate::decode_joint;
 pub use super::evaluate::{evaluate, EvalPolicy, EvalResult, FloatPolicy};
 pub use super::sequence_worker::SequenceWorker;
-pub use persist::{load_policy, META_FORMAT};
+pub(crate) use persist::load_policy;
 
 mod persist;
 
@@ -79,7 +79,7 @@ impl TrainMode {
 }
 
 /// The network shape for a mode and environment (width `hidden`, LSTM `lstm`).
-pub fn net_config(
+pub(crate) fn net_config(
     mode: TrainMode,
     agents: usize,
     obs: usize,
@@ -192,7 +192,7 @@ pub struct HexapodTrainer<E: MultiAgentEnv> {
 }
 
 /// Metrics columns for `legs` agents.
-pub fn metrics_columns(legs: usize) -> Vec<String> {
+pub(crate) fn metrics_columns(legs: usize) -> Vec<String> {
     let mut c: Vec<String> = ["episode", "ticks", "success", "reward_mean"]
         .iter()
         .map(|s| s.to_string())
@@ -694,7 +694,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
 }
 
 /// The metrics CSV row of an episode (columns [`metrics_columns`]).
-pub fn metrics_row(s: &EpisodeSummary, wall_s: f64) -> Vec<f64> {
+pub(crate) fn metrics_row(s: &EpisodeSummary, wall_s: f64) -> Vec<f64> {
     let legs = s.reward_per_agent.len().max(1);
     let mean_r = s.reward_per_agent.iter().sum::<f64>() / legs as f64;
     let mut row = vec![
@@ -720,6 +720,6 @@ pub fn metrics_row(s: &EpisodeSummary, wall_s: f64) -> Vec<f64> {
 }
 
 /// The default run directory for a mode and seed.
-pub fn default_run_dir(mode: TrainMode, seed: u64) -> PathBuf {
+pub(crate) fn default_run_dir(mode: TrainMode, seed: u64) -> PathBuf {
     PathBuf::from(format!("runs/hexapod-{}-s{seed}", mode.name()))
 }

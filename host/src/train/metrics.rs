@@ -10,7 +10,7 @@ use anyhow::{ensure, Context};
 
 /// Appends rows to a metrics CSV.
 #[derive(Debug)]
-pub struct MetricsWriter {
+pub(crate) struct MetricsWriter {
     file: std::fs::File,
     columns: Vec<String>,
 }
@@ -20,7 +20,11 @@ impl MetricsWriter {
     /// = Some(n)`, an existing file with the same header is kept up to and including
     /// episode `n` (rows written after the checkpoint being resumed are dropped); otherwise
     /// the file is started afresh.
-    pub fn open(path: &Path, columns: &[&str], resume_after: Option<u64>) -> anyhow::Result<Self> {
+    pub(crate) fn open(
+        path: &Path,
+        columns: &[&str],
+        resume_after: Option<u64>,
+    ) -> anyhow::Result<Self> {
         ensure!(
             columns.first() == Some(&"episode"),
             "the first metrics column must be `episode`"
@@ -49,13 +53,8 @@ impl MetricsWriter {
         })
     }
 
-    /// The column names.
-    pub fn columns(&self) -> &[String] {
-        &self.columns
-    }
-
     /// Writes one row (one value per column) and flushes it.
-    pub fn row(&mut self, values: &[f64]) -> anyhow::Result<()> {
+    pub(crate) fn row(&mut self, values: &[f64]) -> anyhow::Result<()> {
         ensure!(
             values.len() == self.columns.len(),
             "metrics row has {} values for {} columns",

@@ -16,22 +16,27 @@
 //!   `lookahead-snake`).
 //! - [`plot`]: SVG curves from one or several run directories.
 
-pub mod a3c;
+pub(crate) mod a3c;
 pub mod checkpoint;
-pub mod config;
-pub mod evaluate;
+pub(crate) mod config;
+pub(crate) mod evaluate;
 pub mod hexapod;
 pub mod metrics;
-pub mod plot;
-pub mod pool;
-pub mod sequence_worker;
+pub(crate) mod plot;
+pub(crate) mod pool;
+pub(crate) mod sequence_worker;
 
-pub use a3c::{run_workers, Global, PushOutcome, Schedule, UpdateStats, Worker, WorkerReport};
+pub use a3c::{PushOutcome, Schedule, UpdateStats};
 pub use config::Preset;
 
 /// A progress bar over `total` items starting at `pos` (hidden when `show` is false), with
 /// the rate, the ETA and a message slot for the recent reward.
-pub fn progress_bar(total: u64, pos: u64, show: bool, label: &str) -> indicatif::ProgressBar {
+pub(crate) fn progress_bar(
+    total: u64,
+    pos: u64,
+    show: bool,
+    label: &str,
+) -> indicatif::ProgressBar {
     if !show {
         return indicatif::ProgressBar::hidden();
     }

@@ -10,7 +10,7 @@ use super::metrics::MetricsTable;
 
 /// One curve: a label and (x, y) points.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Series {
+pub(crate) struct Series {
     /// Legend label.
     pub label: String,
     /// Points (NaN values are skipped).
@@ -18,7 +18,7 @@ pub struct Series {
 }
 
 /// Centred-left moving mean over `window` points (NaNs skipped), for noisy reward curves.
-pub fn moving_mean(v: &[f64], window: usize) -> Vec<f64> {
+pub(crate) fn moving_mean(v: &[f64], window: usize) -> Vec<f64> {
     let w = window.max(1);
     (0..v.len())
         .map(|i| {
@@ -39,7 +39,7 @@ pub fn moving_mean(v: &[f64], window: usize) -> Vec<f64> {
 
 /// The series of `column` (against `episode`) from each run dir's metrics; `smooth` > 1
 /// applies [`moving_mean`]. Labels are the run directories' names.
-pub fn load_series(
+pub(crate) fn load_series(
     run_dirs: &[PathBuf],
     column: &str,
     smooth: usize,
@@ -79,7 +79,12 @@ pub fn load_series(
 }
 
 /// Draws the series on one chart into an SVG file.
-pub fn plot_svg(path: &Path, title: &str, y_label: &str, series: &[Series]) -> anyhow::Result<()> {
+pub(crate) fn plot_svg(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    series: &[Series],
+) -> anyhow::Result<()> {
     let pts = series.iter().flat_map(|s| s.points.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (
         f64::INFINITY,

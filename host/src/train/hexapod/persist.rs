@@ -45,7 +45,7 @@ struct PoolEntryMeta {
 }
 
 /// Metadata format tag of hexapod checkpoints.
-pub const META_FORMAT: &str = "ganglion-hexapod-train/1";
+pub(crate) const META_FORMAT: &str = "ganglion-hexapod-train/1";
 
 impl<E: MultiAgentEnv> HexapodTrainer<E> {
     /// The checkpoint of the current state.
@@ -180,7 +180,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
 }
 
 /// Loads the greedy float policy of a checkpoint (any mode) and its mode.
-pub fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, TrainMode, usize)> {
+pub(crate) fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, TrainMode, usize)> {
     let c = checkpoint::locate(dir)?;
     let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
         .context("checkpoint metadata")?;
