@@ -3,6 +3,8 @@
 //! per-leg policy acting for all 6 legs (the paper's 128-wide network, one LSTM step each),
 //! plus the episode reset (random start + 25 settling ticks).
 //! Criterion reports time per tick; ticks per second = 1 / that.
+// `criterion_group!` defines an undocumented `pub fn`.
+#![allow(missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use ganglion_host::env::hexapod::{HexapodEnv, HexapodEnvConfig};

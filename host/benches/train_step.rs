@@ -2,6 +2,8 @@
 //! the snake actor (7-9-9-9-9) + critic (7-64-64-1; and the authors' 7-1-1-1-1) on a batch
 //! of 89 (one episode), and the hexapod network on a 128-step sequence (BPTT, clipping at
 //! 40, Nadam). `bench/candle-cmp` runs the same steps in candle for comparison.
+// `criterion_group!` defines an undocumented `pub fn`.
+#![allow(missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use ganglion_host::nn::loss::{self, A3cCoefs, A3cTargets};
