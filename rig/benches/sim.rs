@@ -3,10 +3,12 @@
 //! Every timed region steps a world that was built (and, for the hexapod, dropped and
 //! settled) before timing began, in process and over the bus alike, so the two figures
 //! differ by the bus only, not by world construction.
+// `criterion_group!` defines an undocumented `pub fn`.
+#![allow(missing_docs)]
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_hil_sim::hexapod::*;
-use ganglion_hil_sim::node::NodeConfig;
+use ganglion_hil_sim::node::SimNodeConfig;
 use ganglion_hil_sim::run::{Driver, HexapodRun, Logged, SnakeRun};
 use ganglion_hil_sim::snake::*;
 use ganglion_rig::run::LockstepRun;
@@ -27,9 +29,9 @@ struct BusRun<R: Logged> {
 
 impl<R: Logged> BusRun<R> {
     fn new(world: R, driver: Driver, seed: u64) -> Self {
-        let cfg = NodeConfig {
+        let cfg = SimNodeConfig {
             seed,
-            ..NodeConfig::default()
+            ..SimNodeConfig::default()
         };
         let bus = MemBus::new(BusConfig::CLASSIC_1M);
         let run = LockstepRun::new(

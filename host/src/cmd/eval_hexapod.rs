@@ -14,7 +14,7 @@ use ganglion_firmware::nn::{AgentState, Output, PolicyBank, Workspace};
 use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::env::MultiAgentEnv;
 use crate::nn::SplitMix64;
-use crate::train::hexapod::{evaluate, load_policy, EvalPolicy, Mode};
+use crate::train::hexapod::{evaluate, load_policy, EvalPolicy, TrainMode};
 
 /// Arguments of `ganglion eval hexapod`.
 #[derive(clap::Args, Debug, Clone)]
@@ -53,7 +53,7 @@ pub struct Args {
 }
 
 /// The firmware's fixed-point engine as an [`EvalPolicy`] (one LSTM state per leg).
-pub struct FixedPolicy {
+pub(crate) struct FixedPolicy {
     bank: Box<PolicyBank>,
     ws: Box<Workspace>,
     states: Vec<AgentState>,
@@ -61,7 +61,7 @@ pub struct FixedPolicy {
 
 impl FixedPolicy {
     /// Loads a blob.
-    pub fn load(blob: &[u8]) -> anyhow::Result<Self> {
+    pub(crate) fn load(blob: &[u8]) -> anyhow::Result<Self> {
         let mut bank = Box::new(PolicyBank::new());
         bank.load_from(blob)
             .map_err(|e| anyhow::anyhow!("policy blob: {e}"))?;
@@ -128,7 +128,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, Some(c)) => {
             let (pol, mode, agents) = load_policy(c)?;
             anyhow::ensure!(
-                mode == Mode::Distributed || agents == env.agents(),
+                mode == TrainMode::Distributed || agents == env.agents(),
                 "a centralized {} policy only runs on the {agents}-legged robot it was trained on",
                 mode.name()
             );

@@ -50,7 +50,7 @@ impl Default for SimSetting {
 
 /// What one control tick of a compliant run gives (all in the gait's f32 except positions).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TickRecord {
+pub struct SnakeTick {
     /// Modular time ph of the step (the observation's first value).
     pub phase: f32,
     /// Motion-capture centroid after the step, m.
@@ -120,7 +120,7 @@ pub fn run_compliant(
     peg_seed: u64,
     ticks: usize,
     gains: &AdmittanceGains,
-    on_tick: impl FnMut(&TickRecord),
+    on_tick: impl FnMut(&SnakeTick),
 ) -> [f64; 3] {
     let o = SnakeOptions::data_collection();
     run_compliant_from(
@@ -144,7 +144,7 @@ pub fn run_compliant_from(
     gains: &AdmittanceGains,
     beta_nom: [f32; SHAPE_DIM],
     beta_init: [f32; SHAPE_DIM],
-    mut on_tick: impl FnMut(&TickRecord),
+    mut on_tick: impl FnMut(&SnakeTick),
 ) -> [f64; 3] {
     let mut opts = SnakeOptions::data_collection();
     opts.beta_nom = beta_nom;
@@ -167,7 +167,7 @@ pub fn run_compliant_from(
         }
         let theta = gait.compliant_tick(&tau, gains);
         step_world(&mut w, setting, &theta);
-        on_tick(&TickRecord {
+        on_tick(&SnakeTick {
             phase: obs[0][0],
             pos: w.mocap(),
             obs,
@@ -201,7 +201,7 @@ pub struct RunTick {
 /// Runs the learned loop (`setting.learned_gait`, by default [`SnakeOptions::deployment`]): every tick the six window
 /// observations go through the FIRMWARE fixed-point engine (`policy`), the actions through
 /// `SnakeGait::apply_actions`. Returns the start position and one record per tick.
-pub fn run_learned(
+pub(crate) fn run_learned(
     setting: &SimSetting,
     peg_seed: u64,
     ticks: usize,
@@ -280,7 +280,7 @@ pub fn run_compliant_log(
 
 /// Header of a per-run CSV log (positions under the robot logs' `currentpos_*` names, so
 /// `ganglion log cycles` reads it).
-pub fn log_header() -> String {
+pub(crate) fn log_header() -> String {
     let mut h = String::from("step,current_time_s,currentpos_x,currentpos_y,currentpos_z");
     for w in 0..WINDOWS {
         h.push_str(&format!(",amp_w{w}"));
@@ -295,7 +295,11 @@ pub fn log_header() -> String {
 }
 
 /// Writes a per-run CSV log.
-pub fn write_log(path: &std::path::Path, start: [f64; 3], log: &[RunTick]) -> anyhow::Result<()> {
+pub(crate) fn write_log(
+    path: &std::path::Path,
+    start: [f64; 3],
+    log: &[RunTick],
+) -> anyhow::Result<()> {
     use std::fmt::Write as _;
     let mut s = log_header();
     s.push('\n');
