@@ -26,7 +26,7 @@ use ganglion_protocol::frame::{CanBus, Frame, TxError};
 use crate::candump::{CandumpWriter, LineSink, Stamp, Tee};
 use crate::fault::{FaultControl, FaultError, FaultSpec, Faults};
 use crate::mem::{BusConfig, MemBus, MemEndpoint, MemError};
-use crate::socketcan::{SocketCanBus, SocketCanError};
+use crate::socketcan::{IdFilter, SocketCanBus, SocketCanError};
 
 /// Which bus.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -284,6 +284,20 @@ impl std::error::Error for DeviceError {}
 pub type EndpointError = FaultError<DeviceError>;
 
 impl Device {
+    /// On SocketCAN, accept only frames matching one of `filters` from now on, in the
+    /// kernel, as a CAN controller's hardware acceptance filters do: a party that needs only
+    /// its commands then cannot lose them to a socket queue filled with other traffic (bulk
+    /// uploads, telemetry) while it computes a physics step. On the in-memory bus nothing
+    /// changes: its receive queues hold 65,536 frames and never overflow in a run, and the
+    /// party ignores the other frames anyway. An empty list accepts nothing (the kernel's
+    /// meaning).
+    pub fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), DeviceError> {
+        match self {
+            Device::Mem(_) => Ok(()),
+            Device::Can(s) => s.set_filters(filters).map_err(DeviceError::Can),
+        }
+    }
+
     /// The in-memory endpoint, if this is one.
     pub fn as_mem(&self) -> Option<&MemEndpoint> {
         match self {
@@ -315,6 +329,11 @@ impl CanBus for Device {
             Device::Can(s) => s.try_recv(now_ns).map_err(DeviceError::Can),
         }
     }
+}
+
+/// Set `ep`'s acceptance filters (see [`Device::set_filters`]).
+pub fn set_filters(ep: &mut Endpoint, filters: &[IdFilter]) -> Result<(), DeviceError> {
+    ep.inner_mut().inner_mut().set_filters(filters)
 }
 
 /// The in-memory endpoint under an [`Endpoint`], if it is one.

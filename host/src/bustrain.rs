@@ -551,6 +551,8 @@ impl<E: MultiAgentEnv + Send + 'static> HostParty for BusTrainer<E> {
 pub struct RigReport {
     /// The controller's counters.
     pub controller: ganglion_firmware::node::NodeStats,
+    /// The controller's bus counters (frames in and out, lost to bus errors).
+    pub link: ganglion_rig::controller::LinkStats,
     /// The simulator's counters.
     pub sim: ganglion_rig::hexapod::HexapodSimStats,
     /// Bus time the run took, s (virtual on the in-memory bus).
@@ -604,7 +606,11 @@ pub fn run_with_simulated_robot(
 ) -> Result<RigReport> {
     use ganglion_rig::{node_config, Banks, RobotKind, Scheduler, SoftController};
     // Receivers first: vcan drops frames nobody is bound to.
-    let robot_bus = open.endpoint("robot")?;
+    let mut robot_bus = open.endpoint("robot")?;
+    // The robot takes only its commands and the episode announcements, as module firmware
+    // filters in hardware: the uploads and telemetry on a real interface must not fill its
+    // socket while it computes a physics step (commands were lost that way in the VM).
+    ganglion_bus::open::set_filters(&mut robot_bus, &ganglion_rig::hexapod::accepted_ids())?;
     let ctl_bus = open.endpoint("controller")?;
     let host_bus = open.endpoint("host")?;
     let mut banks = Banks::new();
@@ -695,6 +701,7 @@ pub fn run_with_simulated_robot(
     }
     Ok(RigReport {
         controller: ctl.stats(),
+        link: ctl.link(),
         sim: sim_stats,
         bus_seconds: sched.now() as f64 / 1e9,
     })

@@ -140,12 +140,36 @@ pub struct HexapodSimStats {
     pub timeouts: u64,
     /// Episode starts the robot was placed for.
     pub placements: u64,
+    /// Commands the modules received.
+    pub commands: u64,
+    /// Replies the modules sent.
+    pub replies: u64,
+    /// Times the endpoint's transmit queue was full.
+    pub tx_full: u64,
 }
 
 /// The simulated hexapod on the bus.
 pub struct HexapodSim<B: CanBus> {
     sim: SimNode<B, HexapodWorld>,
     placements: Arc<AtomicU64>,
+}
+
+/// The frames the simulated hexapod needs: the actuator commands (ids 0x000-0x03F) and the
+/// controllers' heartbeats (0x0A0-0x0AF, where episode starts are announced). For an
+/// endpoint's acceptance filters ([`ganglion_bus::open::set_filters`]).
+pub fn accepted_ids() -> [ganglion_bus::socketcan::IdFilter; 2] {
+    use ganglion_bus::socketcan::IdFilter;
+    use ganglion_protocol::Id;
+    [
+        IdFilter {
+            id: Id::Standard(ids::ACTUATOR_CMD_BASE),
+            mask: 0x7C0,
+        },
+        IdFilter {
+            id: Id::Standard(ids::HEARTBEAT_BASE),
+            mask: 0x7F0,
+        },
+    ]
 }
 
 impl<B: CanBus> HexapodSim<B> {
@@ -202,6 +226,9 @@ impl<B: CanBus> HexapodSim<B> {
             ticks: st.ticks,
             timeouts: st.gate_timeouts,
             placements: self.placements.load(Ordering::Relaxed),
+            commands: st.commands,
+            replies: st.replies,
+            tx_full: st.tx_full,
         }
     }
 }
