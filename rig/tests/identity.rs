@@ -124,7 +124,7 @@ fn hexapod_same_trajectory_over_the_bus_and_in_process() {
 #[test]
 fn snake_same_trajectory_over_the_bus_and_in_process() {
     let period = (core::f64::consts::PI / 160.0 * 1e9).round() as u64;
-    let gated = ganglion_hil_sim::node::Clock::Gated {
+    let gated = ganglion_hil_sim::node::SimClock::Gated {
         timeout_ns: 500_000_000,
         min_period_ns: period,
     };
