@@ -231,6 +231,53 @@ impl Default for SnakeRun {
     }
 }
 
+/// A run spec: its world, the built-in driver for it, its length and seed. Whatever runs a
+/// spec (the rig's lockstep runs, `ganglion sim` on a wall clock) takes any of them.
+pub trait RunSpec {
+    /// The world it builds.
+    type World: Logged;
+    /// The world, built.
+    fn world(&self) -> Self::World;
+    /// The built-in driver.
+    fn driver(&self) -> Driver;
+    /// Control ticks of the run.
+    fn ticks(&self) -> u64;
+    /// Seed of the world and the module noise.
+    fn seed(&self) -> u64;
+}
+
+impl RunSpec for SnakeRun {
+    type World = SnakeWorld;
+    fn world(&self) -> SnakeWorld {
+        SnakeRun::world(self)
+    }
+    fn driver(&self) -> Driver {
+        SnakeRun::driver(self)
+    }
+    fn ticks(&self) -> u64 {
+        SnakeRun::ticks(self)
+    }
+    fn seed(&self) -> u64 {
+        self.seed
+    }
+}
+
+impl RunSpec for HexapodRun {
+    type World = HexapodWorld;
+    fn world(&self) -> HexapodWorld {
+        HexapodRun::world(self)
+    }
+    fn driver(&self) -> Driver {
+        HexapodRun::driver(self)
+    }
+    fn ticks(&self) -> u64 {
+        HexapodRun::ticks(self)
+    }
+    fn seed(&self) -> u64 {
+        self.seed
+    }
+}
+
 impl SnakeRun {
     /// The world: pegs from the seed, the body in the gait's start pose.
     pub fn world(&self) -> SnakeWorld {

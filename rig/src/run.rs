@@ -100,7 +100,7 @@ pub fn run_lockstep_mem<R: Logged>(
 ) -> Result<SimNode<MemEndpoint, R>, RunError> {
     let bus = MemBus::new(BusConfig::CLASSIC_1M);
     let (sim, drv) = (bus.endpoint("sim"), bus.endpoint("driver"));
-    run_lockstep_on(&bus, sim, drv, world, driver, cfg, ticks, out)
+    LockstepRun::new(&bus, sim, drv, world, driver, cfg).run(ticks, out)
 }
 
 /// A lockstep run built and ready: the node (the SYNC master through the one gate) and the
@@ -144,6 +144,16 @@ impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
         }
     }
 
+    /// Write the CSV header, run `ticks` ticks writing a row each, and hand back the node
+    /// (for the final state and counters).
+    pub fn run(mut self, ticks: u64, out: &mut dyn Write) -> Result<SimNode<B, R>, RunError> {
+        writeln!(out, "{}", self.node.robot().log_header())?;
+        for _ in 0..ticks {
+            self.tick(out)?;
+        }
+        Ok(self.node)
+    }
+
     /// Run until the physics stepped once more, then write its CSV row to `out`.
     pub fn tick(&mut self, out: &mut dyn Write) -> Result<(), RunError> {
         let target = self.logged + 1;
@@ -159,29 +169,6 @@ impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
         self.node.robot().log_row(target, out)?;
         Ok(())
     }
-}
-
-/// [`run_lockstep_mem`] on a given in-memory bus (e.g. one with a capture tap), through
-/// endpoints of it the caller made (`node_bus` for the simulator, `driver_bus` for the
-/// driver, possibly wrapped). The bus's virtual time is the clock; `cfg.clock` is replaced
-/// by the lockstep gate.
-#[allow(clippy::too_many_arguments)]
-pub fn run_lockstep_on<R: Logged, B: CanBus, D: CanBus>(
-    bus: &MemBus,
-    node_bus: B,
-    driver_bus: D,
-    world: R,
-    driver: Driver,
-    cfg: SimNodeConfig,
-    ticks: u64,
-    out: &mut dyn Write,
-) -> Result<SimNode<B, R>, RunError> {
-    writeln!(out, "{}", world.log_header())?;
-    let mut run = LockstepRun::new(bus, node_bus, driver_bus, world, driver, cfg);
-    for _ in 0..ticks {
-        run.tick(out)?;
-    }
-    Ok(run.node)
 }
 
 /// Run the snake on an in-memory bus in lockstep with the built-in serpenoid driver,

@@ -22,10 +22,10 @@ use std::io::Write;
 
 use anyhow::{bail, Context};
 use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
-use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig};
-use ganglion_hil_sim::run::{Driver, HexapodRun, Logged, SnakeRun};
+use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig, SimRobot};
+use ganglion_hil_sim::run::{HexapodRun, Logged, RunSpec, SnakeRun};
 use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams, SnakeWorld};
-use ganglion_rig::run::{run_lockstep_on, DriverNode};
+use ganglion_rig::run::{DriverNode, LockstepRun};
 use ganglion_rig::{Party, RigError, RobotKind, Scheduler};
 
 use crate::bus::BusArgs;
@@ -143,16 +143,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seconds: args.seconds,
                 ..HexapodRun::default()
             };
-            let driver = driver_on.then(|| run.driver());
-            let (node, stats) = run_on(
-                &mut open,
-                run.world(),
-                driver,
-                args.seed,
-                pace,
-                run.ticks(),
-                &mut *log,
-            )?;
+            let (node, stats) = run_on(&mut open, &run, driver_on, pace, &mut *log)?;
             let w: &HexapodWorld = node.robot();
             let p = w.body_position();
             let (r, pi) = w.roll_pitch();
@@ -195,16 +186,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seconds: args.seconds,
                 ..SnakeRun::default()
             };
-            let driver = driver_on.then(|| run.driver());
-            let (node, stats) = run_on(
-                &mut open,
-                run.world(),
-                driver,
-                args.seed,
-                pace,
-                run.ticks(),
-                &mut *log,
-            )?;
+            let (node, stats) = run_on(&mut open, &run, driver_on, pace, &mut *log)?;
             let w: &SnakeWorld = node.robot();
             let m = w.mocap();
             format!(
@@ -283,15 +265,15 @@ impl WallStats {
 
 /// Put `world` on the opened bus and run `ticks` control ticks at `pace`, with the open-loop
 /// driver if given, logging one row per tick.
-fn run_on<R: Logged>(
+fn run_on<S: RunSpec>(
     open: &mut OpenBus,
-    world: R,
-    driver: Option<Driver>,
-    seed: u64,
+    spec: &S,
+    driver_on: bool,
     pace: Pace,
-    ticks: u64,
     out: &mut dyn Write,
-) -> anyhow::Result<(SimNode<Endpoint, R>, WallStats)> {
+) -> anyhow::Result<(SimNode<Endpoint, S::World>, WallStats)> {
+    let (world, seed, ticks) = (spec.world(), spec.seed(), spec.ticks());
+    let driver = driver_on.then(|| spec.driver());
     let mut cfg = SimNodeConfig {
         seed,
         ..SimNodeConfig::default()
@@ -317,7 +299,7 @@ fn run_on<R: Logged>(
         // The node and the driver are endpoints of the opened bus, so a --candump tap sees
         // their traffic; the run is the library's, bit for bit.
         let (sim, drv) = (open.endpoint("sim")?, open.endpoint("driver")?);
-        let node = run_lockstep_on(&mem, sim, drv, world, driver, cfg, ticks, out)?;
+        let node = LockstepRun::new(&mem, sim, drv, world, driver, cfg).run(ticks, out)?;
         return Ok((
             node,
             WallStats {
