@@ -269,15 +269,9 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
         self.tx.len()
     }
 
-    /// Feed a received frame. Frames on other ids than `host_to_ctrl(node)` and `bulk(node)`
-    /// are ignored. `bank` is the inactive weight bank.
-    pub fn on_frame(&mut self, frame: &Frame, bank: &mut [u8]) -> Result<Received<'_>, LinkError> {
-        let id = frame.id();
-        let mine =
-            Some(id) == ids::host_to_ctrl(self.cfg.node) || Some(id) == ids::bulk(self.cfg.node);
-        if !mine {
-            return Ok(Received::Nothing);
-        }
+    /// The reassembler and the state machine's view of the rest (disjoint borrows: a message
+    /// borrowed from the reassembler is handled by the core).
+    fn split(&mut self) -> (&mut Reassembler<MAX_HOST_MSG, 2>, Core<'_, BITMAP_BYTES>) {
         let Self {
             reasm,
             cfg,
@@ -290,21 +284,36 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
             tx,
             tid,
         } = self;
+        (
+            reasm,
+            Core {
+                cfg,
+                state,
+                session,
+                got,
+                received,
+                active,
+                swap_pending,
+                tx,
+                tid,
+            },
+        )
+    }
+
+    /// Feed a received frame. Frames on other ids than `host_to_ctrl(node)` and `bulk(node)`
+    /// are ignored. `bank` is the inactive weight bank.
+    pub fn on_frame(&mut self, frame: &Frame, bank: &mut [u8]) -> Result<Received<'_>, LinkError> {
+        let id = frame.id();
+        let mine =
+            Some(id) == ids::host_to_ctrl(self.cfg.node) || Some(id) == ids::bulk(self.cfg.node);
+        if !mine {
+            return Ok(Received::Nothing);
+        }
+        let (reasm, mut core) = self.split();
         let Some(t) = reasm.push(frame)? else {
             return Ok(Received::Nothing);
         };
         let msg = HostMsg::decode(t.payload)?;
-        let mut core = Core {
-            cfg,
-            state,
-            session,
-            got,
-            received,
-            active,
-            swap_pending,
-            tx,
-            tid,
-        };
         match msg {
             HostMsg::Begin { .. }
             | HostMsg::Chunk { .. }
@@ -319,57 +328,11 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
     /// Handle an upload message decoded elsewhere (Begin, Chunk, End, Commit, Abort, Query;
     /// other messages are ignored and give `None`).
     pub fn on_msg(&mut self, msg: &HostMsg<'_>, bank: &mut [u8]) -> Option<UploadEvent> {
-        let Self {
-            cfg,
-            state,
-            session,
-            got,
-            received,
-            active,
-            swap_pending,
-            tx,
-            tid,
-            ..
-        } = self;
-        Core {
-            cfg,
-            state,
-            session,
-            got,
-            received,
-            active,
-            swap_pending,
-            tx,
-            tid,
-        }
-        .handle(msg, bank)
+        self.split().1.handle(msg, bank)
     }
 
     fn queue_status(&mut self) {
-        let Self {
-            cfg,
-            state,
-            session,
-            got,
-            received,
-            active,
-            swap_pending,
-            tx,
-            tid,
-            ..
-        } = self;
-        Core {
-            cfg,
-            state,
-            session,
-            got,
-            received,
-            active,
-            swap_pending,
-            tx,
-            tid,
-        }
-        .queue_status_reports(1);
+        self.split().1.queue_status_reports(1);
     }
 }
 
