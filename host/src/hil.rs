@@ -71,9 +71,15 @@ pub(crate) fn upload_while_standing(
     blob: &[u8],
     seed: u64,
     candump: Option<&std::path::Path>,
+    faults: (ganglion_bus::FaultSpec, u64),
 ) -> Result<UploadSummary> {
-    // The bus (with its can-utils log, if asked for) as every command opens it.
-    let open = ganglion_bus::OpenBus::open(&ganglion_bus::BusSpec::Mem { fd: false }, candump)?;
+    // The bus (with its can-utils log and faults, if asked for) as every command opens it.
+    let mut open = ganglion_bus::OpenBus::open_with(
+        &ganglion_bus::BusSpec::Mem { fd: false },
+        candump,
+        faults.0,
+        faults.1,
+    )?;
     let bus: MemBus = open
         .mem()
         .cloned()
@@ -85,7 +91,7 @@ pub(crate) fn upload_while_standing(
     let world = HexapodSetup::new(desc, Terrain::Slope(10.0), seed).standing(seed);
     // hil-sim sends the protocol's sensor payloads itself: the node sits on the bus directly.
     let mut sim = SimNode::new(
-        bus.endpoint("robot"),
+        open.endpoint("robot")?,
         world,
         SimNodeConfig {
             // The robot's own 20 ms tick; it sends SYNC and the controller ticks on it.
@@ -96,12 +102,12 @@ pub(crate) fn upload_while_standing(
     );
     let mut banks = Banks::new();
     let cfg = node_config(RobotKind::Hexapod, Mode::Learned, true);
-    let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
+    let mut ctl = SoftController::new(cfg, &mut banks, open.endpoint("controller")?);
     let mut opts = UploadOptions::classic(0);
     opts.progress_bar = false;
     let mut up = Uploader::new(blob, opts)?;
     up.set_bus_config(bus.config());
-    let mut host = UploadParty::new(bus.endpoint("host"), up);
+    let mut host = UploadParty::new(open.endpoint("host")?, up);
     let mut sched = Scheduler::virtual_time(bus.clone());
     let limit = 120_000_000_000u64;
     let report: UploadReport = loop {

@@ -48,6 +48,13 @@ pub struct Args {
     /// Write a can-utils (`candump -L`) log of the upload's bus traffic to this file.
     #[arg(long)]
     pub candump: Option<PathBuf>,
+    /// Faults on the upload step's bus endpoints, e.g. `loss=0.05,busoff=2s+100ms` (see
+    /// `ganglion sim --help`).
+    #[arg(long, value_parser = crate::bus::parse_faults)]
+    pub faults: Option<ganglion_bus::FaultSpec>,
+    /// Seed of the fault draws.
+    #[arg(long, default_value_t = 0)]
+    pub fault_seed: u64,
     /// Hide progress bars.
     #[arg(long)]
     pub quiet: bool,
@@ -136,7 +143,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
 
     println!("[3/5] streaming the policy over the in-memory CAN bus to the soft controller");
-    let up = crate::hil::upload_while_standing(&blob, a.seed, a.candump.as_deref())?;
+    let up = crate::hil::upload_while_standing(
+        &blob,
+        a.seed,
+        a.candump.as_deref(),
+        (a.faults.clone().unwrap_or_default(), a.fault_seed),
+    )?;
     println!("      {}", up.summary());
 
     println!(
