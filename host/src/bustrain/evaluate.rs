@@ -3,6 +3,10 @@
 
 use super::*;
 
+/// How much slower than real time gated lockstep may run on a slow machine before a wait
+/// counted in bus time gives up (the emulated vcan VM: 4-5x).
+const STRETCH: u64 = 10;
+
 /// One evaluation episode on the bus.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BusOutcome {
@@ -52,7 +56,13 @@ impl<'b> BusEvaluator<'b> {
         let node = upload.node;
         let n = settle + active_ticks;
         let mut up = upload;
-        up.live_timeout_ns = up.live_timeout_ns.max(4 * u64::from(n) * 20_000_000);
+        // The blob goes live at the next episode start, up to one episode of `n` ticks after
+        // the commit. The timeout is the controller's time (ns on the caller's clock): on the
+        // wall clock, gated lockstep stretches a tick on a slow machine (the emulated vcan VM
+        // ran 10-13 ticks/s instead of 50), so allow 4 episodes at a tenth of the real rate.
+        up.live_timeout_ns = up
+            .live_timeout_ns
+            .max(4 * u64::from(n) * 20_000_000 * STRETCH);
         let uploader = Uploader::new(blob, up)?;
         let version = ganglion_protocol::blob::Blob::parse(blob)
             .map_err(|e| anyhow!("not a policy blob: {e:?}"))?
