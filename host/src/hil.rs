@@ -107,7 +107,7 @@ pub(crate) fn upload_while_standing(
     opts.progress_bar = false;
     let mut up = Uploader::new(blob, opts)?;
     up.set_bus_config(bus.config());
-    let mut host = UploadParty::new(open.endpoint("host")?, up);
+    let mut host = UploadParty::new(open.endpoint("host")?, Some(up));
     let mut sched = Scheduler::virtual_time(bus.clone());
     let limit = 120_000_000_000u64;
     let report: UploadReport = loop {
@@ -118,7 +118,9 @@ pub(crate) fn upload_while_standing(
             bail!(
                 "upload did not finish in {} s of bus time: {}",
                 limit / 1_000_000_000,
-                host.uploader().progress_line()
+                host.uploader()
+                    .map(|u| u.progress_line())
+                    .unwrap_or_default()
             );
         }
         sched.step(

@@ -13,6 +13,8 @@
 //! Sans-IO like the sender: the caller owns the clock and the bus ([`upload_blocking`] is
 //! the loop the `upload` command uses).
 
+use std::borrow::BorrowMut;
+
 use anyhow::{anyhow, bail};
 use ganglion_bus::mem::{frame_time_ns, BusConfig, MemBus};
 use ganglion_protocol::blob::Blob;
@@ -444,64 +446,70 @@ impl<'b> Uploader<'b> {
     }
 }
 
-/// The host's side of an upload as a rig [`Party`]: the uploader on the host's endpoint. Its
-/// outcome is in [`UploadParty::outcome`] once it finished.
-pub(crate) struct UploadParty<'b, B: CanBus> {
+/// The host's side of an upload as a rig [`Party`]: the uploader (owned, or borrowed across
+/// several runs) on the host's endpoint, or, without one, a host that only drains what it
+/// receives. The outcome is in [`UploadParty::take_outcome`] once it finished; after that it
+/// drains.
+pub struct UploadParty<'b, B: CanBus, U: BorrowMut<Uploader<'b>> = Uploader<'b>> {
     /// The host's endpoint.
     pub bus: B,
-    up: Uploader<'b>,
+    up: Option<U>,
+    done: bool,
     outcome: Option<anyhow::Result<UploadReport>>,
+    _blob: core::marker::PhantomData<Uploader<'b>>,
 }
 
-impl<'b, B: CanBus> UploadParty<'b, B> {
-    /// Upload with `up` over `bus`.
-    pub(crate) fn new(bus: B, up: Uploader<'b>) -> Self {
+impl<'b, B: CanBus, U: BorrowMut<Uploader<'b>>> UploadParty<'b, B, U> {
+    /// Upload with `up` over `bus` (`None`: only drain the endpoint).
+    pub fn new(bus: B, up: Option<U>) -> Self {
         UploadParty {
             bus,
             up,
+            done: false,
             outcome: None,
+            _blob: core::marker::PhantomData,
         }
     }
     /// The uploader.
-    pub(crate) fn uploader(&self) -> &Uploader<'b> {
-        &self.up
+    pub fn uploader(&self) -> Option<&Uploader<'b>> {
+        self.up.as_ref().map(|u| u.borrow())
     }
     /// True once the upload finished (done or failed).
-    pub(crate) fn finished(&self) -> bool {
-        self.outcome.is_some()
+    pub fn finished(&self) -> bool {
+        self.done
     }
-    /// The outcome, once finished (taken).
-    pub(crate) fn take_outcome(&mut self) -> Option<anyhow::Result<UploadReport>> {
+    /// The outcome, once finished (taken: later calls give `None`).
+    pub fn take_outcome(&mut self) -> Option<anyhow::Result<UploadReport>> {
         self.outcome.take()
     }
 }
 
-impl<B: CanBus> Party for UploadParty<'_, B> {
+impl<'b, B: CanBus, U: BorrowMut<Uploader<'b>>> Party for UploadParty<'b, B, U> {
     fn poll(&mut self, now: u64) -> Result<(), RigError> {
+        let active = !self.done;
         // A receive error (bus-off) is a fault like a lost frame: the sender's timeouts and
         // the resume deal with it.
         while let Ok(Some(f)) = self.bus.try_recv(now) {
-            if self.outcome.is_none() {
-                self.up.on_frame(now, &f);
+            if let (true, Some(u)) = (active, self.up.as_mut()) {
+                u.borrow_mut().on_frame(now, &f);
             }
         }
-        if self.outcome.is_none() {
-            match self.up.poll(now, &mut self.bus) {
+        if let (true, Some(u)) = (active, self.up.as_mut()) {
+            match u.borrow_mut().poll(now, &mut self.bus) {
                 Ok(UploadPoll::Done(r)) => self.outcome = Some(Ok(r)),
                 Ok(UploadPoll::Running) => {}
                 Err(e) => self.outcome = Some(Err(e)),
             }
+            self.done = self.outcome.is_some();
         }
         Ok(())
     }
     fn next_wakeup(&self, now: u64) -> Option<u64> {
-        if self.outcome.is_some() {
-            return self.bus.next_release_ns();
-        }
-        [self.up.next_wakeup(now), self.bus.next_release_ns()]
-            .into_iter()
-            .flatten()
-            .min()
+        let up = match (&self.up, self.done) {
+            (Some(u), false) => u.borrow().next_wakeup(now),
+            _ => None,
+        };
+        [up, self.bus.next_release_ns()].into_iter().flatten().min()
     }
 }
 
@@ -521,7 +529,7 @@ pub fn upload_blocking<B: CanBus>(
     if let Some(m) = mem {
         up.set_bus_config(m.config());
     }
-    let mut host = UploadParty::new(bus, up);
+    let mut host = UploadParty::new(bus, Some(up));
     let t0 = sched.now();
     let until = t0.saturating_add(timeout_ns);
     while sched.now() < until && !host.finished() {
@@ -537,7 +545,9 @@ pub fn upload_blocking<B: CanBus>(
         None => bail!(
             "upload timed out after {:.1} s: {}",
             (sched.now() - t0) as f64 / 1e9,
-            host.up.progress_line()
+            host.uploader()
+                .map(|u| u.progress_line())
+                .unwrap_or_default()
         ),
     }
 }

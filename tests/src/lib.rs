@@ -7,12 +7,9 @@
 
 use ganglion_bus::{BusSpec, Endpoint, FaultControl, OpenBus};
 use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
-use ganglion_host::uploader::{UploadPoll, UploadReport, Uploader};
-use ganglion_protocol::frame::CanBus;
+use ganglion_host::uploader::{UploadParty, UploadReport, Uploader};
 use ganglion_protocol::msg::Mode;
-use ganglion_rig::{
-    node_config, Banks, Party, RigError, RobotKind, RobotParty, Scheduler, SoftController,
-};
+use ganglion_rig::{node_config, Banks, Party, RobotKind, RobotParty, Scheduler, SoftController};
 
 /// A hexapod policy blob with seeded weights (the shape the trainer exports), quantized with
 /// a seeded calibration set.
@@ -93,47 +90,6 @@ pub struct Hil<'a> {
     pub ticks: Vec<ControllerTick>,
 }
 
-/// The host during a [`Hil::run_for`]: the uploader, if any, else a drain.
-struct HostSide<'h, 'u, 'b> {
-    bus: &'h mut Endpoint,
-    up: Option<&'u mut Uploader<'b>>,
-    report: Option<UploadReport>,
-    error: Option<anyhow::Error>,
-}
-
-impl Party for HostSide<'_, '_, '_> {
-    fn poll(&mut self, now: u64) -> Result<(), RigError> {
-        match self.up.as_deref_mut() {
-            Some(u) => {
-                while let Ok(Some(f)) = self.bus.try_recv(now) {
-                    u.on_frame(now, &f);
-                }
-                if self.report.is_none() && self.error.is_none() {
-                    match u.poll(now, &mut *self.bus) {
-                        Ok(UploadPoll::Done(r)) => self.report = Some(r),
-                        Ok(UploadPoll::Running) => {}
-                        Err(e) => {
-                            let m = format!("{e:#}");
-                            self.error = Some(e);
-                            return Err(RigError::new("host", m));
-                        }
-                    }
-                }
-            }
-            // The host is on the bus and drains what it gets.
-            None => while let Ok(Some(_)) = self.bus.try_recv(now) {},
-        }
-        Ok(())
-    }
-    fn next_wakeup(&self, now: u64) -> Option<u64> {
-        let up = match (&self.up, &self.report) {
-            (Some(u), None) => u.next_wakeup(now),
-            _ => None,
-        };
-        [up, self.bus.next_release_ns()].into_iter().flatten().min()
-    }
-}
-
 impl<'a> Hil<'a> {
     /// `robot` driven by a controller over `banks` (learned mode if `mode` says so) on the
     /// bus [`bus_spec`] names. On the in-memory bus time is virtual (deterministic); on an
@@ -193,22 +149,20 @@ impl<'a> Hil<'a> {
         up: Option<&mut Uploader<'_>>,
     ) -> anyhow::Result<Option<UploadReport>> {
         let until = self.sched.now() + ns;
-        let mut host = HostSide {
-            bus: &mut self.host,
-            up,
-            report: None,
-            error: None,
-        };
+        // The host: the upload in progress, if any, else it drains what it gets.
+        let mut host = UploadParty::new(&mut self.host, up);
+        let mut report = None;
         while self.sched.now() < until {
             let before = self.ctl.stats().ticks;
-            let r = self.sched.step(
+            self.sched.step(
                 &mut [&mut self.robot as &mut dyn Party, &mut self.ctl, &mut host],
                 until,
-            );
-            if let Some(e) = host.error.take() {
-                return Err(e);
+            )?;
+            match host.take_outcome() {
+                Some(Ok(r)) => report = Some(r),
+                Some(Err(e)) => return Err(e),
+                None => {}
             }
-            r?;
             if self.ctl.stats().ticks != before {
                 let n = self.ctl.node();
                 self.ticks.push(ControllerTick {
@@ -218,7 +172,7 @@ impl<'a> Hil<'a> {
                 });
             }
         }
-        Ok(host.report)
+        Ok(report)
     }
 
     /// Ticks at which the live policy version changed, with the new version.
