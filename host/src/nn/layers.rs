@@ -3,11 +3,13 @@
 //! workspaces).
 //!
 //! Dense kernels are stored `[in, out]` row-major (TensorFlow's layout, and the authors'
-//! JSON export): the forward pass is a sequence of `y_row += x_i * K_row_i` updates (axpy),
-//! which the compiler vectorises; the input gradient is a dot product of contiguous rows.
+//! JSON export). Every product goes through [`super::matmul::matmul`] (the `gemm` crate,
+//! chosen by measurement over hand loops and `matrixmultiply`); the element-wise parts
+//! (activations, softmax, bias sums) are loops here.
 //! Backward functions ADD into their outputs (`dx`, `dw`, `db`), so gradients from several
 //! consumers (residual connections, several heads, batches) accumulate without copies.
 
+use super::matmul::{matmul, Op};
 use super::Float;
 
 /// Element-wise activation functions.
@@ -46,6 +48,24 @@ pub fn sigmoid<T: Float>(x: T) -> T {
     } else {
         let e = x.exp();
         e / (T::ONE + e)
+    }
+}
+
+/// tanh x through one `exp`: `sign(x) (1 - 2 / (e^{2|x|} + 1))`.
+///
+/// The LSTM cell takes two tanh per unit and tick, and glibc's `tanhf` (through `expm1f`)
+/// was 19 % of a hexapod update; `expf` is several times cheaper. The absolute error stays
+/// within a few units of the type's epsilon (1.2e-7 in f32), which is what the cell's sums
+/// see; the relative error grows only below |x| ~ 1e-3, where the value itself is tiny.
+/// Saturates to ±1 without overflow (e^{2|x|} = ∞ gives 1 − 0).
+#[inline(always)]
+pub fn tanh_exp<T: Float>(x: T) -> T {
+    let a = x.abs();
+    let t = T::ONE - (T::ONE + T::ONE) / ((a + a).exp() + T::ONE);
+    if x < T::ZERO {
+        -t
+    } else {
+        t
     }
 }
 
@@ -90,7 +110,7 @@ pub(crate) fn activate_backward<T: Float>(act: LayerActivation, y: &[T], d: &mut
 /// floating-point non-associativity; the summation order is fixed, so results are
 /// deterministic).
 #[inline]
-pub(crate) fn dot<T: Float>(a: &[T], b: &[T]) -> T {
+pub fn dot<T: Float>(a: &[T], b: &[T]) -> T {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [T::ZERO; 8];
@@ -111,7 +131,7 @@ pub(crate) fn dot<T: Float>(a: &[T], b: &[T]) -> T {
 
 /// y += a * x.
 #[inline]
-pub(crate) fn axpy<T: Float>(a: T, x: &[T], y: &mut [T]) {
+pub fn axpy<T: Float>(a: T, x: &[T], y: &mut [T]) {
     for (yv, xv) in y.iter_mut().zip(x) {
         *yv += a * *xv;
     }
@@ -120,7 +140,7 @@ pub(crate) fn axpy<T: Float>(a: T, x: &[T], y: &mut [T]) {
 /// Dense forward for `batch` rows: `y[b] = x[b] K + bias` (overwrites `y`).
 ///
 /// `x`: `[batch, n_in]`, `k`: `[n_in, n_out]`, `bias`: `[n_out]`, `y`: `[batch, n_out]`.
-pub(crate) fn dense_forward<T: Float>(
+pub fn dense_forward<T: Float>(
     x: &[T],
     k: &[T],
     bias: &[T],
@@ -129,24 +149,15 @@ pub(crate) fn dense_forward<T: Float>(
     n_in: usize,
     n_out: usize,
 ) {
-    debug_assert!(x.len() >= batch * n_in && y.len() >= batch * n_out);
     debug_assert!(k.len() == n_in * n_out && bias.len() == n_out);
-    for (xr, yr) in x
-        .chunks_exact(n_in)
-        .zip(y.chunks_exact_mut(n_out))
-        .take(batch)
-    {
+    for yr in y.chunks_exact_mut(n_out).take(batch) {
         yr.copy_from_slice(bias);
-        for (&xi, kr) in xr.iter().zip(k.chunks_exact(n_out)) {
-            if xi != T::ZERO {
-                axpy(xi, kr, yr);
-            }
-        }
     }
+    matmul_acc(x, k, y, batch, n_in, n_out);
 }
 
 /// `y[b] += x[b] K` without bias (the LSTM's recurrent half).
-pub(crate) fn matmul_acc<T: Float>(
+pub fn matmul_acc<T: Float>(
     x: &[T],
     k: &[T],
     y: &mut [T],
@@ -154,23 +165,13 @@ pub(crate) fn matmul_acc<T: Float>(
     n_in: usize,
     n_out: usize,
 ) {
-    for (xr, yr) in x
-        .chunks_exact(n_in)
-        .zip(y.chunks_exact_mut(n_out))
-        .take(batch)
-    {
-        for (&xi, kr) in xr.iter().zip(k.chunks_exact(n_out)) {
-            if xi != T::ZERO {
-                axpy(xi, kr, yr);
-            }
-        }
-    }
+    matmul(batch, n_in, n_out, x, Op::Plain, k, Op::Plain, y, true);
 }
 
 /// Dense backward: given `dy = dL/dy` (`[batch, n_out]`), ADDS `x^T dy` into `dk`,
 /// `sum_b dy[b]` into `db` (if given) and `dy K^T` into `dx` (if given).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn dense_backward<T: Float>(
+pub fn dense_backward<T: Float>(
     x: &[T],
     k: &[T],
     dy: &[T],
@@ -181,13 +182,20 @@ pub(crate) fn dense_backward<T: Float>(
     n_in: usize,
     n_out: usize,
 ) {
-    for (xr, dyr) in x.chunks_exact(n_in).zip(dy.chunks_exact(n_out)).take(batch) {
-        for (&xi, dkr) in xr.iter().zip(dk.chunks_exact_mut(n_out)) {
-            if xi != T::ZERO {
-                axpy(xi, dyr, dkr);
-            }
-        }
+    if batch == 0 {
+        return;
     }
+    matmul(
+        n_in,
+        batch,
+        n_out,
+        x,
+        Op::Transposed,
+        dy,
+        Op::Plain,
+        dk,
+        true,
+    );
     if let Some(db) = db {
         for dyr in dy.chunks_exact(n_out).take(batch) {
             for (b, &g) in db.iter_mut().zip(dyr) {
@@ -196,18 +204,17 @@ pub(crate) fn dense_backward<T: Float>(
         }
     }
     if let Some(dx) = dx {
-        for (dxr, dyr) in dx
-            .chunks_exact_mut(n_in)
-            .zip(dy.chunks_exact(n_out))
-            .take(batch)
-        {
-            if dyr.iter().all(|&g| g == T::ZERO) {
-                continue;
-            }
-            for (d, kr) in dxr.iter_mut().zip(k.chunks_exact(n_out)) {
-                *d += dot(kr, dyr);
-            }
-        }
+        matmul(
+            batch,
+            n_out,
+            n_in,
+            dy,
+            Op::Plain,
+            k,
+            Op::Transposed,
+            dx,
+            true,
+        );
     }
 }
 
@@ -241,5 +248,27 @@ pub fn log_softmax<T: Float>(z: &[T], lp: &mut [T]) {
     let lse = m + s.ln();
     for (o, &v) in lp.iter_mut().zip(z) {
         *o = v - lse;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tanh_through_exp_is_within_a_few_epsilon_of_libm() {
+        let mut worst = 0.0f64;
+        for i in -200_000..=200_000 {
+            let x = i as f32 * 1e-4;
+            let err = (tanh_exp(x) as f64 - (x as f64).tanh()).abs();
+            worst = worst.max(err);
+        }
+        assert!(worst < 3e-7, "worst absolute error {worst}");
+        for x in [1e3f32, -1e3, f32::MAX, f32::MIN] {
+            assert_eq!(tanh_exp(x).abs(), 1.0);
+        }
+        assert_eq!(tanh_exp(0.0f32), 0.0);
+        let d = (tanh_exp(0.3f64) - 0.3f64.tanh()).abs();
+        assert!(d < 1e-15, "f64: {d}");
     }
 }

@@ -1,9 +1,10 @@
 //! Float networks for training: explicit forward and backward passes, optimizers, losses.
 //!
-//! Sizes here are tiny (7-9-9-9-9 snake actor, 128-wide hexapod network), where the
+//! Sizes here are small (7-9-9-9-9 snake actor, 128-wide hexapod network), where the
 //! per-operation overhead of a tensor library dominates; so every layer is a hand-written
-//! loop over contiguous row-major buffers with a batch (or time) dimension, and every
-//! network has a preallocated workspace: a forward + backward pass allocates nothing.
+//! pass over contiguous row-major buffers with a batch (or time) dimension, its products
+//! through one GEMM ([`matmul::matmul`], the `gemm` crate), and every network has a
+//! preallocated workspace: a forward + backward pass allocates nothing.
 //!
 //! - [`Mlp`]: dense chains ([`Mlp::snake_actor`], [`Mlp::snake_critic`],
 //!   [`Mlp::paper_snake_critic`]).
@@ -43,6 +44,7 @@ mod float;
 mod ftz;
 pub mod layers;
 pub mod loss;
+pub mod matmul;
 mod mlp;
 mod optim;
 mod params;

@@ -71,18 +71,19 @@ impl EvalPolicy for FloatPolicy {
     }
     fn act(&mut self, obs: &[f32], actions: &mut [usize]) {
         let agents = actions.len();
-        let no = obs.len() / agents.max(1);
         match self.mode {
             TrainMode::Distributed => {
-                for (l, a) in actions.iter_mut().enumerate() {
-                    let out = self.net.forward(
-                        &obs[l * no..(l + 1) * no],
-                        1,
-                        &self.states[l],
-                        &mut self.ws,
-                    );
-                    *a = argmax(out.policy_logits);
-                    self.states[l] = self.ws.final_state();
+                // All legs in one batched step (one product per layer per tick).
+                if self.ws.max_batch() < agents {
+                    self.ws = self.net.batch_workspace(1, agents);
+                }
+                let out = self.net.forward_batch(obs, 1, &self.states, &mut self.ws);
+                let np = out.policy_logits.len() / agents.max(1);
+                for (a, z) in actions.iter_mut().zip(out.policy_logits.chunks_exact(np)) {
+                    *a = argmax(z);
+                }
+                for (l, st) in self.states.iter_mut().enumerate() {
+                    self.ws.final_state_into(l, st);
                 }
             }
             TrainMode::Joint729 | TrainMode::Factored => {

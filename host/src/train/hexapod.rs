@@ -257,7 +257,8 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                 )
             })
             .collect();
-        let acting_ws = net.workspace(1);
+        // One row per leg when the legs act together (the distributed policy).
+        let acting_ws = net.batch_workspace(1, env.agents().max(1));
         Ok(Self {
             opts,
             env,
@@ -325,33 +326,42 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         let mut leg_actions = vec![0usize; na];
         let mut overridden = vec![false; na];
         let mut probs = vec![0.0f32; cfg.policy_outputs()];
+        let (np, na_out) = (cfg.policy_outputs(), cfg.aux);
         loop {
             self.env.observe(&mut obs);
             self.env.labels(&mut labels);
-            for r in 0..n_rec {
+            // One batched step of every recurrent agent: the legs' rows of `obs` (or the one
+            // centralized row, which is all of it).
+            for (r, rec) in recs.iter_mut().enumerate() {
                 let x = if mode == TrainMode::Distributed {
                     &obs[r * no..(r + 1) * no]
                 } else {
                     &obs[..]
                 };
-                let rec = &mut recs[r];
                 rec.states.extend_from_slice(&states[r].h);
                 rec.states.extend_from_slice(&states[r].c);
                 rec.obs.extend_from_slice(x);
-                let out = self.acting.forward(x, 1, &states[r], &mut self.acting_ws);
+            }
+            let out = self
+                .acting
+                .forward_batch(&obs, 1, &states, &mut self.acting_ws);
+            for r in 0..n_rec {
+                let rec = &mut recs[r];
+                let policy_logits = &out.policy_logits[r * np..(r + 1) * np];
+                let aux_logits = &out.aux_logits[r * na_out..(r + 1) * na_out];
                 // Sample the policy, leg by leg.
                 match mode {
                     TrainMode::Distributed => {
-                        softmax(out.policy_logits, &mut probs);
+                        softmax(policy_logits, &mut probs);
                         leg_actions[r] = sample_categorical(&probs, self.rng_act.next_f64());
                     }
                     TrainMode::Joint729 => {
-                        softmax(out.policy_logits, &mut probs);
+                        softmax(policy_logits, &mut probs);
                         let j = sample_categorical(&probs, self.rng_act.next_f64());
                         decode_joint(j, nact, &mut leg_actions);
                     }
                     TrainMode::Factored => {
-                        for (l, z) in out.policy_logits.chunks_exact(nact).enumerate() {
+                        for (l, z) in policy_logits.chunks_exact(nact).enumerate() {
                             softmax(z, &mut probs[..nact]);
                             leg_actions[l] =
                                 sample_categorical(&probs[..nact], self.rng_act.next_f64());
@@ -382,7 +392,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                         if y == 0.5 {
                             continue;
                         }
-                        let p = sigmoid(out.aux_logits[aux_off(l) + j]);
+                        let p = sigmoid(aux_logits[aux_off(l) + j]);
                         if (p > 0.5) != (y > 0.5) {
                             overridden[l] = true;
                             break;
@@ -393,7 +403,6 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                         vw = 0.0;
                     }
                 }
-                states[r] = self.acting_ws.final_state();
                 match mode {
                     TrainMode::Distributed => rec.actions.push(leg_actions[r]),
                     TrainMode::Joint729 => rec
@@ -408,6 +417,9 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                 } else {
                     rec.aux_labels.extend_from_slice(&labels);
                 }
+            }
+            for (r, st) in states.iter_mut().enumerate() {
+                self.acting_ws.final_state_into(r, st);
             }
             if self.env.step(&leg_actions) {
                 break;
