@@ -18,9 +18,8 @@ use std::time::Instant;
 use crate::cmd::eval_hexapod::FixedPolicy;
 use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::hexport;
-use crate::nn::SplitMix64;
 use crate::train::hexapod::{
-    evaluate, EvalPolicy, EvalResult, HexapodTrainer, TrainMode, TrainOptions,
+    evaluate_on, EvalPolicy, EvalResult, HexapodTrainer, TrainMode, TrainOptions,
 };
 use crate::train::Preset;
 
@@ -162,18 +161,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ("4 legs (not retrained)", 4, "flat"),
     ];
     let mut rows = Vec::new();
+    // One lane per core: every start runs on its own seed, so the table does not depend on
+    // how many cores there are.
+    let lanes = crate::train::evaluate::eval_threads(a.starts);
     for (name, legs, terrain) in conditions {
-        let mut env = eval_env(legs, terrain, a.seed)?;
-        let mut rng = SplitMix64::new(a.seed ^ 0xE7A1);
-        let learned = evaluate(
-            &mut env,
-            &mut FixedPolicy::load(&blob)?,
-            a.starts,
-            0,
-            &mut rng,
-        );
-        let mut rng = SplitMix64::new(a.seed ^ 0xE7A1);
-        let hold = evaluate(&mut env, &mut Hold, a.starts, 0, &mut rng);
+        let seed = a.seed ^ 0xE7A1;
+        let mut learned_lanes = Vec::new();
+        let mut hold_lanes = Vec::new();
+        for _ in 0..lanes {
+            learned_lanes.push((eval_env(legs, terrain, a.seed)?, FixedPolicy::load(&blob)?));
+            hold_lanes.push((eval_env(legs, terrain, a.seed)?, Hold));
+        }
+        let learned = evaluate_on(&mut learned_lanes, a.starts, 0, seed);
+        let hold = evaluate_on(&mut hold_lanes, a.starts, 0, seed);
         rows.push((name, learned, hold));
     }
 

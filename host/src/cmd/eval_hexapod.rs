@@ -13,8 +13,7 @@ use ganglion_firmware::nn::{AgentState, Output, PolicyBank, Workspace};
 
 use crate::env::hexapod::{HexapodEnv, HexapodEnvConfig};
 use crate::env::MultiAgentEnv;
-use crate::nn::SplitMix64;
-use crate::train::hexapod::{evaluate, load_policy, EvalPolicy, TrainMode};
+use crate::train::hexapod::{evaluate_start, load_policy, EvalPolicy, TrainMode};
 
 /// Arguments of `ganglion eval hexapod`.
 #[derive(clap::Args, Debug, Clone)]
@@ -137,16 +136,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, None) => anyhow::bail!("give --policy P.gnw or --checkpoint DIR"),
     };
     let bar = crate::train::progress_bar(args.starts as u64, 0, !args.json, "eval");
-    let mut rng = SplitMix64::new(args.seed);
     let mut res = crate::train::hexapod::EvalResult {
         starts: 0,
         ..Default::default()
     };
     for k in 0..args.starts {
-        let r = evaluate(&mut env, policy.as_mut(), 1, k as u64, &mut rng);
+        // Start k draws from its own seed: the same starts as `evaluate(.., args.seed)`.
+        let r = evaluate_start(&mut env, policy.as_mut(), k, 0, args.seed);
         res.starts += 1;
-        res.successes += r.successes;
-        res.ticks_to_stabilize.extend(r.ticks_to_stabilize);
+        if let Some(t) = r {
+            res.successes += 1;
+            res.ticks_to_stabilize.push(t);
+        }
         bar.set_position(k as u64 + 1);
         bar.set_message(format!("{:.0} % stabilized", 100.0 * res.success_rate()));
     }

@@ -333,6 +333,10 @@ impl MultiAgentEnv for HexapodEnv {
             })
             .collect()
     }
+    fn fork(&self) -> Option<Self> {
+        // The settings were accepted once, so building from them again succeeds.
+        HexapodEnv::new(self.cfg.clone()).ok()
+    }
 }
 
 #[cfg(test)]

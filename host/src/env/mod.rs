@@ -39,4 +39,12 @@ pub trait MultiAgentEnv: Send {
     /// (`[agents][ticks]`). Computed over the whole trajectory, because the hexapod's
     /// reward (SPEC B6) uses a centred moving mean.
     fn episode_rewards(&self) -> Vec<Vec<f32>>;
+    /// A fresh environment with the same settings (for evaluating starts on several cores),
+    /// or `None` if this one cannot be copied (the evaluation then runs on one core).
+    fn fork(&self) -> Option<Self>
+    where
+        Self: Sized,
+    {
+        None
+    }
 }

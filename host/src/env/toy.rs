@@ -136,4 +136,7 @@ impl MultiAgentEnv for LevelToy {
     fn episode_rewards(&self) -> Vec<Vec<f32>> {
         self.rewards.clone()
     }
+    fn fork(&self) -> Option<Self> {
+        Some(self.clone())
+    }
 }

@@ -23,7 +23,7 @@ pub trait EvalPolicy {
 }
 
 /// A float network (per-leg or centralized) acting greedily.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct FloatPolicy {
     net: RecurrentNet,
     mode: TrainMode,
@@ -135,45 +135,184 @@ impl EvalResult {
     }
 }
 
+/// The seed of start `k` of an evaluation seeded `seed`: each start draws its pose and world
+/// from its own generator, so a start is the same whichever core runs it and however many
+/// there are.
+pub fn start_seed(seed: u64, k: usize) -> u64 {
+    SplitMix64::new(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64()
+}
+
+/// Runs one greedy start; returns the ticks to stabilize, or `None` if it did not.
+fn run_start<E: MultiAgentEnv + ?Sized, P: EvalPolicy + ?Sized>(
+    env: &mut E,
+    policy: &mut P,
+    k: usize,
+    first_episode: u64,
+    seed: u64,
+    obs: &mut Vec<f32>,
+    actions: &mut Vec<usize>,
+) -> Option<usize> {
+    let (na, no) = (env.agents(), env.obs_size());
+    obs.resize(na * no, 0.0);
+    actions.resize(na, 0);
+    let mut rng = SplitMix64::new(start_seed(seed, k));
+    env.reset(first_episode + k as u64, &mut rng);
+    policy.reset(na);
+    loop {
+        env.observe(obs);
+        policy.act(obs, actions);
+        if env.step(actions) {
+            break;
+        }
+    }
+    env.success().then(|| env.ticks())
+}
+
+/// Start `k` alone (episode index `first_episode + k`, drawn from [`start_seed`]`(seed, k)`):
+/// the ticks to stabilize, or `None`. [`evaluate`] is this over `0..starts`.
+pub fn evaluate_start<E: MultiAgentEnv + ?Sized, P: EvalPolicy + ?Sized>(
+    env: &mut E,
+    policy: &mut P,
+    k: usize,
+    first_episode: u64,
+    seed: u64,
+) -> Option<usize> {
+    run_start(
+        env,
+        policy,
+        k,
+        first_episode,
+        seed,
+        &mut vec![],
+        &mut vec![],
+    )
+}
+
+fn collect(starts: usize, outcomes: impl IntoIterator<Item = Option<usize>>) -> EvalResult {
+    let mut res = EvalResult {
+        starts,
+        ..Default::default()
+    };
+    for ticks in outcomes.into_iter().flatten() {
+        res.successes += 1;
+        res.ticks_to_stabilize.push(ticks);
+    }
+    res
+}
+
 /// Runs `policy` greedily from `starts` random starts of `env` (episode indices from
-/// `first_episode`, so the yaw rotation goes on), drawing the starts from `rng`.
+/// `first_episode`, so the yaw rotation goes on), start `k` drawn from
+/// [`start_seed`]`(seed, k)`.
 pub fn evaluate<E: MultiAgentEnv + ?Sized, P: EvalPolicy + ?Sized>(
     env: &mut E,
     policy: &mut P,
     starts: usize,
     first_episode: u64,
-    rng: &mut SplitMix64,
+    seed: u64,
 ) -> EvalResult {
-    let (na, no) = (env.agents(), env.obs_size());
-    let mut obs = vec![0.0; na * no];
-    let mut actions = vec![0usize; na];
-    let mut res = EvalResult {
-        starts,
-        ..Default::default()
-    };
-    for k in 0..starts {
-        env.reset(first_episode + k as u64, rng);
-        policy.reset(na);
-        loop {
-            env.observe(&mut obs);
-            policy.act(&obs, &mut actions);
-            if env.step(&actions) {
-                break;
-            }
-        }
-        if env.success() {
-            res.successes += 1;
-            res.ticks_to_stabilize.push(env.ticks());
-        }
-    }
-    res
+    let (mut obs, mut actions) = (vec![], vec![]);
+    let outcomes: Vec<_> = (0..starts)
+        .map(|k| run_start(env, policy, k, first_episode, seed, &mut obs, &mut actions))
+        .collect();
+    collect(starts, outcomes)
 }
 
-/// The first training episode whose greedy evaluation reached `rate` (e.g. 0.9: "episodes
-/// to 90 %"), if any; episodes without an evaluation do not count.
+/// [`evaluate`] on one core per lane: lane `i` (an environment and a policy of its own)
+/// runs starts `i, i + lanes, ...` on its own thread. The result is the same as
+/// [`evaluate`]'s for any number of lanes (same starts, reported in start order).
+pub fn evaluate_on<E: MultiAgentEnv, P: EvalPolicy + Send>(
+    lanes: &mut [(E, P)],
+    starts: usize,
+    first_episode: u64,
+    seed: u64,
+) -> EvalResult {
+    let n = lanes.len();
+    if n <= 1 {
+        return match lanes.first_mut() {
+            Some((env, pol)) => evaluate(env, pol, starts, first_episode, seed),
+            None => collect(starts, core::iter::empty()),
+        };
+    }
+    let mut outcomes = vec![None; starts];
+    std::thread::scope(|sc| {
+        let handles: Vec<_> = lanes
+            .iter_mut()
+            .enumerate()
+            .map(|(i, (env, pol))| {
+                sc.spawn(move || {
+                    crate::nn::enable_flush_to_zero();
+                    let (mut obs, mut actions) = (vec![], vec![]);
+                    (i..starts)
+                        .step_by(n)
+                        .map(|k| {
+                            let o =
+                                run_start(env, pol, k, first_episode, seed, &mut obs, &mut actions);
+                            (k, o)
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for h in handles {
+            match h.join() {
+                Ok(v) => v.into_iter().for_each(|(k, o)| outcomes[k] = o),
+                // A panicking lane is a bug in the environment or policy: re-raise it here.
+                Err(e) => std::panic::resume_unwind(e),
+            }
+        }
+    });
+    collect(starts, outcomes)
+}
+
+/// How many cores an evaluation may use.
+pub(crate) fn eval_threads(starts: usize) -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(starts)
+        .max(1)
+}
+
 pub(crate) fn episodes_to_success(summaries: &[EpisodeSummary], rate: f64) -> Option<u64> {
     summaries
         .iter()
         .find(|s| s.eval_success.is_some_and(|v| v >= rate))
         .map(|s| s.episode)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::toy::LevelToy;
+    use crate::nn::RecurrentConfig;
+
+    /// Any number of lanes gives the sequential result: the same starts, in start order.
+    #[test]
+    fn parallel_lanes_give_the_sequential_result() {
+        let env = LevelToy::new(3);
+        let cfg = RecurrentConfig {
+            inputs: env.obs_size(),
+            hidden: 16,
+            lstm: 8,
+            policy_heads: vec![env.actions()],
+            aux: env.aux_size(),
+        };
+        let net = RecurrentNet::new(cfg, &mut SplitMix64::new(5));
+        let pol = FloatPolicy::new(net, TrainMode::Distributed, env.actions());
+        let want = evaluate(&mut env.clone(), &mut pol.clone(), 9, 40, 77);
+        assert_eq!(want.starts, 9);
+        for lanes in [1, 2, 4] {
+            let mut l: Vec<_> = (0..lanes)
+                .map(|_| (env.fork().expect("toy forks"), pol.clone()))
+                .collect();
+            assert_eq!(evaluate_on(&mut l, 9, 40, 77), want, "{lanes} lanes");
+        }
+        // Start k alone is the k-th start of the run.
+        let mut e = env.clone();
+        let mut p = pol.clone();
+        let alone: Vec<_> = (0..9)
+            .filter_map(|k| evaluate_start(&mut e, &mut p, k, 40, 77))
+            .collect();
+        assert_eq!(alone, want.ticks_to_stabilize);
+    }
 }

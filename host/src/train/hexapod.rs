@@ -38,8 +38,10 @@ use crate::nn::{
     LstmState, Parameterized, RecurrentConfig, RecurrentNet, RecurrentWorkspace, SplitMix64,
 };
 
-use super::evaluate::decode_joint;
-pub use super::evaluate::{evaluate, EvalPolicy, EvalResult, FloatPolicy};
+use super::evaluate::{decode_joint, eval_threads};
+pub use super::evaluate::{
+    evaluate, evaluate_on, evaluate_start, start_seed, EvalPolicy, EvalResult, FloatPolicy,
+};
 pub use super::sequence_worker::SequenceWorker;
 pub(crate) use persist::load_policy;
 
@@ -189,6 +191,8 @@ pub struct HexapodTrainer<E: MultiAgentEnv> {
     rng_act: SplitMix64,
     /// Episodes done.
     pub episode: u64,
+    /// Copies of the environment for evaluating on several cores (made on first use).
+    eval_envs: Vec<E>,
 }
 
 /// Metrics columns for `legs` agents.
@@ -269,6 +273,7 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
             rng_env,
             rng_act,
             episode: 0,
+            eval_envs: Vec::new(),
         })
     }
 
@@ -474,15 +479,26 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
     /// Greedy evaluation of the current weights on `starts` random starts (its own RNG
     /// derived from the seed and the episode, so it does not disturb training).
     pub fn evaluate_now(&mut self, starts: usize) -> EvalResult {
-        let mut pol = self.policy();
-        let mut rng = SplitMix64::new(self.opts.seed ^ 0xE7A1_0000_0000_0000 ^ self.episode);
-        evaluate(
-            &mut self.env,
-            &mut pol,
-            starts,
-            1_000_000 + self.episode * 1000,
-            &mut rng,
-        )
+        let pol = self.policy();
+        let seed = self.opts.seed ^ 0xE7A1_0000_0000_0000 ^ self.episode;
+        let first = 1_000_000 + self.episode * 1000;
+        // One lane per core (the workers are idle meanwhile); the same result on any number.
+        let lanes = eval_threads(starts);
+        while self.eval_envs.len() < lanes {
+            match self.env.fork() {
+                Some(e) => self.eval_envs.push(e),
+                None => break,
+            }
+        }
+        if self.eval_envs.is_empty() {
+            let mut pol = pol;
+            return evaluate(&mut self.env, &mut pol, starts, first, seed);
+        }
+        let mut lanes: Vec<(E, FloatPolicy)> =
+            self.eval_envs.drain(..).map(|e| (e, pol.clone())).collect();
+        let res = evaluate_on(&mut lanes, starts, first, seed);
+        self.eval_envs.extend(lanes.into_iter().map(|(e, _)| e));
+        res
     }
 
     /// One full training episode: collect, train, (evaluate).
