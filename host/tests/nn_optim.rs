@@ -173,9 +173,15 @@ fn step_by_step_inference_equals_sequence_forward() {
         .to_vec();
     let mut ws1 = net.workspace(1);
     let mut st = net.zero_state();
+    // Equal up to rounding: a one-row product and a ten-row product may sum in a different
+    // order (the GEMM picks its kernel by shape).
     for t in 0..10 {
         let v = net.forward(&x[t * 7..t * 7 + 7], 1, &st, &mut ws1).value[0];
-        assert_eq!(v, seq[t]);
+        assert!(
+            (v - seq[t]).abs() <= 1e-5 * (1.0 + seq[t].abs()),
+            "tick {t}: {v} vs {}",
+            seq[t]
+        );
         st = ws1.final_state();
     }
 }
