@@ -16,7 +16,7 @@
 // The two crates' entry points are raw-pointer FFI-style functions.
 #![allow(unsafe_code)]
 
-use former::{dense_backward, dense_forward, dot, matmul_acc};
+use former::{dense_forward, dot, matmul_acc, weight_grad};
 use ganglion_host::nn::SplitMix64;
 use std::hint::black_box;
 use std::time::Instant;
@@ -106,20 +106,10 @@ mod former {
         n_in: usize,
         n_out: usize,
     ) {
-        debug_assert!(x.len() >= batch * n_in && y.len() >= batch * n_out);
-        debug_assert!(k.len() == n_in * n_out && bias.len() == n_out);
-        for (xr, yr) in x
-            .chunks_exact(n_in)
-            .zip(y.chunks_exact_mut(n_out))
-            .take(batch)
-        {
+        for yr in y.chunks_exact_mut(n_out).take(batch) {
             yr.copy_from_slice(bias);
-            for (&xi, kr) in xr.iter().zip(k.chunks_exact(n_out)) {
-                if xi != 0.0f32 {
-                    axpy(xi, kr, yr);
-                }
-            }
         }
+        matmul_acc(x, k, y, batch, n_in, n_out);
     }
 
     /// `y[b] += x[b] K` without bias (the LSTM's recurrent half).
@@ -144,16 +134,11 @@ mod former {
         }
     }
 
-    /// Dense backward: given `dy = dL/dy` (`[batch, n_out]`), ADDS `x^f32 dy` into `dk`,
-    /// `sum_b dy[b]` into `db` (if given) and `dy K^f32` into `dx` (if given).
-    #[allow(clippy::too_many_arguments)]
-    pub fn dense_backward(
+    /// The weight gradient of the former dense backward: ADDS `x^T dy` into `dk`.
+    pub fn weight_grad(
         x: &[f32],
-        k: &[f32],
         dy: &[f32],
         dk: &mut [f32],
-        db: Option<&mut [f32]>,
-        dx: Option<&mut [f32]>,
         batch: usize,
         n_in: usize,
         n_out: usize,
@@ -162,27 +147,6 @@ mod former {
             for (&xi, dkr) in xr.iter().zip(dk.chunks_exact_mut(n_out)) {
                 if xi != 0.0f32 {
                     axpy(xi, dyr, dkr);
-                }
-            }
-        }
-        if let Some(db) = db {
-            for dyr in dy.chunks_exact(n_out).take(batch) {
-                for (b, &g) in db.iter_mut().zip(dyr) {
-                    *b += g;
-                }
-            }
-        }
-        if let Some(dx) = dx {
-            for (dxr, dyr) in dx
-                .chunks_exact_mut(n_in)
-                .zip(dy.chunks_exact(n_out))
-                .take(batch)
-            {
-                if dyr.iter().all(|&g| g == 0.0f32) {
-                    continue;
-                }
-                for (d, kr) in dxr.iter_mut().zip(k.chunks_exact(n_out)) {
-                    *d += dot(kr, dyr);
                 }
             }
         }
@@ -247,9 +211,7 @@ fn main() {
             }
             (Lhs::Plain, Rhs::Plain) => dense_forward(&a, &b, &bias, &mut out, m, k, n),
             // dW = x^T dy: x is `[k, m]` here (batch k), dy `[k, n]`.
-            (Lhs::Transposed, Rhs::Plain) => {
-                dense_backward(&a, &b[..m * n], &b, &mut out, None, None, k, m, n)
-            }
+            (Lhs::Transposed, Rhs::Plain) => weight_grad(&a, &b, &mut out, k, m, n),
             // dx = dy K^T: dy `[m, k]`, K `[n, k]` (the layer's `[n_in, n_out]`).
             (Lhs::Plain, Rhs::Transposed) => {
                 for (dxr, dyr) in out.chunks_exact_mut(n).zip(a.chunks_exact(k)) {

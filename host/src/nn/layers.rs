@@ -106,37 +106,6 @@ pub(crate) fn activate_backward<T: Float>(act: LayerActivation, y: &[T], d: &mut
     }
 }
 
-/// Dot product with eight independent accumulators (lets the compiler use SIMD despite
-/// floating-point non-associativity; the summation order is fixed, so results are
-/// deterministic).
-#[inline]
-pub fn dot<T: Float>(a: &[T], b: &[T]) -> T {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [T::ZERO; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    for (x, y) in ra.iter().zip(rb) {
-        s += *x * *y;
-    }
-    s
-}
-
-/// y += a * x.
-#[inline]
-pub fn axpy<T: Float>(a: T, x: &[T], y: &mut [T]) {
-    for (yv, xv) in y.iter_mut().zip(x) {
-        *yv += a * *xv;
-    }
-}
-
 /// Dense forward for `batch` rows: `y[b] = x[b] K + bias` (overwrites `y`).
 ///
 /// `x`: `[batch, n_in]`, `k`: `[n_in, n_out]`, `bias`: `[n_out]`, `y`: `[batch, n_out]`.

@@ -772,14 +772,14 @@ mod tests {
         let o = net.forward_batch(&inter(&xs, ni), steps, &inits, &mut wsb);
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + b.abs());
         for t in 0..steps {
-            for b in 0..nb {
+            for (b, want) in outs.iter().enumerate() {
                 let r = t * nb + b;
                 for j in 0..3 {
-                    assert!(close(o.policy_logits[r * 3 + j], outs[b].0[t * 3 + j]));
+                    assert!(close(o.policy_logits[r * 3 + j], want.0[t * 3 + j]));
                 }
-                assert!(close(o.value[r], outs[b].1[t]));
+                assert!(close(o.value[r], want.1[t]));
                 for j in 0..2 {
-                    assert!(close(o.aux_logits[r * 2 + j], outs[b].2[t * 2 + j]));
+                    assert!(close(o.aux_logits[r * 2 + j], want.2[t * 2 + j]));
                 }
             }
         }
