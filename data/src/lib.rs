@@ -61,7 +61,8 @@ impl fmt::Display for Error {
                     .map(|p| p.display().to_string())
                     .unwrap_or_default()
             ),
-            Error::Io { path, source } => write!(f, "reading {}: {source}", path.display()),
+            // The cause is the source (shown after this by a chain printer), not repeated here.
+            Error::Io { path, .. } => write!(f, "reading {}", path.display()),
             Error::Decode { path, reason } => write!(f, "decoding {}: {reason}", path.display()),
         }
     }

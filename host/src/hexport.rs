@@ -3,13 +3,12 @@
 //! report (argmax agreement and largest probability error of the fixed-point engine against
 //! the float64 reference on those roll-outs).
 
-use anyhow::{anyhow, Result};
 use ganglion_firmware::nn::{
     quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Workspace,
 };
 
 use crate::env::MultiAgentEnv;
-use crate::nn::{RecurrentNet, SplitMix64};
+use crate::nn::{ExportError, RecurrentNet, SplitMix64};
 use crate::train::hexapod::{EvalPolicy, FloatPolicy};
 
 /// The quantization report.
@@ -62,7 +61,7 @@ pub(crate) fn export(
     calib: &[Vec<Vec<f32>>],
     policy_id: u32,
     version: u32,
-) -> Result<(Vec<u8>, ExportReport)> {
+) -> Result<(Vec<u8>, ExportReport), ExportError> {
     let fnet: FloatNet = net.to_firmware_floatnet()?;
     export_floatnet(&fnet, calib, policy_id, version)
 }
@@ -75,19 +74,16 @@ pub(crate) fn export_floatnet(
     calib: &[Vec<Vec<f32>>],
     policy_id: u32,
     version: u32,
-) -> Result<(Vec<u8>, ExportReport)> {
+) -> Result<(Vec<u8>, ExportReport), ExportError> {
     let opts = QuantOptions {
         policy_id,
         policy_version: version,
         ..Default::default()
     };
-    let (blob, _) = quantize(fnet, calib, &opts).map_err(|e| anyhow!("quantize: {}", e.0))?;
+    let (blob, _) = quantize(fnet, calib, &opts).map_err(ExportError::Quantize)?;
     let mut bank = Box::new(PolicyBank::new());
-    bank.load_from(&blob)
-        .map_err(|e| anyhow!("blob does not load: {e:?}"))?;
-    let policy = bank
-        .policy()
-        .ok_or_else(|| anyhow!("no policy in the bank"))?;
+    bank.load_from(&blob).map_err(ExportError::Load)?;
+    let policy = bank.policy().ok_or(ExportError::NoPolicy)?;
     let mut ws = Box::new(Workspace::new());
     let mut out = Output::new();
     let (mut n, mut agree, mut max_err) = (0usize, 0usize, 0f64);
@@ -96,12 +92,10 @@ pub(crate) fn export_floatnet(
         let mut st = AgentState::new();
         for x in seq {
             let xf: Vec<f64> = x.iter().map(|v| *v as f64).collect();
-            let f = fnet
-                .forward(&mut fs, &xf)
-                .map_err(|e| anyhow!("float: {}", e.0))?;
+            let f = fnet.forward(&mut fs, &xf).map_err(ExportError::Float)?;
             policy
                 .run(&mut ws, &mut st, x, &mut out)
-                .map_err(|e| anyhow!("fixed: {e:?}"))?;
+                .map_err(ExportError::Fixed)?;
             n += 1;
             agree += usize::from(out.argmax == f.argmax);
             for (p, q) in out.probabilities().iter().zip(&f.probs) {

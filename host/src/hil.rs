@@ -3,7 +3,6 @@
 //! simulator's SYNC) driving it, and the host uploading a policy, all on one in-memory
 //! classic CAN bus at 1 Mbit/s. Everything crosses the bus as frames.
 
-use anyhow::{bail, Result};
 use ganglion_bus::mem::{BusConfig, MemBus};
 use ganglion_hil_sim::hexapod::Terrain;
 use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig};
@@ -12,7 +11,9 @@ use ganglion_protocol::ids::Class;
 use ganglion_protocol::msg::Mode;
 use ganglion_protocol::robot::HexapodDescription;
 
-use crate::uploader::{UploadOptions, UploadParty, UploadReport, Uploader};
+use crate::bustrain::BusRunError;
+use crate::error::{Error, FileOp};
+use crate::uploader::{UploadError, UploadOptions, UploadParty, UploadReport, Uploader};
 use ganglion_rig::{node_config, Banks, Party, RobotKind, Scheduler, SoftController};
 
 /// What the bus step measured.
@@ -72,7 +73,7 @@ pub(crate) fn upload_while_standing(
     seed: u64,
     candump: Option<&std::path::Path>,
     faults: (ganglion_bus::FaultSpec, u64),
-) -> Result<UploadSummary> {
+) -> Result<UploadSummary, BusRunError> {
     // The bus (with its can-utils log and faults, if asked for) as every command opens it.
     let mut open = ganglion_bus::OpenBus::open_with(
         &ganglion_bus::BusSpec::Mem { fd: false },
@@ -80,10 +81,7 @@ pub(crate) fn upload_while_standing(
         faults.0,
         faults.1,
     )?;
-    let bus: MemBus = open
-        .mem()
-        .cloned()
-        .ok_or_else(|| anyhow::anyhow!("in-memory bus expected"))?;
+    let bus: MemBus = open.mem().cloned().ok_or(BusRunError::NotInMemory)?;
     debug_assert_eq!(bus.config(), BusConfig::CLASSIC_1M);
     let desc = HexapodDescription::PAPER;
     // Placed as training, eval and the bus simulator place it (dropped onto the slope at
@@ -106,6 +104,7 @@ pub(crate) fn upload_while_standing(
     let mut opts = UploadOptions::classic(0);
     opts.progress_bar = false;
     let mut up = Uploader::new(blob, opts)?;
+    let node = opts.node;
     up.set_bus_config(bus.config());
     let mut host = UploadParty::new(open.endpoint("host")?, Some(up));
     let mut sched = Scheduler::virtual_time(bus.clone());
@@ -115,13 +114,15 @@ pub(crate) fn upload_while_standing(
             break r?;
         }
         if sched.now() >= limit {
-            bail!(
-                "upload did not finish in {} s of bus time: {}",
-                limit / 1_000_000_000,
-                host.uploader()
+            return Err(UploadError::TimedOut {
+                node,
+                seconds: sched.now() as f64 / 1e9,
+                progress: host
+                    .uploader()
                     .map(|u| u.progress_line())
-                    .unwrap_or_default()
-            );
+                    .unwrap_or_default(),
+            }
+            .into());
         }
         sched.step(
             &mut [&mut sim as &mut dyn Party, &mut ctl, &mut host],
@@ -138,7 +139,9 @@ pub(crate) fn upload_while_standing(
         .class(Class::ActuatorCommand)
         .max_wait_ns
         .max(load.class(Class::ActuatorFeedback).max_wait_ns);
-    open.flush()?;
+    if let Some(path) = candump {
+        open.flush().map_err(Error::io(FileOp::Write, path))?;
+    }
     Ok(UploadSummary {
         report,
         ticks: st.ticks,

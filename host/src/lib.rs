@@ -6,6 +6,7 @@ pub(crate) mod bus;
 pub mod bustrain;
 pub mod cmd;
 pub mod env;
+pub mod error;
 pub(crate) mod hexport;
 pub(crate) mod hil;
 pub mod logs;
@@ -14,3 +15,5 @@ pub(crate) mod online;
 pub mod snake;
 pub mod train;
 pub mod uploader;
+
+pub use error::{Chain, Error};

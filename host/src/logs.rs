@@ -13,8 +13,31 @@
 //! Optitrack frame's z axis; 8.23 / 6.48), dropping NaN rows before windowing (learned 2.420), pooling
 //! all windows of all files before inverting (3.263 / 2.467).
 
-use anyhow::{bail, Context, Result};
-use std::path::Path;
+use crate::error::{CsvError, Error};
+use std::path::{Path, PathBuf};
+
+/// Why a run log gave no metric.
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    /// The file could not be read, or is not a CSV with position columns (the error names
+    /// it).
+    #[error(transparent)]
+    File(#[from] Error),
+    /// Too few valid positions for one gait-cycle window.
+    #[error(
+        "{}: no pair of valid positions {GAIT_CYCLE_TICKS} ticks apart ({rows} rows)",
+        path.display()
+    )]
+    TooShort {
+        /// The log.
+        path: PathBuf,
+        /// Its rows.
+        rows: usize,
+    },
+    /// No log file was given.
+    #[error("no log files given")]
+    NoFiles,
+}
 
 /// Ticks per gait cycle at the snake's control period pi/160 s.
 pub const GAIT_CYCLE_TICKS: usize = 177;
@@ -23,25 +46,30 @@ pub const GAIT_CYCLE_TICKS: usize = 177;
 pub(crate) const POSITION_COLUMNS: [&str; 3] = ["currentpos_x", "currentpos_y", "currentpos_z"];
 
 /// Reads the `currentpos_x/y/z` columns of a CSV log; missing values (`nan`, empty) are NaN.
-pub(crate) fn read_positions(path: &Path) -> Result<Vec<[f64; 3]>> {
+pub(crate) fn read_positions(path: &Path) -> Result<Vec<[f64; 3]>, Error> {
     let text = ganglion_data::read_text(path)?; // plain or .csv.gz (the authors' logs ship compressed)
-    parse_positions(&text).with_context(|| format!("in {}", path.display()))
+    parse_positions(&text).map_err(Error::csv(path))
 }
 
 /// [`read_positions`] on CSV text.
-pub(crate) fn parse_positions(text: &str) -> Result<Vec<[f64; 3]>> {
+pub(crate) fn parse_positions(text: &str) -> Result<Vec<[f64; 3]>, CsvError> {
     let mut lines = text.lines();
-    let header = lines.next().context("empty file: no CSV header")?;
+    let header = lines.next().ok_or(CsvError::NoHeader)?;
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
     let mut idx = [0usize; 3];
     for (slot, name) in idx.iter_mut().zip(POSITION_COLUMNS) {
         *slot = match cols.iter().position(|c| *c == name) {
             Some(i) => i,
-            None => bail!(
-                "no `{name}` column (a log needs columns {}; found: {})",
-                POSITION_COLUMNS.join(", "),
-                cols.join(",")
-            ),
+            None => {
+                return Err(CsvError::MissingColumn {
+                    column: name.to_string(),
+                    needed: format!(
+                        "a log needs columns {}; found: {}",
+                        POSITION_COLUMNS.join(", "),
+                        cols.join(",")
+                    ),
+                })
+            }
         };
     }
     let mut out = Vec::new();
@@ -56,8 +84,11 @@ pub(crate) fn parse_positions(text: &str) -> Result<Vec<[f64; 3]>> {
             *v = if f.is_empty() || f.eq_ignore_ascii_case("nan") {
                 f64::NAN
             } else {
-                f.parse()
-                    .with_context(|| format!("row {}: bad number {f:?}", n + 2))?
+                f.parse().map_err(|source| CsvError::BadNumber {
+                    row: n + 2,
+                    text: f.to_string(),
+                    source,
+                })?
             };
         }
         out.push(p);
@@ -86,26 +117,23 @@ pub fn cycles_per_metre(pos: &[[f64; 3]]) -> Option<f64> {
 
 /// [`cycles_per_metre`] of a log file; an error if it has no position columns or too few
 /// valid positions for one window.
-pub fn file_cycles_per_metre(path: &Path) -> Result<f64> {
+pub fn file_cycles_per_metre(path: &Path) -> Result<f64, LogError> {
     let pos = read_positions(path)?;
-    cycles_per_metre(&pos).with_context(|| {
-        format!(
-            "{}: no pair of valid positions {GAIT_CYCLE_TICKS} ticks apart ({} rows)",
-            path.display(),
-            pos.len()
-        )
+    cycles_per_metre(&pos).ok_or_else(|| LogError::TooShort {
+        path: path.to_path_buf(),
+        rows: pos.len(),
     })
 }
 
 /// Per-file values and their mean, as `ganglion log cycles` prints them.
-pub fn cycles_report(paths: &[impl AsRef<Path>]) -> Result<(Vec<f64>, f64)> {
+pub fn cycles_report(paths: &[impl AsRef<Path>]) -> Result<(Vec<f64>, f64), LogError> {
     if paths.is_empty() {
-        bail!("no log files given");
+        return Err(LogError::NoFiles);
     }
     let v = paths
         .iter()
         .map(|p| file_cycles_per_metre(p.as_ref()))
-        .collect::<Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>, _>>()?;
     let mean = v.iter().sum::<f64>() / v.len() as f64;
     Ok((v, mean))
 }

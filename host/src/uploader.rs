@@ -15,9 +15,8 @@
 
 use std::borrow::BorrowMut;
 
-use anyhow::{anyhow, bail};
 use ganglion_bus::mem::{frame_time_ns, BusConfig, MemBus};
-use ganglion_protocol::blob::Blob;
+use ganglion_protocol::blob::{Blob, BlobError};
 use ganglion_protocol::crc::crc32;
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids;
@@ -29,6 +28,98 @@ use ganglion_protocol::upload::{
 
 use ganglion_rig::controller::Outbox;
 use ganglion_rig::{Party, RigError, Scheduler};
+
+/// Why an upload failed. Each error names the controller node it was for.
+#[derive(Debug, thiserror::Error)]
+pub enum UploadError {
+    /// The bytes are not a valid policy blob.
+    #[error(transparent)]
+    Blob(#[from] BlobError),
+    /// The protocol's sender cannot send this blob (e.g. more chunks than a transfer has).
+    #[error("cannot send this blob: {}", code_text(*.0))]
+    Unsendable(ErrorCode),
+    /// The controller refused the policy.
+    #[error("controller node {node} refused the policy: {}", code_text(*code))]
+    Refused {
+        /// The controller node.
+        node: u8,
+        /// Its error code.
+        code: ErrorCode,
+    },
+    /// The sender aborted the transfer.
+    #[error("upload to controller node {node} aborted")]
+    Aborted {
+        /// The controller node.
+        node: u8,
+    },
+    /// Every sender timed out.
+    #[error("no answer from controller node {node} after {attempts} attempts")]
+    NoAnswer {
+        /// The controller node.
+        node: u8,
+        /// Senders tried.
+        attempts: u32,
+    },
+    /// The transfer was committed, but the controller reports another policy live.
+    #[error(
+        "controller node {node} committed but reports {} live, not policy {policy_id} \
+         v{version} crc32 {crc32:08x}",
+        live_text(*live)
+    )]
+    WrongLive {
+        /// The controller node.
+        node: u8,
+        /// What it reports live.
+        live: Option<PolicyInfo>,
+        /// This blob's policy id.
+        policy_id: u32,
+        /// Its version.
+        version: u32,
+        /// Its transfer checksum.
+        crc32: u32,
+    },
+    /// The upload did not finish in the time given.
+    #[error("upload to controller node {node} timed out after {seconds:.1} s: {progress}")]
+    TimedOut {
+        /// The controller node.
+        node: u8,
+        /// Bus time waited, s.
+        seconds: f64,
+        /// [`Uploader::progress_line`] at the end.
+        progress: String,
+    },
+    /// A party of the run failed (the error names it).
+    #[error(transparent)]
+    Rig(#[from] RigError),
+}
+
+/// A controller error code in words (the protocol gives it no text of its own).
+fn code_text(code: ErrorCode) -> std::borrow::Cow<'static, str> {
+    std::borrow::Cow::Borrowed(match code {
+        ErrorCode::Malformed => "a message could not be decoded",
+        ErrorCode::TooLarge => "the blob does not fit the inactive bank",
+        ErrorCode::TooManyChunks => "more chunks than the receiver can track",
+        ErrorCode::BadChunk => "bad chunk size or a chunk outside the blob",
+        ErrorCode::CrcMismatch => "the blob's CRC-32C did not match",
+        ErrorCode::NotVerified => "commit before the blob was verified",
+        ErrorCode::Busy => "busy: the last commit waits for its bank swap",
+        ErrorCode::UnsupportedArch => "the controller cannot run this architecture",
+        ErrorCode::NoTransfer => "no transfer in progress",
+        ErrorCode::Watchdog => "watchdog fired",
+        ErrorCode::Other(n) => return std::borrow::Cow::Owned(format!("error code {n}")),
+    })
+}
+
+/// A live policy in words: `policy 1 v2 crc32 0a1b2c3d`, or `no policy`.
+fn live_text(p: Option<PolicyInfo>) -> String {
+    match p {
+        Some(p) => format!(
+            "policy {} v{} crc32 {:08x}",
+            p.policy_id, p.version, p.crc32
+        ),
+        None => "no policy".into(),
+    }
+}
 
 /// Chunk size for a link: the protocol's full-frame defaults on a clean link; on a lossy one
 /// small chunks, because a chunk is lost when any of its frames is (at 5 % loss a 73-frame
@@ -171,8 +262,8 @@ impl std::fmt::Display for UploadReport {
 
 /// The architecture descriptor the sender announces: a hash of the blob's layer table, its
 /// layer count, input width and the width of its last layer.
-pub(crate) fn arch_of(blob: &[u8]) -> anyhow::Result<ArchDescriptor> {
-    let b = Blob::parse(blob).map_err(|e| anyhow!("not a policy blob: {e:?}"))?;
+pub(crate) fn arch_of(blob: &[u8]) -> Result<ArchDescriptor, BlobError> {
+    let b = Blob::parse(blob)?;
     let n = b.n_ops();
     let outputs = b.ops().last().map_or(0, |o| o.desc.out_dim);
     Ok(ArchDescriptor {
@@ -192,6 +283,14 @@ pub enum UploadPoll {
     Done(UploadReport),
 }
 
+/// What the senders a resume replaced did, added to the current sender's counts in the
+/// report.
+#[derive(Clone, Copy, Debug, Default)]
+struct EarlierAttempts {
+    timeouts: u32,
+    chunks_resent: u32,
+}
+
 /// One upload in progress.
 pub struct Uploader<'b> {
     blob: &'b [u8],
@@ -202,7 +301,7 @@ pub struct Uploader<'b> {
     arch: ArchDescriptor,
     sender: UploadSender<'b>,
     attempts: u32,
-    done_before: Progress,
+    done_before: EarlierAttempts,
     outbox: Outbox,
     reasm: Reassembler<256, 2>,
     started: Option<u64>,
@@ -217,12 +316,12 @@ pub struct Uploader<'b> {
 
 impl<'b> Uploader<'b> {
     /// An upload of `blob` (its policy id and version are read from its header).
-    pub fn new(blob: &'b [u8], opts: UploadOptions) -> anyhow::Result<Uploader<'b>> {
-        let parsed = Blob::parse(blob).map_err(|e| anyhow!("not a policy blob: {e:?}"))?;
+    pub fn new(blob: &'b [u8], opts: UploadOptions) -> Result<Uploader<'b>, UploadError> {
+        let parsed = Blob::parse(blob)?;
         let (policy_id, version) = (parsed.header().policy_id, parsed.header().policy_version);
         let arch = arch_of(blob)?;
         let sender = UploadSender::new(blob, policy_id, version, arch, opts.sender_config())
-            .map_err(|e| anyhow!("cannot send this blob: {e:?}"))?;
+            .map_err(UploadError::Unsendable)?;
         let bar = crate::train::progress_bar(
             u64::from(sender.progress().chunks_total),
             0,
@@ -237,16 +336,7 @@ impl<'b> Uploader<'b> {
             arch,
             sender,
             attempts: 1,
-            done_before: Progress {
-                state: SenderState::Beginning,
-                chunks_total: 0,
-                chunks_confirmed: 0,
-                chunks_sent: 0,
-                chunks_resent: 0,
-                frames_sent: 0,
-                status_received: 0,
-                timeouts: 0,
-            },
+            done_before: EarlierAttempts::default(),
             outbox: Outbox::default(),
             reasm: Reassembler::new(),
             started: None,
@@ -329,9 +419,8 @@ impl<'b> Uploader<'b> {
         p.crc32 == self.crc && p.version == self.version && p.policy_id == self.policy_id
     }
 
-    fn restart(&mut self) -> anyhow::Result<()> {
+    fn restart(&mut self) -> Result<(), UploadError> {
         let p = self.sender.progress();
-        self.done_before.frames_sent += p.frames_sent;
         self.done_before.timeouts += p.timeouts;
         self.done_before.chunks_resent += p.chunks_resent;
         let (ctrl, bulk) = self.sender.transfer_ids();
@@ -342,7 +431,7 @@ impl<'b> Uploader<'b> {
             self.arch,
             self.opts.sender_config(),
         )
-        .map_err(|e| anyhow!("cannot send this blob: {e:?}"))?;
+        .map_err(UploadError::Unsendable)?;
         // The new attempt continues the transfer ids: the controller drops a transfer whose
         // id repeats the last one it completed.
         self.sender.set_transfer_ids(ctrl, bulk);
@@ -363,20 +452,20 @@ impl<'b> Uploader<'b> {
 
     /// Send what is due at `now`. Errors: the controller refused the blob, it never
     /// answered over all attempts, or it committed something else.
-    pub fn poll<B: CanBus>(&mut self, now: u64, bus: &mut B) -> anyhow::Result<UploadPoll> {
+    pub fn poll<B: CanBus>(&mut self, now: u64, bus: &mut B) -> Result<UploadPoll, UploadError> {
         let started = *self.started.get_or_insert(now);
+        let node = self.opts.node;
         match self.sender.state() {
             SenderState::Failed(SendFailure::Rejected(code)) => {
-                bail!("the controller refused the policy: {code:?}")
+                return Err(UploadError::Refused { node, code })
             }
-            SenderState::Failed(SendFailure::Aborted) => bail!("upload aborted"),
+            SenderState::Failed(SendFailure::Aborted) => return Err(UploadError::Aborted { node }),
             SenderState::Failed(SendFailure::NoResponse) => {
                 if self.attempts >= self.opts.attempts {
-                    bail!(
-                        "no answer from controller node {} after {} attempts",
-                        self.opts.node,
-                        self.attempts
-                    );
+                    return Err(UploadError::NoAnswer {
+                        node,
+                        attempts: self.attempts,
+                    });
                 }
                 // Resume: a new BEGIN for the same blob; the controller answers with the
                 // chunks it still misses.
@@ -391,13 +480,13 @@ impl<'b> Uploader<'b> {
                     }
                 }
                 if now.saturating_sub(at) > self.opts.live_timeout_ns {
-                    bail!(
-                        "the controller committed but reports {:?} live, not policy {} v{} crc32 {:08x}",
-                        self.live,
-                        self.policy_id,
-                        self.version,
-                        self.crc
-                    );
+                    return Err(UploadError::WrongLive {
+                        node,
+                        live: self.live,
+                        policy_id: self.policy_id,
+                        version: self.version,
+                        crc32: self.crc,
+                    });
                 }
             }
             _ => {}
@@ -455,7 +544,7 @@ pub struct UploadParty<'b, B: CanBus, U: BorrowMut<Uploader<'b>> = Uploader<'b>>
     pub bus: B,
     up: Option<U>,
     done: bool,
-    outcome: Option<anyhow::Result<UploadReport>>,
+    outcome: Option<Result<UploadReport, UploadError>>,
     _blob: core::marker::PhantomData<Uploader<'b>>,
 }
 
@@ -479,7 +568,7 @@ impl<'b, B: CanBus, U: BorrowMut<Uploader<'b>>> UploadParty<'b, B, U> {
         self.done
     }
     /// The outcome, once finished (taken: later calls give `None`).
-    pub fn take_outcome(&mut self) -> Option<anyhow::Result<UploadReport>> {
+    pub fn take_outcome(&mut self) -> Option<Result<UploadReport, UploadError>> {
         self.outcome.take()
     }
 }
@@ -524,7 +613,7 @@ pub fn upload_blocking<B: CanBus>(
     mem: Option<&MemBus>,
     timeout_ns: u64,
     others: &mut [&mut dyn Party],
-) -> anyhow::Result<(UploadReport, B)> {
+) -> Result<(UploadReport, B), UploadError> {
     let mut up = Uploader::new(blob, opts)?;
     if let Some(m) = mem {
         up.set_bus_config(m.config());
@@ -542,12 +631,13 @@ pub fn upload_blocking<B: CanBus>(
     }
     match host.take_outcome() {
         Some(r) => r.map(|r| (r, host.bus)),
-        None => bail!(
-            "upload timed out after {:.1} s: {}",
-            (sched.now() - t0) as f64 / 1e9,
-            host.uploader()
+        None => Err(UploadError::TimedOut {
+            node: opts.node,
+            seconds: (sched.now() - t0) as f64 / 1e9,
+            progress: host
+                .uploader()
                 .map(|u| u.progress_line())
-                .unwrap_or_default()
-        ),
+                .unwrap_or_default(),
+        }),
     }
 }

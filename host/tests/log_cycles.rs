@@ -35,7 +35,7 @@ fn file_without_position_columns_is_an_error() {
     let p = std::env::temp_dir().join(format!("ganglion-log-nopos-{}.csv", std::process::id()));
     std::fs::write(&p, "step,reward\n0,0.1\n1,0.2\n").unwrap();
     let e = logs::file_cycles_per_metre(&p).unwrap_err();
-    let msg = format!("{e:#}");
+    let msg = ganglion_host::Chain(&e).to_string();
     std::fs::remove_file(&p).ok();
     assert!(msg.contains("currentpos_x"), "{msg}");
 }

@@ -3,6 +3,7 @@
 //! functions (import-paper, then probs twice, then the CSVs compared).
 
 use ganglion_host::snake::policy::{experience_replay_states, import_paper, probs, OBS_HEADER};
+use ganglion_host::Chain;
 use std::path::PathBuf;
 
 /// The authors' trained actor, shipped in data/.
@@ -87,7 +88,8 @@ fn wrong_header_is_a_clear_error() {
     )
     .unwrap();
     let e = probs(&blob, &bad, &tmp("out.csv"), false).unwrap_err();
-    let msg = format!("{e:#}");
+    let msg = Chain(&e).to_string();
+    assert!(msg.starts_with(&format!("in {}: ", bad.display())), "{msg}");
     assert!(
         msg.contains("wrong header")
             && msg.contains("tau,amp,spfreq,tau_amp,tau_spf,amp_nom,spf_nom"),
@@ -95,9 +97,9 @@ fn wrong_header_is_a_clear_error() {
     );
     // A short row is refused too.
     std::fs::write(&bad, format!("{}\n1,2,3\n", OBS_HEADER.join(","))).unwrap();
-    assert!(format!(
-        "{:#}",
-        probs(&blob, &bad, &tmp("out.csv"), false).unwrap_err()
-    )
-    .contains("3 values"));
+    assert!(
+        Chain(&probs(&blob, &bad, &tmp("out.csv"), false).unwrap_err())
+            .to_string()
+            .contains("3 values")
+    );
 }

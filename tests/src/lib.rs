@@ -160,7 +160,7 @@ impl<'a> Hil<'a> {
             )?;
             match host.take_outcome() {
                 Some(Ok(r)) => report = Some(r),
-                Some(Err(e)) => return Err(e),
+                Some(Err(e)) => return Err(e.into()),
                 None => {}
             }
             if self.ctl.stats().ticks != before {

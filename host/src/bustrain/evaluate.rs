@@ -65,7 +65,7 @@ impl<'b> BusEvaluator<'b> {
             .max(4 * u64::from(n) * 20_000_000 * STRETCH);
         let uploader = Uploader::new(blob, up)?;
         let version = ganglion_protocol::blob::Blob::parse(blob)
-            .map_err(|e| anyhow!("not a policy blob: {e:?}"))?
+            .map_err(UploadError::Blob)?
             .header()
             .policy_version;
         let p = |param, value| HostMsg::SetParam { param, value };

@@ -34,18 +34,19 @@ use std::sync::mpsc::{channel, Receiver, Sender};
 use ganglion_rig::{Party, RigError};
 use std::thread::JoinHandle;
 
-use anyhow::{anyhow, bail, Result};
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids;
-use ganglion_protocol::msg::{CtrlMsg, HostMsg, Mode, Param};
+use ganglion_protocol::msg::{CtrlMsg, HostMsg, Mode, MsgError, Param};
 use ganglion_protocol::robot::RobotKind;
 use ganglion_protocol::transfer::{next_transfer_id, Reassembler, SegState};
 
 use crate::env::MultiAgentEnv;
+use crate::error::Error;
 use crate::hexport::{self, ExportReport};
+use crate::nn::ExportError;
 use crate::online::{Episode, ExperienceCollector};
 use crate::train::hexapod::{EpisodeSummary, HexapodTrainer};
-use crate::uploader::{UploadOptions, UploadPoll, UploadReport, Uploader};
+use crate::uploader::{UploadError, UploadOptions, UploadPoll, UploadReport, Uploader};
 use ganglion_rig::controller::Outbox;
 
 mod evaluate;
@@ -56,6 +57,132 @@ pub(crate) use run::train_alone;
 pub use run::{
     run_with_simulated_robot, train_with_simulated_robot, HostParty, RigReport, SimRunResult,
 };
+
+/// Why a run on the bus (training, evaluation, the demo's upload) failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BusRunError {
+    /// A bus or an endpoint could not be opened (the error names the interface or log).
+    #[error(transparent)]
+    Open(#[from] ganglion_bus::open::OpenError),
+    /// The robot endpoint's receive filters could not be set.
+    #[error("setting the robot endpoint's receive filters")]
+    Filters(#[source] ganglion_bus::open::DeviceError),
+    /// A file (the candump log) could not be written (the error names it).
+    #[error(transparent)]
+    File(#[from] Error),
+    /// An upload failed (the error names the controller node).
+    #[error(transparent)]
+    Upload(#[from] UploadError),
+    /// The trainer could not export a policy version.
+    #[error("exporting policy version {version}")]
+    Export {
+        /// The version.
+        version: u32,
+        /// Why.
+        #[source]
+        source: ExportError,
+    },
+    /// A host message could not be encoded.
+    #[error("encoding a {message} message for controller node {node}")]
+    Encode {
+        /// The controller node.
+        node: u8,
+        /// The message kind.
+        message: &'static str,
+        /// Why.
+        #[source]
+        source: MsgError,
+    },
+    /// A run that needs the in-memory bus got another.
+    #[error("the bus is not the in-memory bus")]
+    NotInMemory,
+    /// A node number with no host-to-controller id.
+    #[error("no host-to-controller id for node {0}")]
+    BadNode(u8),
+    /// A party of the run failed (the error names it).
+    #[error(transparent)]
+    Rig(#[from] RigError),
+    /// The learner thread was joined already.
+    #[error("the learner thread was already joined")]
+    LearnerJoined,
+    /// The learner thread panicked.
+    #[error("the learner thread panicked")]
+    LearnerPanicked,
+    /// The simulator thread panicked.
+    #[error("the simulator thread panicked")]
+    SimulatorPanicked,
+    /// The simulator stopped before the host was done.
+    #[error("the simulator stopped before the run was done")]
+    SimulatorStopped,
+    /// The run took more bus time than allowed.
+    #[error("the run did not finish in {seconds:.0} s of bus time")]
+    Timeout {
+        /// Bus time it ran, s.
+        seconds: f64,
+    },
+    /// No controller announced an episode.
+    #[error(
+        "no episode announced by the controller in {waited_s:.0} s: is a controller on the \
+         bus (e.g. `ganglion controller --robot hexapod --bus IFACE --lockstep`) with a robot \
+         (`ganglion sim hexapod --bus IFACE --lockstep`)?"
+    )]
+    NoEpisode {
+        /// Seconds waited.
+        waited_s: f64,
+    },
+    /// The host failed during a run with the robot in this process: where the parties were,
+    /// with the host's error as the source (often a robot or controller that stopped).
+    #[error(
+        "after {seconds:.2} s of bus time: controller {} ticks ({} overruns, {} trips, {} swaps), \
+         robot {}",
+        controller.ticks,
+        controller.overruns,
+        controller.trips,
+        controller.swaps,
+        robot_text(robot.as_ref())
+    )]
+    Host {
+        /// Bus time, s.
+        seconds: f64,
+        /// The controller's counters.
+        controller: ganglion_firmware::node::NodeStats,
+        /// The simulator's counters, if it could be asked.
+        robot: Option<ganglion_rig::hexapod::HexapodSimStats>,
+        /// The host's error.
+        #[source]
+        source: Box<BusRunError>,
+    },
+}
+
+/// The simulated robot's counters in words.
+fn robot_text(r: Option<&ganglion_rig::hexapod::HexapodSimStats>) -> String {
+    match r {
+        Some(r) => format!(
+            "{} ticks ({} on timeout, {} placements, {} commands, {} replies, {} transmit queue \
+             full)",
+            r.ticks, r.timeouts, r.placements, r.commands, r.replies, r.tx_full
+        ),
+        None => "not answering".into(),
+    }
+}
+
+/// The kind of a host message, for errors.
+fn msg_name(m: &HostMsg<'_>) -> &'static str {
+    match m {
+        HostMsg::Hello { .. } => "Hello",
+        HostMsg::SelectRobot { .. } => "SelectRobot",
+        HostMsg::Begin { .. } => "Begin",
+        HostMsg::Chunk { .. } => "Chunk",
+        HostMsg::End => "End",
+        HostMsg::Commit => "Commit",
+        HostMsg::Abort => "Abort",
+        HostMsg::Query => "Query",
+        HostMsg::SetParam { .. } => "SetParam",
+        HostMsg::Ping { .. } => "Ping",
+    }
+}
+
+type Result<T> = std::result::Result<T, BusRunError>;
 
 /// Settings of a run.
 #[derive(Clone, Debug)]
@@ -141,7 +268,10 @@ enum Job {
 /// What the learner gives back.
 enum Done {
     Learned(Option<EpisodeSummary>),
-    Blob(u32, Result<(Vec<u8>, ExportReport)>),
+    Blob(
+        u32,
+        std::result::Result<(Vec<u8>, ExportReport), ExportError>,
+    ),
 }
 
 /// The trainer plus the recent observations that calibrate each export.
@@ -227,10 +357,10 @@ impl<E: MultiAgentEnv + Send + 'static> Engine<E> {
                 drop(rx);
                 handle
                     .take()
-                    .ok_or_else(|| anyhow!("learner already joined"))?
+                    .ok_or(BusRunError::LearnerJoined)?
                     .join()
                     .map(|l| l.trainer)
-                    .map_err(|_| anyhow!("the learner thread panicked"))
+                    .map_err(|_| BusRunError::LearnerPanicked)
             }
         }
     }
@@ -258,7 +388,7 @@ pub(crate) struct BusTrainer<E: MultiAgentEnv + Send + 'static> {
     uploads: Vec<UploadReport>,
     export_reports: Vec<(u32, ExportReport)>,
     stats: BusTrainStats,
-    error: Option<anyhow::Error>,
+    error: Option<BusRunError>,
 }
 
 impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
@@ -438,7 +568,8 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
                 }
                 Done::Blob(v, r) => {
                     self.exporting = false;
-                    let (blob, rep) = r?;
+                    let (blob, rep) =
+                        r.map_err(|source| BusRunError::Export { version: v, source })?;
                     self.export_reports.push((v, rep));
                     // Kept for the run's lifetime (the uploader borrows it): ~230 kB a blob.
                     self.queued = Some(Box::leak(blob.into_boxed_slice()));
@@ -520,11 +651,7 @@ impl<E: MultiAgentEnv + Send + 'static> BusTrainer<E> {
 /// announced an episode).
 pub(crate) fn check_progress(stats: &BusTrainStats, waited_s: f64) -> Result<()> {
     if stats.announced == 0 && waited_s > 60.0 {
-        bail!(
-            "no episode announced by the controller in {waited_s:.0} s: is a controller on the \
-             bus (e.g. `ganglion controller --robot hexapod --bus IFACE --lockstep`) with a robot \
-             (`ganglion sim hexapod --bus IFACE --lockstep`)?"
-        );
+        return Err(BusRunError::NoEpisode { waited_s });
     }
     Ok(())
 }
@@ -556,11 +683,13 @@ pub(crate) fn send_host_msg(
     msg: &HostMsg<'_>,
     outbox: &mut Outbox,
 ) -> Result<()> {
-    let id = ids::host_to_ctrl(node).ok_or_else(|| anyhow!("bad node {node}"))?;
+    let id = ids::host_to_ctrl(node).ok_or(BusRunError::BadNode(node))?;
     let mut buf = [0u8; 64];
-    let n = msg
-        .encode(&mut buf)
-        .map_err(|e| anyhow!("encode {msg:?}: {e:?}"))?;
+    let n = msg.encode(&mut buf).map_err(|source| BusRunError::Encode {
+        node,
+        message: msg_name(msg),
+        source,
+    })?;
     let payload = &buf[..n];
     let mut seg = SegState::new(id, kind, *tid, payload);
     *tid = next_transfer_id(*tid);

@@ -55,7 +55,7 @@ pub(crate) struct OnBus<'h> {
     host: &'h mut dyn HostParty,
     bus: ganglion_bus::Endpoint,
     wake: Option<u64>,
-    error: Option<anyhow::Error>,
+    error: Option<BusRunError>,
 }
 
 impl Party for OnBus<'_> {
@@ -66,7 +66,7 @@ impl Party for OnBus<'_> {
         match self.host.poll(now, &mut self.bus) {
             Ok(w) => self.wake = w,
             Err(e) => {
-                let msg = format!("{e:#}");
+                let msg = crate::error::Chain(&e).to_string();
                 self.error = Some(e);
                 return Err(RigError::new("host", msg));
             }
@@ -100,7 +100,8 @@ pub fn run_with_simulated_robot(
     // The robot takes only its commands and the episode announcements, as module firmware
     // filters in hardware: the uploads and telemetry on a real interface must not fill its
     // socket while it computes a physics step (commands were lost that way in the VM).
-    ganglion_bus::open::set_filters(&mut robot_bus, &ganglion_rig::hexapod::accepted_ids())?;
+    ganglion_bus::open::set_filters(&mut robot_bus, &ganglion_rig::hexapod::accepted_ids())
+        .map_err(BusRunError::Filters)?;
     let ctl_bus = open.endpoint("controller")?;
     let host_bus = open.endpoint("host")?;
     let mut banks = Banks::new();
@@ -124,7 +125,7 @@ pub fn run_with_simulated_robot(
     if let Some(mut r) = robot.take_if(|_| on_iface) {
         let stop = stop.clone();
         robot_thread = Some(std::thread::spawn(
-            move || -> Result<ganglion_rig::hexapod::HexapodSimStats> {
+            move || -> std::result::Result<ganglion_rig::hexapod::HexapodSimStats, RigError> {
                 let mut sched = Scheduler::real_time();
                 while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                     sched.step(&mut [&mut r], u64::MAX)?;
@@ -142,10 +143,9 @@ pub fn run_with_simulated_robot(
     while !host_side.host.is_done() {
         if sched.now() > limit_ns {
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
-            bail!(
-                "the run did not finish in {:.0} s of bus time",
-                sched.now() as f64 / 1e9
-            );
+            return Err(BusRunError::Timeout {
+                seconds: sched.now() as f64 / 1e9,
+            });
         }
         if robot_thread.as_ref().is_some_and(|t| t.is_finished()) {
             break;
@@ -165,29 +165,23 @@ pub fn run_with_simulated_robot(
                 Some(t) => t.join().ok().and_then(|r| r.ok()),
                 None => robot.as_ref().map(|r| r.stats()),
             };
-            let st = ctl.stats();
-            return Err(e.context(format!(
-                "after {:.2} s of bus time: controller {} ticks ({} overruns, {} trips, {} swaps), robot {:?}",
-                sched.now() as f64 / 1e9,
-                st.ticks,
-                st.overruns,
-                st.trips,
-                st.swaps,
-                sim
-            )));
+            return Err(BusRunError::Host {
+                seconds: sched.now() as f64 / 1e9,
+                controller: ctl.stats(),
+                robot: sim,
+                source: Box::new(e),
+            });
         }
         r?;
         each(&*host_side.host);
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let sim_stats = match robot_thread {
-        Some(t) => t
-            .join()
-            .map_err(|_| anyhow!("the simulator thread panicked"))??,
+        Some(t) => t.join().map_err(|_| BusRunError::SimulatorPanicked)??,
         None => robot.map(|r| r.stats()).unwrap_or_default(),
     };
     if !host_side.host.is_done() {
-        bail!("the simulator stopped before the run was done");
+        return Err(BusRunError::SimulatorStopped);
     }
     Ok(RigReport {
         controller: ctl.stats(),

@@ -71,12 +71,12 @@ impl EvalPolicy for Hold {
 }
 
 fn eval_env(legs: usize, terrain: &str, seed: u64) -> anyhow::Result<HexapodEnv> {
-    HexapodEnv::new(HexapodEnvConfig {
+    Ok(HexapodEnv::new(HexapodEnvConfig {
         legs,
         terrain: terrain.parse()?,
         terrain_seed: seed,
         ..Default::default()
-    })
+    })?)
 }
 
 fn fmt_eval(r: &EvalResult) -> String {

@@ -220,7 +220,7 @@ fn export_recurrent(
     calib: &[Vec<Vec<f32>>],
     policy_id: u32,
 ) -> anyhow::Result<(Vec<u8>, ExportReport)> {
-    hexport::export_floatnet(fnet, calib, policy_id, 1)
+    Ok(hexport::export_floatnet(fnet, calib, policy_id, 1)?)
 }
 
 #[cfg(test)]

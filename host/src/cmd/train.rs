@@ -91,7 +91,7 @@ pub struct HexapodArgs {
 /// Builds the environment a preset describes.
 pub fn make_env(preset: &Preset, seed: u64) -> anyhow::Result<HexapodEnv> {
     let h = &preset.hexapod;
-    HexapodEnv::new(HexapodEnvConfig {
+    Ok(HexapodEnv::new(HexapodEnvConfig {
         legs: h.legs,
         terrain: h.terrain.parse()?,
         terrain_seed: seed,
@@ -99,7 +99,7 @@ pub fn make_env(preset: &Preset, seed: u64) -> anyhow::Result<HexapodEnv> {
         yaw_step: h.yaw_step,
         action_rate: h.train_action_rate,
         ..Default::default()
-    })
+    })?)
 }
 
 /// Runs `ganglion train`.
@@ -241,7 +241,7 @@ fn run_on_bus(
         let trainer = crate::bustrain::train_alone(&mut open, trainer, opts, on_episode)?;
         bar.finish();
         if let Some(e) = err {
-            return Err(e);
+            return Err(e.into());
         }
         open.flush()?;
         checkpoint::save(run_dir, &trainer.checkpoint())?;
@@ -254,7 +254,7 @@ fn run_on_bus(
     let res = train_with_simulated_robot(&mut open, trainer, opts, sim, on_episode)?;
     bar.finish();
     if let Some(e) = err {
-        return Err(e);
+        return Err(e.into());
     }
     open.flush()?;
     checkpoint::save(run_dir, &res.trainer.checkpoint())?;

@@ -114,11 +114,11 @@ impl std::fmt::Debug for HexapodEnv {
 
 impl HexapodEnv {
     /// An environment (the world is built at the first reset).
-    pub fn new(cfg: HexapodEnvConfig) -> anyhow::Result<Self> {
+    pub fn new(cfg: HexapodEnvConfig) -> Result<Self, crate::error::Error> {
         let desc = match cfg.legs {
             6 => HexapodDescription::PAPER,
             4 => HexapodDescription::four_legged(),
-            n => anyhow::bail!("legs must be 6 or 4, not {n}"),
+            n => return Err(crate::error::Error::config("legs", n, "6 or 4")),
         };
         let legs = (0..LEGS).filter(|&l| desc.legs_present[l]).collect();
         let mut o = HexapodOptions::training(desc);

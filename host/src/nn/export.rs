@@ -14,8 +14,42 @@
 //! is decided by [`WeightRule`] alone.
 
 use super::{Float, LayerActivation, Mlp, RecurrentNet};
-use anyhow::{bail, Result};
-use ganglion_firmware::nn::{Activation, FloatNet, FloatOp, WeightType};
+use ganglion_firmware::nn::{Activation, FloatNet, FloatNetError, FloatOp, NnError, WeightType};
+
+/// Why a network could not be converted into the firmware's form, quantized into a blob,
+/// or checked against its float reference.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// A layer's activation has no fused firmware op.
+    #[error("the firmware has no fused {0} activation")]
+    Activation(&'static str),
+    /// Only single-head policies fit a blob (one softmax).
+    #[error("only single-head policies can be exported ({0} heads)")]
+    Heads(usize),
+    /// The converted float network is malformed.
+    #[error(transparent)]
+    Net(#[from] FloatNetError),
+    /// The quantizer refused the network.
+    #[error("quantizing")]
+    Quantize(#[source] FloatNetError),
+    /// No calibration observations were given.
+    #[error("no calibration observations")]
+    NoCalibration,
+    /// The quantized blob does not load into a firmware bank.
+    #[error("the quantized blob does not load")]
+    Load(#[source] NnError),
+    /// The bank holds no policy after loading the blob.
+    #[error("the quantized blob holds no policy")]
+    NoPolicy,
+    /// The float reference failed on a calibration observation.
+    #[error("float reference")]
+    Float(#[source] FloatNetError),
+    /// The fixed-point engine failed on a calibration observation.
+    #[error("fixed-point engine")]
+    Fixed(#[source] NnError),
+}
+
+type Result<T> = std::result::Result<T, ExportError>;
 
 /// The weight type of every layer of an exported network: one rule for every export path.
 ///
@@ -99,7 +133,7 @@ fn fw_act(a: LayerActivation) -> Result<Activation> {
         LayerActivation::Identity => Activation::None,
         LayerActivation::Relu => Activation::Relu,
         LayerActivation::Relu6 => Activation::Relu6,
-        other => bail!("the firmware has no fused {} activation", other.name()),
+        other => return Err(ExportError::Activation(other.name())),
     })
 }
 
@@ -154,7 +188,7 @@ impl<T: Float> Mlp<T> {
             input_dim: self.inputs(),
             ops,
         };
-        net.dims().map_err(|e| anyhow::anyhow!("{e}"))?;
+        net.dims()?;
         Ok(net)
     }
 }
@@ -177,10 +211,7 @@ impl<T: Float> RecurrentNet<T> {
     pub fn to_firmware_floatnet_with(&self, weights: WeightRule) -> Result<FloatNet> {
         let cfg = self.config();
         if cfg.policy_heads.len() != 1 {
-            bail!(
-                "only single-head policies can be exported ({} heads)",
-                cfg.policy_heads.len()
-            );
+            return Err(ExportError::Heads(cfg.policy_heads.len()));
         }
         let (hd, n) = (cfg.hidden, cfg.lstm);
         let acts = [
@@ -265,7 +296,7 @@ impl<T: Float> RecurrentNet<T> {
             input_dim: cfg.inputs,
             ops,
         };
-        net.dims().map_err(|e| anyhow::anyhow!("{e}"))?;
+        net.dims()?;
         Ok(net)
     }
 }

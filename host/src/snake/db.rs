@@ -35,9 +35,9 @@
 //! ends exactly after the last trial. `ganglion collect export DB --npz OUT.npz` writes the
 //! same data as NumPy arrays (see [`crate::snake::npz`] and [`Db::to_npz`]).
 
-use anyhow::{bail, ensure, Context, Result};
+use crate::error::{fs, Error};
 use ganglion_firmware::snake::{AdmittanceGains, SnakeOptions, SHAPE_DIM, WINDOWS};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"GSNKDB\0\0";
@@ -48,6 +48,64 @@ pub const OBS: usize = 7;
 /// Floats per tick record.
 pub const RECORD: usize = 1 + 3 + WINDOWS * OBS + 2 * SHAPE_DIM;
 const HEADER_LEN: usize = 32;
+
+/// Why a database file could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum DbError {
+    /// The file could not be read, written or renamed (the error names it).
+    #[error(transparent)]
+    File(#[from] Error),
+    /// The file is not a database this build reads: `in <path>`, the reason as the source.
+    #[error("in {}", path.display())]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with its bytes.
+        #[source]
+        source: DbFormatError,
+    },
+}
+
+/// What is wrong with the bytes of a database ([`Db::from_bytes`]).
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum DbFormatError {
+    /// The first 8 bytes are not [`MAGIC`].
+    #[error("not a snake database (bad magic)")]
+    BadMagic,
+    /// A format version this build does not read.
+    #[error("snake database version {0}, this build reads {VERSION}")]
+    Version(u32),
+    /// Windows, observation width or record length differ from this build's.
+    #[error(
+        "database layout {windows} windows / {obs} obs / {record} floats per tick, expected \
+         {WINDOWS}/{OBS}/{RECORD}"
+    )]
+    Layout {
+        /// Windows in the file.
+        windows: u32,
+        /// Observation width in the file.
+        obs: u32,
+        /// Floats per tick record in the file.
+        record: u32,
+    },
+    /// The bytes end inside a header or a record.
+    #[error("database truncated at byte {at}")]
+    Truncated {
+        /// Where the missing field starts.
+        at: usize,
+    },
+    /// A trial announces more ticks than the bytes left hold.
+    #[error("database truncated at byte {at}: trial of {ticks} ticks")]
+    TrialTruncated {
+        /// Where the trial's records start.
+        at: usize,
+        /// The ticks it announces.
+        ticks: usize,
+    },
+    /// Bytes after the last trial.
+    #[error("{0} trailing bytes after the last trial")]
+    Trailing(usize),
+}
 const TRIAL_HEADER_LEN: usize = 4 + 4 + 8 + 12 + 3 * SHAPE_DIM * 4;
 
 /// Offset of the position in a record.
@@ -128,25 +186,25 @@ struct Reader<'a> {
 }
 
 impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], DbFormatError> {
         let s = self
             .b
             .get(self.at..self.at + n)
-            .with_context(|| format!("database truncated at byte {}", self.at))?;
+            .ok_or(DbFormatError::Truncated { at: self.at })?;
         self.at += n;
         Ok(s)
     }
-    fn u32(&mut self) -> Result<u32> {
+    fn u32(&mut self) -> Result<u32, DbFormatError> {
         let s = self.take(4)?;
         Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
     }
-    fn u64(&mut self) -> Result<u64> {
+    fn u64(&mut self) -> Result<u64, DbFormatError> {
         let s = self.take(8)?;
         let mut a = [0u8; 8];
         a.copy_from_slice(s);
         Ok(u64::from_le_bytes(a))
     }
-    fn f32s(&mut self, out: &mut [f32]) -> Result<()> {
+    fn f32s(&mut self, out: &mut [f32]) -> Result<(), DbFormatError> {
         let s = self.take(4 * out.len())?;
         for (o, c) in out.iter_mut().zip(s.chunks_exact(4)) {
             *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
@@ -189,20 +247,24 @@ impl Db {
     }
 
     /// Parses a database, checking the header and the length.
-    pub fn from_bytes(b: &[u8]) -> Result<Db> {
+    pub fn from_bytes(b: &[u8]) -> Result<Db, DbFormatError> {
         let mut r = Reader { b, at: 0 };
-        ensure!(r.take(8)? == MAGIC, "not a snake database (bad magic)");
+        if r.take(8)? != MAGIC {
+            return Err(DbFormatError::BadMagic);
+        }
         let version = r.u32()?;
-        ensure!(
-            version == VERSION,
-            "snake database version {version}, this build reads {VERSION}"
-        );
+        if version != VERSION {
+            return Err(DbFormatError::Version(version));
+        }
         let n = r.u32()? as usize;
         let (w, o, rec) = (r.u32()?, r.u32()?, r.u32()?);
-        ensure!(
-            (w as usize, o as usize, rec as usize) == (WINDOWS, OBS, RECORD),
-            "database layout {w} windows / {o} obs / {rec} floats per tick, expected {WINDOWS}/{OBS}/{RECORD}"
-        );
+        if (w as usize, o as usize, rec as usize) != (WINDOWS, OBS, RECORD) {
+            return Err(DbFormatError::Layout {
+                windows: w,
+                obs: o,
+                record: rec,
+            });
+        }
         let mut dt = [0f32; 1];
         r.f32s(&mut dt)?;
         // The count comes from the file: reserve no more than its bytes can hold.
@@ -218,11 +280,9 @@ impl Db {
             r.f32s(&mut g.b)?;
             r.f32s(&mut g.k)?;
             // Check the tick count against the bytes left before allocating for it.
-            ensure!(
-                ticks.saturating_mul(4 * RECORD) <= b.len() - r.at,
-                "database truncated at byte {}: trial of {ticks} ticks",
-                r.at
-            );
+            if ticks.saturating_mul(4 * RECORD) > b.len() - r.at {
+                return Err(DbFormatError::TrialTruncated { at: r.at, ticks });
+            }
             let mut records = vec![0f32; ticks * RECORD];
             r.f32s(&mut records)?;
             trials.push(Trial {
@@ -234,24 +294,25 @@ impl Db {
             });
         }
         if r.at != b.len() {
-            bail!("{} trailing bytes after the last trial", b.len() - r.at);
+            return Err(DbFormatError::Trailing(b.len() - r.at));
         }
         Ok(Db { dt: dt[0], trials })
     }
 
     /// Writes the database to `path` (through a temporary file, renamed).
-    pub fn save(&self, path: &Path) -> Result<()> {
+    pub fn save(&self, path: &Path) -> Result<(), Error> {
         let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, self.to_bytes())
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-        Ok(())
+        fs::write(&tmp, self.to_bytes())?;
+        fs::rename(&tmp, path)
     }
 
     /// Reads a database file.
-    pub fn load(path: &Path) -> Result<Db> {
-        let b = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        Db::from_bytes(&b).with_context(|| format!("in {}", path.display()))
+    pub fn load(path: &Path) -> Result<Db, DbError> {
+        let b = fs::read(path)?;
+        Db::from_bytes(&b).map_err(|source| DbError::Format {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// Total ticks over all trials.
@@ -496,5 +557,58 @@ pub fn collect(
     Db {
         dt: setting.params.dt as f32,
         trials,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::Chain;
+
+    fn tiny() -> Db {
+        Db {
+            dt: 0.02,
+            trials: vec![Trial {
+                index: 0,
+                seed: 7,
+                gains: AdmittanceGains::CODE,
+                start: [0.0, 1.0, 2.0],
+                records: (0..2 * RECORD).map(|i| i as f32).collect(),
+            }],
+        }
+    }
+
+    #[test]
+    fn a_truncated_file_is_a_format_error_naming_the_file() {
+        let path =
+            std::env::temp_dir().join(format!("ganglion-db-cut-{}.gsnk", std::process::id()));
+        let bytes = tiny().to_bytes();
+        std::fs::write(&path, &bytes[..bytes.len() - 3]).unwrap();
+        let e = Db::load(&path).unwrap_err();
+        std::fs::remove_file(&path).unwrap();
+        let DbError::Format { path: p, source } = &e else {
+            panic!("not a format error: {e}");
+        };
+        assert_eq!(p, &path);
+        assert!(
+            matches!(source, DbFormatError::TrialTruncated { .. }),
+            "{source}"
+        );
+        assert_eq!(
+            Chain(&e).to_string(),
+            format!("in {}: {source}", path.display())
+        );
+        // Every shorter cut is an error too, never a panic.
+        for n in 0..bytes.len() {
+            assert!(Db::from_bytes(&bytes[..n]).is_err(), "{n} bytes parsed");
+        }
+    }
+
+    #[test]
+    fn a_missing_file_is_an_io_error_naming_it() {
+        let path = std::env::temp_dir().join("ganglion-no-such-db.gsnk");
+        let e = Db::load(&path).unwrap_err();
+        assert!(matches!(e, DbError::File(Error::Io { .. })), "{e}");
+        assert_eq!(e.to_string(), format!("reading {}", path.display()));
     }
 }

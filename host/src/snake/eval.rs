@@ -2,9 +2,11 @@
 //! seeded peg arrays from identical starts, scored by gait cycles per metre
 //! ([`crate::logs::cycles_per_metre`] on the simulated motion capture; lower is better).
 
+use super::policy::PolicyError;
 use super::sim::{self, ActionChoice, SimSetting};
+use crate::error::PlotError;
 use crate::logs::{cycles_per_metre, GAIT_CYCLE_TICKS};
-use anyhow::{anyhow, Context, Result};
+use crate::train::plot::{drawing, finish_svg, svg_chart};
 use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::snake::{AdmittanceGains, SnakeGait, SnakeOptions};
 
@@ -139,7 +141,7 @@ pub fn evaluate(
     seconds: f64,
     log_dir: Option<&Path>,
     progress: &dyn Fn(),
-) -> Result<Scores> {
+) -> Result<Scores, PolicyError> {
     let ticks = (seconds / setting.params.dt).round() as usize;
     // The start pose is the gait's initial angles; the compliant loop runs the
     // data-collection options, the learned loop `setting.learned_gait`.
@@ -154,12 +156,12 @@ pub fn evaluate(
         let (start, log) = match ctrl {
             Controller::Compliant(g) => sim::run_compliant_log(setting, s, ticks, g),
             Controller::Learned(bank, choice) => {
-                let p = bank.policy().context("no policy in the bank")?;
+                let p = bank.policy().ok_or(PolicyError::NoPolicy)?;
                 let choice = match choice {
                     ActionChoice::Sample(k) => ActionChoice::Sample(k ^ i as u64),
                     c => *c,
                 };
-                sim::run_learned(setting, s, ticks, &p, choice)?
+                sim::run_learned(setting, s, ticks, &p, choice).map_err(PolicyError::Run)?
             }
         };
         if let Some(d) = log_dir {
@@ -250,7 +252,7 @@ pub(crate) fn per_array_lines(scores: &[Scores]) -> String {
 }
 
 /// Per-array cycles per metre of every controller, as an SVG plot.
-pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
+pub fn plot(path: &Path, scores: &[Scores]) -> Result<(), PlotError> {
     let n = scores.iter().map(|s| s.per_array.len()).max().unwrap_or(0);
     let finite = || {
         scores
@@ -262,22 +264,16 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
     let ymax = finite().fold(0.0, f64::max).max(1.0);
     let ymin = finite().fold(f64::INFINITY, f64::min).min(ymax);
     let root = SVGBackend::new(path, (900, 540)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Snake in simulated peg arrays: gait cycles per metre (lower is better)",
-            ("sans-serif", 20),
-        )
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
+    let mut chart = svg_chart(
+        path,
+        &root,
+        "Snake in simulated peg arrays: gait cycles per metre (lower is better)",
+        20,
+        -0.5..(n as f64 - 0.5),
         // Log scale (y is ln of the value, labelled with the value): a controller that
         // stalls (tens of cycles/m) and the ones near 3 stay readable on one plot.
-        .build_cartesian_2d(
-            -0.5..(n as f64 - 0.5),
-            (ymin * 0.8).max(0.1).ln()..(ymax * 1.25).ln(),
-        )
-        .map_err(|e| anyhow!("{e}"))?;
+        (ymin * 0.8).max(0.1).ln()..(ymax * 1.25).ln(),
+    )?;
     chart
         .configure_mesh()
         .x_desc("peg array")
@@ -287,7 +283,7 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
         .y_labels(20)
         .y_label_formatter(&|v| format!("{:.2}", v.exp()))
         .draw()
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(drawing(path))?;
     for (k, s) in scores.iter().enumerate() {
         let c = Palette99::pick(k).to_rgba();
         let pt = |i: usize| (i as f64, s.per_array[i].ln());
@@ -305,7 +301,7 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
         let m = s.mean();
         chart
             .draw_series(moving.iter().map(|&p| Circle::new(p, 4, c.filled())))
-            .map_err(|e| anyhow!("{e}"))?
+            .map_err(drawing(path))?
             .label(format!(
                 "{} (mean {}, var {}, stalled {}/{})",
                 s.name,
@@ -317,25 +313,17 @@ pub fn plot(path: &Path, scores: &[Scores]) -> Result<()> {
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
         chart
             .draw_series(stalled.iter().map(|&p| Cross::new(p, 5, c.stroke_width(2))))
-            .map_err(|e| anyhow!("{e}"))?;
+            .map_err(drawing(path))?;
         if m.is_finite() {
             chart
                 .draw_series(LineSeries::new(
                     vec![(-0.5, m.ln()), (n as f64 - 0.5, m.ln())],
                     c.stroke_width(1),
                 ))
-                .map_err(|e| anyhow!("{e}"))?;
+                .map_err(drawing(path))?;
         }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
-    Ok(())
+    finish_svg(path, &root, &mut chart, SeriesLabelPosition::UpperRight)
 }
 
 #[cfg(test)]

@@ -7,7 +7,170 @@
 //! boundary, then the C-order little-endian data. The zip has no compression, no zip64
 //! (members < 4 GiB) and a CRC-32 per member.
 
-use anyhow::{bail, ensure, Context, Result};
+use crate::error::dims;
+
+/// Why bytes are not a NumPy archive or array this reader takes, or why arrays cannot be
+/// written as one. A member is named as it is in the archive (`obs.npy`); byte offsets are
+/// from the start of the archive.
+#[derive(Debug, thiserror::Error)]
+pub enum NpzError {
+    /// An array read as one element type holds another.
+    #[error("array {name} is {descr}, not {wanted}")]
+    WrongDtype {
+        /// The array.
+        name: String,
+        /// Its dtype descriptor.
+        descr: String,
+        /// The descriptor asked for.
+        wanted: &'static str,
+    },
+    /// An array too large for a zip without zip64 (4 GiB).
+    #[error("array {name} too large for a zip without zip64")]
+    TooLarge {
+        /// The array.
+        name: String,
+    },
+    /// Shorter than the end-of-directory record of an empty archive (22 bytes).
+    #[error("zip too short ({len} bytes)")]
+    TooShort {
+        /// Bytes given.
+        len: usize,
+    },
+    /// No end-of-central-directory record.
+    #[error("no end of central directory")]
+    NoEndOfDirectory,
+    /// A record reaches past the end of the bytes.
+    #[error("zip truncated at byte {at}")]
+    Truncated {
+        /// Where the record starts.
+        at: usize,
+    },
+    /// A central directory entry has the wrong signature.
+    #[error("bad central directory entry at byte {at}")]
+    BadDirectoryEntry {
+        /// Where it starts.
+        at: usize,
+    },
+    /// A compressed member (only stored members are read).
+    #[error("compressed member at byte {at} (only stored is read here)")]
+    Compressed {
+        /// Its directory entry.
+        at: usize,
+    },
+    /// A member's name is not UTF-8.
+    #[error("the name of the member at byte {at} is not UTF-8")]
+    NameNotUtf8 {
+        /// Its directory entry.
+        at: usize,
+        /// Where the UTF-8 check failed.
+        #[source]
+        source: std::str::Utf8Error,
+    },
+    /// A member's local header has the wrong signature.
+    #[error("{member}: bad local header")]
+    BadLocalHeader {
+        /// The member.
+        member: String,
+    },
+    /// A member's data reaches past the end of the bytes.
+    #[error("{member}: member truncated")]
+    MemberTruncated {
+        /// The member.
+        member: String,
+    },
+    /// A member's CRC-32 does not match its data.
+    #[error("{member}: CRC mismatch")]
+    Crc {
+        /// The member.
+        member: String,
+    },
+    /// A member does not start with the `.npy` magic.
+    #[error("{member}: not a .npy")]
+    NotNpy {
+        /// The member.
+        member: String,
+    },
+    /// A `.npy` shorter than its preamble or header.
+    #[error("{member}: npy truncated")]
+    NpyTruncated {
+        /// The member.
+        member: String,
+    },
+    /// A `.npy` format version this reader does not read.
+    #[error("{member}: npy version {version}")]
+    NpyVersion {
+        /// The member.
+        member: String,
+        /// The major version found.
+        version: u8,
+    },
+    /// The array data does not start on a 64-byte boundary.
+    #[error("{member}: data not 64-byte aligned")]
+    Unaligned {
+        /// The member.
+        member: String,
+    },
+    /// The `.npy` header is not UTF-8.
+    #[error("{member}: npy header is not UTF-8")]
+    HeaderNotUtf8 {
+        /// The member.
+        member: String,
+        /// Where the UTF-8 check failed.
+        #[source]
+        source: std::str::Utf8Error,
+    },
+    /// A key of the `.npy` header is missing or unreadable.
+    #[error("{member}: no readable `{key}` in the npy header")]
+    HeaderKey {
+        /// The member.
+        member: String,
+        /// `descr`, `fortran_order` or `shape`.
+        key: &'static str,
+    },
+    /// The array is in Fortran order (only C order is read).
+    #[error("{member}: Fortran order")]
+    FortranOrder {
+        /// The member.
+        member: String,
+    },
+    /// A shape dimension is not a number.
+    #[error("{member}: shape dimension `{text}`")]
+    BadDimension {
+        /// The member.
+        member: String,
+        /// The dimension's text.
+        text: String,
+        /// The parser's complaint.
+        #[source]
+        source: std::num::ParseIntError,
+    },
+    /// A dtype this reader does not read.
+    #[error("{member}: dtype {descr}")]
+    UnsupportedDtype {
+        /// The member.
+        member: String,
+        /// Its descriptor.
+        descr: String,
+    },
+    /// A shape whose byte size overflows.
+    #[error("{member}: shape {shape} too large")]
+    ShapeTooLarge {
+        /// The member.
+        member: String,
+        /// The shape, e.g. `[2, 3]`.
+        shape: String,
+    },
+    /// The data length does not match the shape.
+    #[error("{member}: {got} data bytes for shape {shape}")]
+    DataLength {
+        /// The member.
+        member: String,
+        /// Data bytes found.
+        got: usize,
+        /// The shape, e.g. `[2, 3]`.
+        shape: String,
+    },
+}
 
 /// One array: name, dtype descriptor (`<f4`, `<i4`, `<u8`), shape and raw little-endian data.
 #[derive(Clone, Debug, PartialEq)]
@@ -50,14 +213,20 @@ impl Array {
             data: v.iter().flat_map(|x| x.to_le_bytes()).collect(),
         }
     }
+    fn expect_dtype(&self, wanted: &'static str) -> Result<(), NpzError> {
+        if self.descr == wanted {
+            Ok(())
+        } else {
+            Err(NpzError::WrongDtype {
+                name: self.name.clone(),
+                descr: self.descr.clone(),
+                wanted,
+            })
+        }
+    }
     /// The data as f32 (for `<f4` arrays).
-    pub fn as_f32(&self) -> Result<Vec<f32>> {
-        ensure!(
-            self.descr == "<f4",
-            "{} is {}, not <f4",
-            self.name,
-            self.descr
-        );
+    pub fn as_f32(&self) -> Result<Vec<f32>, NpzError> {
+        self.expect_dtype("<f4")?;
         Ok(self
             .data
             .chunks_exact(4)
@@ -65,13 +234,8 @@ impl Array {
             .collect())
     }
     /// The data as i32 (for `<i4` arrays).
-    pub fn as_i32(&self) -> Result<Vec<i32>> {
-        ensure!(
-            self.descr == "<i4",
-            "{} is {}, not <i4",
-            self.name,
-            self.descr
-        );
+    pub fn as_i32(&self) -> Result<Vec<i32>, NpzError> {
+        self.expect_dtype("<i4")?;
         Ok(self
             .data
             .chunks_exact(4)
@@ -139,16 +303,16 @@ fn le32(v: &mut Vec<u8>, x: u32) {
 }
 
 /// The `.npz` archive of `arrays`.
-pub fn npz_bytes(arrays: &[Array]) -> Result<Vec<u8>> {
+pub fn npz_bytes(arrays: &[Array]) -> Result<Vec<u8>, NpzError> {
     let mut out = Vec::new();
     let mut central = Vec::new();
     for a in arrays {
         let data = npy_bytes(a);
-        ensure!(
-            data.len() < u32::MAX as usize && out.len() < u32::MAX as usize,
-            "array {} too large for a zip without zip64",
-            a.name
-        );
+        if data.len() >= u32::MAX as usize || out.len() >= u32::MAX as usize {
+            return Err(NpzError::TooLarge {
+                name: a.name.clone(),
+            });
+        }
         let name = format!("{}.npy", a.name);
         let crc = crc32(&data);
         let offset = out.len() as u32;
@@ -190,66 +354,99 @@ pub fn npz_bytes(arrays: &[Array]) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-fn rd16(b: &[u8], at: usize) -> Result<u16> {
-    let s = b.get(at..at + 2).context("zip truncated")?;
-    Ok(u16::from_le_bytes([s[0], s[1]]))
+fn rd16(b: &[u8], at: usize) -> Option<u16> {
+    let s = b.get(at..at.checked_add(2)?)?;
+    Some(u16::from_le_bytes([s[0], s[1]]))
 }
-fn rd32(b: &[u8], at: usize) -> Result<u32> {
-    let s = b.get(at..at + 4).context("zip truncated")?;
-    Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+fn rd32(b: &[u8], at: usize) -> Option<u32> {
+    let s = b.get(at..at.checked_add(4)?)?;
+    Some(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
 }
 
 /// Parses one `.npy` member (format 1.0 or 2.0, C order).
-pub fn parse_npy(name: &str, b: &[u8]) -> Result<Array> {
-    ensure!(b.starts_with(b"\x93NUMPY"), "{name}: not a .npy");
-    let major = *b.get(6).context("npy truncated")?;
+pub fn parse_npy(name: &str, b: &[u8]) -> Result<Array, NpzError> {
+    let member = || name.to_string();
+    let truncated = || NpzError::NpyTruncated { member: member() };
+    if !b.starts_with(b"\x93NUMPY") {
+        return Err(NpzError::NotNpy { member: member() });
+    }
+    let major = *b.get(6).ok_or_else(truncated)?;
     let (hlen, start) = match major {
-        1 => (rd16(b, 8)? as usize, 10),
-        2 | 3 => (rd32(b, 8)? as usize, 12),
-        v => bail!("{name}: npy version {v}"),
+        1 => (rd16(b, 8).ok_or_else(truncated)? as usize, 10),
+        2 | 3 => (rd32(b, 8).ok_or_else(truncated)? as usize, 12),
+        v => {
+            return Err(NpzError::NpyVersion {
+                member: member(),
+                version: v,
+            })
+        }
     };
-    ensure!((start + hlen) % 64 == 0, "{name}: data not 64-byte aligned");
-    let h = std::str::from_utf8(b.get(start..start + hlen).context("npy header truncated")?)?;
-    let field = |k: &str| -> Result<&str> {
-        let i = h
-            .find(&format!("'{k}':"))
-            .with_context(|| format!("{name}: no {k}"))?;
-        Ok(h[i + k.len() + 3..].trim_start())
+    if (start + hlen) % 64 != 0 {
+        return Err(NpzError::Unaligned { member: member() });
+    }
+    let h = std::str::from_utf8(b.get(start..start + hlen).ok_or_else(truncated)?).map_err(
+        |source| NpzError::HeaderNotUtf8 {
+            member: member(),
+            source,
+        },
+    )?;
+    let missing = |key: &'static str| NpzError::HeaderKey {
+        member: member(),
+        key,
+    };
+    let field = |key: &'static str| -> Result<&str, NpzError> {
+        let i = h.find(&format!("'{key}':")).ok_or_else(|| missing(key))?;
+        Ok(h[i + key.len() + 3..].trim_start())
     };
     let descr = field("descr")?;
     let descr = descr
         .get(1..)
         .and_then(|d| d.split('\'').next())
-        .context("descr")?
+        .ok_or_else(|| missing("descr"))?
         .to_string();
-    ensure!(
-        field("fortran_order")?.starts_with("False"),
-        "{name}: Fortran order"
-    );
+    if !field("fortran_order")?.starts_with("False") {
+        return Err(NpzError::FortranOrder { member: member() });
+    }
     let sh = field("shape")?;
-    let sh = sh.strip_prefix('(').context("shape")?;
-    let sh = &sh[..sh.find(')').context("shape")?];
+    let sh = sh.strip_prefix('(').ok_or_else(|| missing("shape"))?;
+    let sh = &sh[..sh.find(')').ok_or_else(|| missing("shape"))?];
     let shape: Vec<usize> = sh
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse())
+        .map(|s| {
+            s.parse().map_err(|source| NpzError::BadDimension {
+                member: member(),
+                text: s.to_string(),
+                source,
+            })
+        })
         .collect::<Result<_, _>>()?;
     let size = match descr.as_str() {
         "<f4" | "<i4" => 4,
         "<u8" | "<f8" | "<i8" => 8,
-        d => bail!("{name}: dtype {d}"),
+        _ => {
+            return Err(NpzError::UnsupportedDtype {
+                member: member(),
+                descr,
+            })
+        }
     };
     let data = b[start + hlen..].to_vec();
     let bytes = shape
         .iter()
         .try_fold(size, |n: usize, &d| n.checked_mul(d))
-        .with_context(|| format!("{name}: shape {shape:?} too large"))?;
-    ensure!(
-        data.len() == bytes,
-        "{name}: {} data bytes for shape {shape:?}",
-        data.len()
-    );
+        .ok_or_else(|| NpzError::ShapeTooLarge {
+            member: member(),
+            shape: dims(&shape),
+        })?;
+    if data.len() != bytes {
+        return Err(NpzError::DataLength {
+            member: member(),
+            got: data.len(),
+            shape: dims(&shape),
+        });
+    }
     Ok(Array {
         name: name.trim_end_matches(".npy").to_string(),
         descr,
@@ -259,36 +456,52 @@ pub fn parse_npy(name: &str, b: &[u8]) -> Result<Array> {
 }
 
 /// Parses a stored (uncompressed) `.npz`, checking every member's CRC.
-pub fn parse_npz(b: &[u8]) -> Result<Vec<Array>> {
-    ensure!(b.len() >= 22, "zip too short");
+pub fn parse_npz(b: &[u8]) -> Result<Vec<Array>, NpzError> {
+    if b.len() < 22 {
+        return Err(NpzError::TooShort { len: b.len() });
+    }
     let eocd = (0..=b.len() - 22)
         .rev()
-        .find(|&i| rd32(b, i).ok() == Some(0x0605_4b50))
-        .context("no end of central directory")?;
-    let n = rd16(b, eocd + 10)? as usize;
-    let mut at = rd32(b, eocd + 16)? as usize;
+        .find(|&i| rd32(b, i) == Some(0x0605_4b50))
+        .ok_or(NpzError::NoEndOfDirectory)?;
+    let r16 = |at: usize| rd16(b, at).ok_or(NpzError::Truncated { at });
+    let r32 = |at: usize| rd32(b, at).ok_or(NpzError::Truncated { at });
+    let n = r16(eocd + 10)? as usize;
+    let mut at = r32(eocd + 16)? as usize;
     let mut out = Vec::new();
     for _ in 0..n {
-        ensure!(rd32(b, at)? == 0x0201_4b50, "bad central directory entry");
-        ensure!(
-            rd16(b, at + 10)? == 0,
-            "compressed member (only stored is read here)"
-        );
-        let crc = rd32(b, at + 16)?;
-        let size = rd32(b, at + 20)? as usize;
+        if r32(at)? != 0x0201_4b50 {
+            return Err(NpzError::BadDirectoryEntry { at });
+        }
+        if r16(at + 10)? != 0 {
+            return Err(NpzError::Compressed { at });
+        }
+        let crc = r32(at + 16)?;
+        let size = r32(at + 20)? as usize;
         let (nl, xl, cl) = (
-            rd16(b, at + 28)? as usize,
-            rd16(b, at + 30)? as usize,
-            rd16(b, at + 32)? as usize,
+            r16(at + 28)? as usize,
+            r16(at + 30)? as usize,
+            r16(at + 32)? as usize,
         );
-        let off = rd32(b, at + 42)? as usize;
-        let name = std::str::from_utf8(b.get(at + 46..at + 46 + nl).context("name")?)?.to_string();
+        let off = r32(at + 42)? as usize;
+        let name = b
+            .get(at + 46..at + 46 + nl)
+            .ok_or(NpzError::Truncated { at: at + 46 })?;
+        let name = std::str::from_utf8(name)
+            .map_err(|source| NpzError::NameNotUtf8 { at, source })?
+            .to_string();
         at += 46 + nl + xl + cl;
-        ensure!(rd32(b, off)? == 0x0403_4b50, "{name}: bad local header");
-        let (lnl, lxl) = (rd16(b, off + 26)? as usize, rd16(b, off + 28)? as usize);
+        if r32(off)? != 0x0403_4b50 {
+            return Err(NpzError::BadLocalHeader { member: name });
+        }
+        let (lnl, lxl) = (r16(off + 26)? as usize, r16(off + 28)? as usize);
         let d0 = off + 30 + lnl + lxl;
-        let data = b.get(d0..d0 + size).context("member truncated")?;
-        ensure!(crc32(data) == crc, "{name}: CRC mismatch");
+        let Some(data) = b.get(d0..d0 + size) else {
+            return Err(NpzError::MemberTruncated { member: name });
+        };
+        if crc32(data) != crc {
+            return Err(NpzError::Crc { member: name });
+        }
         out.push(parse_npy(&name, data)?);
     }
     Ok(out)
@@ -315,8 +528,34 @@ mod tests {
             b.extend(padded.bytes());
             b.extend(&good[10 + hlen..]);
             let e = parse_npy("obs", &b).unwrap_err();
-            println!("{bad}: {e:#}");
+            assert!(
+                matches!(
+                    e,
+                    NpzError::HeaderKey { key: "shape", .. } | NpzError::ShapeTooLarge { .. }
+                ),
+                "{bad}: {e}"
+            );
         }
+    }
+
+    #[test]
+    fn a_truncated_archive_is_a_format_error() {
+        let z = npz_bytes(&[Array::f32("obs", vec![2], vec![1.0, 2.0])]).unwrap();
+        // Cut anywhere: an error, never a panic; cut inside the member data, the member is
+        // named (the directory is gone, so the end record is not found).
+        for n in [0, 10, 21, z.len() / 2, z.len() - 1] {
+            let e = parse_npz(&z[..n]).unwrap_err();
+            assert!(
+                matches!(e, NpzError::TooShort { .. } | NpzError::NoEndOfDirectory),
+                "{n}: {e}"
+            );
+        }
+        // The end record intact but a member's data cut short: named by the member.
+        let mut cut = z.clone();
+        let size_at = z.len() - 22 - 46 - "obs.npy".len() + 20;
+        cut[size_at..size_at + 4].copy_from_slice(&(1u32 << 20).to_le_bytes());
+        let e = parse_npz(&cut).unwrap_err();
+        assert_eq!(e.to_string(), "obs.npy: member truncated");
     }
 
     #[test]

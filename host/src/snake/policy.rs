@@ -8,17 +8,138 @@
 //! row-major, bias}`, then a softmax head), so `ganglion policy probs --float` can compare
 //! the fixed-point engine with the float network the blob was made from.
 
-use anyhow::{bail, ensure, Context, Result};
 use ganglion_firmware::nn::{
-    quantize, Activation, AgentState, FloatNet, FloatOp, Output, PolicyBank, QuantOptions,
-    QuantReport, WeightType, Workspace,
+    quantize, Activation, AgentState, FloatNet, FloatNetError, FloatOp, NnError, Output,
+    PolicyBank, QuantOptions, QuantReport, WeightType, Workspace,
 };
 use std::path::{Path, PathBuf};
 
-use super::db::Db;
+use super::db::{Db, DbError};
 use super::train::load_nets;
-use crate::nn::WeightRule;
+use crate::error::{fs, CsvError, Error};
+use crate::nn::{ExportError, WeightRule};
+use crate::train::checkpoint::CheckpointError;
 use ganglion_firmware::snake::WINDOWS;
+
+/// Why a snake policy could not be converted, exported, loaded or run. Each error about a
+/// file names it.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// A file could not be read or written, or a CSV is malformed (the error names it).
+    #[error(transparent)]
+    File(#[from] Error),
+    /// The calibration database could not be read (the error names it).
+    #[error(transparent)]
+    Db(#[from] DbError),
+    /// The snake checkpoint could not be read (the error names it).
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The network could not be converted or quantized.
+    #[error(transparent)]
+    Export(#[from] ExportError),
+    /// A float sidecar (`P.gnw.float.json`) is malformed, or cannot be written for this
+    /// network.
+    #[error("in {}", path.display())]
+    Sidecar {
+        /// The sidecar.
+        path: PathBuf,
+        /// What is wrong.
+        #[source]
+        source: SidecarError,
+    },
+    /// No float network beside a blob.
+    #[error("no float network for {} (looked for {})", policy.display(), looked.display())]
+    NoFloatNet {
+        /// The policy given.
+        policy: PathBuf,
+        /// Where its sidecar was looked for.
+        looked: PathBuf,
+        /// Why it could not be read.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A JSON file that does not parse.
+    #[error("parsing {}", path.display())]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The JSON error (with line and column).
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The authors' actor JSON is not a network the firmware takes.
+    #[error("in {}", path.display())]
+    Paper {
+        /// The weights file.
+        path: PathBuf,
+        /// What the firmware's parser said.
+        #[source]
+        source: FloatNetError,
+    },
+    /// A blob file does not load into a firmware bank.
+    #[error("loading {}", path.display())]
+    Load {
+        /// The blob.
+        path: PathBuf,
+        /// Why (a malformed blob, or too large for a bank).
+        #[source]
+        source: NnError,
+    },
+    /// A blob just quantized does not load.
+    #[error("loading the quantized blob")]
+    Quantized(#[source] NnError),
+    /// The policy's input width is not the snake observation's.
+    #[error(
+        "{}: the policy takes {inputs} inputs, the snake observation has {}",
+        path.display(),
+        OBS_HEADER.len()
+    )]
+    Inputs {
+        /// The blob.
+        path: PathBuf,
+        /// Its input width.
+        inputs: usize,
+    },
+    /// A bank without a policy.
+    #[error("no policy in the bank")]
+    NoPolicy,
+    /// The fixed-point engine failed on an observation.
+    #[error("running the policy")]
+    Run(#[source] NnError),
+    /// The float network failed on an observation.
+    #[error("running the float network")]
+    Float(#[source] FloatNetError),
+    /// No calibration state was found or given.
+    #[error("no calibration states: give --calib CSVs or --db")]
+    NoCalibration,
+}
+
+/// What is wrong with a float sidecar's content (the file is named around it).
+#[derive(Debug, thiserror::Error)]
+pub enum SidecarError {
+    /// Only dense chains with a softmax head have a sidecar.
+    #[error("only dense chains with a softmax head have a float sidecar")]
+    Unsupported,
+    /// The `format` tag is missing or another.
+    #[error("not a {FLOAT_FORMAT} file")]
+    Format,
+    /// A field is missing or of the wrong type.
+    #[error("no readable `{0}`")]
+    Field(String),
+    /// A layer's activation is unknown.
+    #[error("layer {layer}: activation `{found}`")]
+    Activation {
+        /// The layer.
+        layer: usize,
+        /// What the file says (`none` if nothing).
+        found: String,
+    },
+    /// The layers do not chain (the firmware's check).
+    #[error(transparent)]
+    Net(#[from] FloatNetError),
+}
+
+type Result<T> = std::result::Result<T, PolicyError>;
 
 /// Header of a snake observation CSV (`policy probs --input`).
 pub const OBS_HEADER: [&str; 7] = [
@@ -29,7 +150,9 @@ pub const OBS_HEADER: [&str; 7] = [
 pub(crate) const FLOAT_FORMAT: &str = "ganglion-float-mlp/1";
 
 /// The float sidecar (JSON) of an MLP-with-softmax network.
-pub(crate) fn floatnet_to_json(net: &FloatNet) -> Result<serde_json::Value> {
+pub(crate) fn floatnet_to_json(
+    net: &FloatNet,
+) -> std::result::Result<serde_json::Value, SidecarError> {
     let mut layers = Vec::new();
     for op in &net.ops {
         match op {
@@ -41,7 +164,7 @@ pub(crate) fn floatnet_to_json(net: &FloatNet) -> Result<serde_json::Value> {
                 "bias": bias,
             })),
             FloatOp::Softmax { .. } => {}
-            _ => bail!("only dense chains with a softmax head have a float sidecar"),
+            _ => return Err(SidecarError::Unsupported),
         }
     }
     Ok(
@@ -50,27 +173,33 @@ pub(crate) fn floatnet_to_json(net: &FloatNet) -> Result<serde_json::Value> {
 }
 
 /// Parses a float sidecar.
-pub(crate) fn floatnet_from_json(v: &serde_json::Value) -> Result<FloatNet> {
-    ensure!(
-        v.get("format").and_then(|f| f.as_str()) == Some(FLOAT_FORMAT),
-        "not a {FLOAT_FORMAT} file"
-    );
+pub(crate) fn floatnet_from_json(
+    v: &serde_json::Value,
+) -> std::result::Result<FloatNet, SidecarError> {
+    if v.get("format").and_then(|f| f.as_str()) != Some(FLOAT_FORMAT) {
+        return Err(SidecarError::Format);
+    }
+    let field = |name: String| SidecarError::Field(name);
     let input_dim = v
         .get("input_dim")
         .and_then(|x| x.as_u64())
-        .context("input_dim")? as usize;
-    let floats = |x: Option<&serde_json::Value>| -> Result<Vec<f32>> {
+        .ok_or_else(|| field("input_dim".into()))? as usize;
+    let floats = |x: Option<&serde_json::Value>, name: String| {
         x.and_then(|a| a.as_array())
-            .context("array")?
+            .ok_or_else(|| field(name.clone()))?
             .iter()
-            .map(|f| f.as_f64().map(|f| f as f32).context("number"))
-            .collect()
+            .map(|f| {
+                f.as_f64()
+                    .map(|f| f as f32)
+                    .ok_or_else(|| field(name.clone()))
+            })
+            .collect::<std::result::Result<Vec<f32>, _>>()
     };
     let mut ops = Vec::new();
     for (i, l) in v
         .get("layers")
         .and_then(|l| l.as_array())
-        .context("layers")?
+        .ok_or_else(|| field("layers".into()))?
         .iter()
         .enumerate()
     {
@@ -78,7 +207,12 @@ pub(crate) fn floatnet_from_json(v: &serde_json::Value) -> Result<FloatNet> {
             Some("none") => Activation::None,
             Some("relu") => Activation::Relu,
             Some("relu6") => Activation::Relu6,
-            a => bail!("layer {i}: activation {a:?}"),
+            a => {
+                return Err(SidecarError::Activation {
+                    layer: i,
+                    found: a.unwrap_or("none").to_string(),
+                })
+            }
         };
         let wt = if l.get("weights_type").and_then(|a| a.as_str()) == Some("int16") {
             WeightType::I16
@@ -87,16 +221,19 @@ pub(crate) fn floatnet_from_json(v: &serde_json::Value) -> Result<FloatNet> {
         };
         ops.push(FloatOp::Dense {
             input: i,
-            out_dim: l.get("out").and_then(|x| x.as_u64()).context("out")? as usize,
-            weights: floats(l.get("weights"))?,
-            bias: floats(l.get("bias"))?,
+            out_dim: l
+                .get("out")
+                .and_then(|x| x.as_u64())
+                .ok_or_else(|| field(format!("layers[{i}].out")))? as usize,
+            weights: floats(l.get("weights"), format!("layers[{i}].weights"))?,
+            bias: floats(l.get("bias"), format!("layers[{i}].bias"))?,
             act,
             weight_type: wt,
         });
     }
     ops.push(FloatOp::Softmax { input: ops.len() });
     let net = FloatNet { input_dim, ops };
-    net.dims().map_err(|e| anyhow::anyhow!("{e}"))?;
+    net.dims()?;
     Ok(net)
 }
 
@@ -115,22 +252,27 @@ pub fn export_blob(
     out: &Path,
     policy_id: u32,
 ) -> Result<(Vec<u8>, QuantReport, Parity)> {
-    ensure!(!calibration.is_empty(), "no calibration observations");
+    if calibration.is_empty() {
+        return Err(ExportError::NoCalibration.into());
+    }
     let opts = QuantOptions {
         policy_id,
         ..QuantOptions::default()
     };
     let (blob, rep) =
-        quantize(net, &[calibration.to_vec()], &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+        quantize(net, &[calibration.to_vec()], &opts).map_err(ExportError::Quantize)?;
     let parity = compare(net, &blob, calibration)?;
     if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(d)?;
+        fs::create_dir_all(d)?;
     }
-    std::fs::write(out, &blob).with_context(|| format!("writing {}", out.display()))?;
-    std::fs::write(
-        sidecar_path(out),
-        serde_json::to_vec(&floatnet_to_json(net)?)?,
-    )?;
+    fs::write(out, &blob)?;
+    let sidecar = sidecar_path(out);
+    let json = floatnet_to_json(net).map_err(|source| PolicyError::Sidecar {
+        path: sidecar.clone(),
+        source,
+    })?;
+    // A JSON value's `Display` is `serde_json::to_vec`'s compact text, and cannot fail.
+    fs::write(&sidecar, json.to_string())?;
     Ok((blob, rep, parity))
 }
 
@@ -143,10 +285,9 @@ pub struct Engine {
 
 impl Engine {
     /// Loads (and validates) blob bytes.
-    pub fn new(blob: &[u8]) -> Result<Engine> {
+    pub fn new(blob: &[u8]) -> std::result::Result<Engine, NnError> {
         let mut bank = Box::new(PolicyBank::new());
-        bank.load_from(blob)
-            .map_err(|e| anyhow::anyhow!("policy blob: {e}"))?;
+        bank.load_from(blob)?;
         Ok(Engine {
             bank,
             ws: Box::new(Workspace::new()),
@@ -159,10 +300,10 @@ impl Engine {
     }
     /// The fixed-point probabilities and argmax of one observation (stateless network).
     pub fn probs(&mut self, obs: &[f32]) -> Result<(Vec<f32>, usize)> {
-        let p = self.bank.policy().context("no policy loaded")?;
+        let p = self.bank.policy().ok_or(PolicyError::NoPolicy)?;
         let mut st = AgentState::new();
         p.run(&mut self.ws, &mut st, obs, &mut self.out)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .map_err(PolicyError::Run)?;
         Ok((self.out.probabilities().to_vec(), self.out.argmax))
     }
     /// The bank (for the gait's learned loop).
@@ -175,9 +316,7 @@ impl Engine {
 pub(crate) fn float_probs(net: &FloatNet, obs: &[f32]) -> Result<(Vec<f64>, usize)> {
     let mut st = net.new_state();
     let x: Vec<f64> = obs.iter().map(|v| *v as f64).collect();
-    let o = net
-        .forward(&mut st, &x)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let o = net.forward(&mut st, &x).map_err(PolicyError::Float)?;
     Ok((o.probs, o.argmax))
 }
 
@@ -209,7 +348,7 @@ impl std::fmt::Display for Parity {
 
 /// Compares the blob (firmware engine) with the float network on `states`.
 pub fn compare(net: &FloatNet, blob: &[u8], states: &[Vec<f32>]) -> Result<Parity> {
-    let mut e = Engine::new(blob)?;
+    let mut e = Engine::new(blob).map_err(PolicyError::Quantized)?;
     let (mut agree, mut max, mut sum, mut cnt) = (0usize, 0f64, 0f64, 0usize);
     for s in states {
         let (p, a) = e.probs(s)?;
@@ -231,48 +370,55 @@ pub fn compare(net: &FloatNet, blob: &[u8], states: &[Vec<f32>]) -> Result<Parit
 }
 
 /// Reads a CSV of snake observations with the header [`OBS_HEADER`] (exactly, in order).
-pub(crate) fn read_states_csv(path: &Path) -> Result<Vec<Vec<f32>>> {
+pub(crate) fn read_states_csv(path: &Path) -> std::result::Result<Vec<Vec<f32>>, Error> {
     let text = ganglion_data::read_text(path)?; // plain or gzip
-    parse_states_csv(&text).with_context(|| format!("in {}", path.display()))
+    parse_states_csv(&text).map_err(Error::csv(path))
 }
 
 /// [`read_states_csv`] on text.
-pub(crate) fn parse_states_csv(text: &str) -> Result<Vec<Vec<f32>>> {
+pub(crate) fn parse_states_csv(text: &str) -> std::result::Result<Vec<Vec<f32>>, CsvError> {
     let mut lines = text.lines();
     let head: Vec<&str> = lines
         .next()
-        .context("empty file: no header")?
+        .ok_or(CsvError::NoHeader)?
         .split(',')
         .map(str::trim)
         .collect();
     if head != OBS_HEADER {
-        bail!(
-            "wrong header `{}`: a snake observation CSV has the header `{}`",
-            head.join(","),
-            OBS_HEADER.join(",")
-        );
+        return Err(CsvError::WrongHeader {
+            found: head.join(","),
+            what: "a snake observation CSV",
+            expected: OBS_HEADER.join(","),
+        });
     }
     let mut out = Vec::new();
     for (i, l) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let row = i + 2;
         let v: Vec<f32> = l
             .split(',')
-            .map(|f| f.trim().parse::<f32>())
-            .collect::<Result<_, _>>()
-            .with_context(|| format!("row {}: not a number", i + 2))?;
-        ensure!(
-            v.len() == OBS_HEADER.len(),
-            "row {}: {} values, expected {}",
-            i + 2,
-            v.len(),
-            OBS_HEADER.len()
-        );
+            .map(|f| {
+                let f = f.trim();
+                f.parse::<f32>().map_err(|source| CsvError::BadNumber {
+                    row,
+                    text: f.to_string(),
+                    source,
+                })
+            })
+            .collect::<std::result::Result<_, _>>()?;
+        if v.len() != OBS_HEADER.len() {
+            return Err(CsvError::RowLength {
+                row,
+                got: v.len(),
+                expected: OBS_HEADER.len(),
+            });
+        }
         out.push(v);
     }
     Ok(out)
 }
 
 /// Writes probabilities with the header `p0,...,p{n-1}`.
-pub(crate) fn write_probs_csv(path: &Path, rows: &[Vec<f64>]) -> Result<()> {
+pub(crate) fn write_probs_csv(path: &Path, rows: &[Vec<f64>]) -> std::result::Result<(), Error> {
     use std::fmt::Write as _;
     let n = rows.first().map_or(9, |r| r.len());
     let mut s = (0..n)
@@ -284,26 +430,34 @@ pub(crate) fn write_probs_csv(path: &Path, rows: &[Vec<f64>]) -> Result<()> {
         let line: Vec<String> = r.iter().map(|p| format!("{p}")).collect();
         let _ = writeln!(s, "{}", line.join(","));
     }
-    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+    fs::write(path, s)
 }
 
 /// Every window state (columns `state_w{0..5}_{tau,...}`) of an ExperienceReplay CSV.
-pub fn experience_replay_states(path: &Path) -> Result<Vec<Vec<f32>>> {
+pub fn experience_replay_states(path: &Path) -> std::result::Result<Vec<Vec<f32>>, Error> {
     let text = ganglion_data::read_text(path)?; // plain or .csv.gz (as shipped in data/)
     let mut lines = text.lines();
-    let head: Vec<&str> = lines.next().context("no header")?.split(',').collect();
+    let head: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| Error::csv(path)(CsvError::NoHeader))?
+        .split(',')
+        .collect();
     let cols: Vec<Vec<usize>> = (0..6)
         .map(|w| {
             OBS_HEADER
                 .iter()
                 .map(|k| {
-                    head.iter()
-                        .position(|h| *h == format!("state_w{w}_{k}"))
-                        .with_context(|| format!("no column state_w{w}_{k}"))
+                    let column = format!("state_w{w}_{k}");
+                    head.iter().position(|h| *h == column).ok_or_else(|| {
+                        Error::csv(path)(CsvError::MissingColumn {
+                            column,
+                            needed: "an ExperienceReplay log has state_w0..5_* columns".into(),
+                        })
+                    })
                 })
-                .collect::<Result<Vec<_>>>()
+                .collect::<std::result::Result<Vec<_>, _>>()
         })
-        .collect::<Result<_>>()?;
+        .collect::<std::result::Result<_, _>>()?;
     let mut out = Vec::new();
     for l in lines.filter(|l| !l.trim().is_empty()) {
         let v: Vec<&str> = l.split(',').collect();
@@ -348,25 +502,32 @@ pub(crate) fn load_float(path: &Path) -> Result<FloatNet> {
     if path.is_dir() {
         let (nets, _) = load_nets(path)?;
         // The weight types do not matter to the float network (int8, the default export).
-        return nets.actor.to_firmware_floatnet();
+        return Ok(nets.actor.to_firmware_floatnet()?);
     }
     let json_path = if path.extension().is_some_and(|e| e == "json") {
         path.to_path_buf()
     } else {
         sidecar_path(path)
     };
-    let text = std::fs::read_to_string(&json_path).with_context(|| {
-        format!(
-            "no float network for {} (looked for {})",
-            path.display(),
-            json_path.display()
-        )
+    let text = std::fs::read_to_string(&json_path).map_err(|source| PolicyError::NoFloatNet {
+        policy: path.to_path_buf(),
+        looked: json_path.clone(),
+        source,
     })?;
-    let v: serde_json::Value = serde_json::from_str(&text)?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|source| PolicyError::Json {
+        path: json_path.clone(),
+        source,
+    })?;
     if v.get("tensors").is_some() {
-        FloatNet::from_paper_snake_json(&text).map_err(|e| anyhow::anyhow!("{e}"))
+        FloatNet::from_paper_snake_json(&text).map_err(|source| PolicyError::Paper {
+            path: json_path,
+            source,
+        })
     } else {
-        floatnet_from_json(&v)
+        floatnet_from_json(&v).map_err(|source| PolicyError::Sidecar {
+            path: json_path,
+            source,
+        })
     }
 }
 
@@ -378,11 +539,12 @@ fn calib_states(files: &[PathBuf], db: Option<&Path>, weights: &Path) -> Result<
     if files.is_empty() {
         // The authors' logs beside their weights (data/deep-sea-snake/converted), plain or gzip.
         let dir = weights.parent().unwrap_or(Path::new("."));
-        files = ganglion_data::list(dir, "ExperienceReplay_", ".csv")?;
+        files = ganglion_data::list(dir, "ExperienceReplay_", ".csv").map_err(Error::from)?;
     }
     let mut out = Vec::new();
     for f in &files {
-        let head = ganglion_data::read_text(f)?
+        let head = ganglion_data::read_text(f)
+            .map_err(Error::from)?
             .lines()
             .next()
             .unwrap_or("")
@@ -395,7 +557,7 @@ fn calib_states(files: &[PathBuf], db: Option<&Path>, weights: &Path) -> Result<
     }
     out.retain(|s| s.iter().all(|v| v.is_finite()));
     if out.is_empty() {
-        bail!("no calibration states: give --calib CSVs or --db");
+        return Err(PolicyError::NoCalibration);
     }
     Ok(out)
 }
@@ -408,8 +570,11 @@ pub fn import_paper(
     db: Option<&Path>,
     int16: bool,
 ) -> Result<Parity> {
-    let text = ganglion_data::read_text(weights)?;
-    let mut net = FloatNet::from_paper_snake_json(&text).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let text = ganglion_data::read_text(weights).map_err(Error::from)?;
+    let mut net = FloatNet::from_paper_snake_json(&text).map_err(|source| PolicyError::Paper {
+        path: weights.to_path_buf(),
+        source,
+    })?;
     // The firmware parses the authors' JSON into a float network itself; its weight types
     // then come from the same rule as every export of ours.
     let rule = if int16 {
@@ -439,14 +604,17 @@ pub fn probs(policy: &Path, input: &Path, output: &Path, float: bool) -> Result<
             rows.push(float_probs(&net, s)?.0);
         }
     } else {
-        let blob =
-            std::fs::read(policy).with_context(|| format!("reading {}", policy.display()))?;
-        let mut e = Engine::new(&blob)?;
-        anyhow::ensure!(
-            e.input_dim() == OBS_HEADER.len(),
-            "policy takes {} inputs, the snake observation has 7",
-            e.input_dim()
-        );
+        let blob = fs::read(policy)?;
+        let mut e = Engine::new(&blob).map_err(|source| PolicyError::Load {
+            path: policy.to_path_buf(),
+            source,
+        })?;
+        if e.input_dim() != OBS_HEADER.len() {
+            return Err(PolicyError::Inputs {
+                path: policy.to_path_buf(),
+                inputs: e.input_dim(),
+            });
+        }
         for s in &states {
             rows.push(e.probs(s)?.0.iter().map(|p| *p as f64).collect());
         }

@@ -207,7 +207,7 @@ pub(crate) fn run_learned(
     ticks: usize,
     policy: &Policy<'_>,
     choice: ActionChoice,
-) -> anyhow::Result<([f64; 3], Vec<RunTick>)> {
+) -> Result<([f64; 3], Vec<RunTick>), ganglion_firmware::nn::NnError> {
     let mut ws = Box::new(Workspace::new());
     let mut states: Vec<AgentState> = (0..WINDOWS).map(|_| AgentState::new()).collect();
     let mut out = Output::new();
@@ -218,9 +218,7 @@ pub(crate) fn run_learned(
     run_actions(setting, peg_seed, ticks, |obs| {
         let mut actions = [4u8; WINDOWS];
         for ((a, o), st) in actions.iter_mut().zip(obs).zip(states.iter_mut()) {
-            policy
-                .run(&mut ws, st, o, &mut out)
-                .map_err(|e| anyhow::anyhow!("policy: {e}"))?;
+            policy.run(&mut ws, st, o, &mut out)?;
             let k = match choice {
                 ActionChoice::Sample(_) => sample(&out, &mut rng),
                 ActionChoice::Greedy => out.argmax,
@@ -299,7 +297,7 @@ pub(crate) fn write_log(
     path: &std::path::Path,
     start: [f64; 3],
     log: &[RunTick],
-) -> anyhow::Result<()> {
+) -> Result<(), crate::error::Error> {
     use std::fmt::Write as _;
     let mut s = log_header();
     s.push('\n');
@@ -329,7 +327,7 @@ pub(crate) fn write_log(
         }
         s.push('\n');
     }
-    std::fs::write(path, s).map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+    crate::error::fs::write(path, s)
 }
 
 /// Positions of a run, start first, for [`crate::logs::cycles_per_metre`].

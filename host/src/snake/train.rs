@@ -29,12 +29,12 @@
 //! critic's (`critic.dense*`).
 
 use super::db::{Db, OBS};
+use crate::error::{fs, Error};
 use crate::nn::{loss, Layout, Mlp, MlpWorkspace, Parameterized, SplitMix64};
 use crate::train::a3c::{run_workers, Global, Schedule, UpdateStats, Worker};
-use crate::train::checkpoint::{self, Checkpoint};
+use crate::train::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::train::metrics::MetricsWriter;
-use crate::train::Preset;
-use anyhow::{ensure, Context, Result};
+use crate::train::{Preset, TrainError};
 use ganglion_firmware::snake::train::{label_actions, rewards, TrainingOptions};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -168,17 +168,22 @@ impl InputNorm {
 
     /// Folds the standardisation into `net`'s first layer, so that `net` then takes raw
     /// observations: W' = W / σ (per input row), b' = b − Σ_r W_r μ_r / σ_r.
-    pub(crate) fn fold_into(&self, net: &mut Mlp) -> Result<()> {
+    pub(crate) fn fold_into(&self, net: &mut Mlp) -> Result<(), CheckpointError> {
         let (n_in, n_out) = (net.sizes()[0], net.sizes()[1]);
-        ensure!(n_in == OBS, "network takes {n_in} inputs, not {OBS}");
+        if n_in != OBS {
+            return Err(CheckpointError::NormalisationInputs {
+                expected: OBS,
+                inputs: n_in,
+            });
+        }
         // Layer 0's kernel is the first tensor, its bias the second (Mlp::new's layout).
         let kb = n_in * n_out;
         let (k, b) = net.layer(0);
-        ensure!(
-            std::ptr::eq(k.as_ptr(), net.params.as_ptr())
-                && std::ptr::eq(b.as_ptr(), net.params[kb..].as_ptr()),
-            "unexpected parameter layout"
-        );
+        if !(std::ptr::eq(k.as_ptr(), net.params.as_ptr())
+            && std::ptr::eq(b.as_ptr(), net.params[kb..].as_ptr()))
+        {
+            return Err(CheckpointError::NormalisationLayout);
+        }
         for c in 0..n_out {
             let mut shift = 0f64;
             for r in 0..n_in {
@@ -226,20 +231,24 @@ pub(crate) fn deployment_torque_offset() -> f32 {
 
 impl TrainSpec {
     /// The `paper-snake` preset with our defaults (bugs fixed, our critic).
-    pub fn paper(seed: u64) -> Result<TrainSpec> {
+    pub fn paper(seed: u64) -> Result<TrainSpec, TrainError> {
         TrainSpec::from_preset(Preset::named("paper-snake")?, seed)
     }
 
     /// `preset` (its weighting, standardisation and critic inputs included), the SPEC's bugs
     /// fixed, cumulated shapes.
-    pub fn from_preset(preset: Preset, seed: u64) -> Result<TrainSpec> {
+    pub fn from_preset(preset: Preset, seed: u64) -> Result<TrainSpec, TrainError> {
         let weighting = match preset.snake.weighting.as_str() {
             "advantage" => Weighting::Advantage,
             "lookahead" => Weighting::Lookahead,
-            other => anyhow::bail!(
-                "preset {:?}: snake.weighting must be \"advantage\" or \"lookahead\", not {other:?}",
-                preset.name
-            ),
+            other => {
+                return Err(Error::config(
+                    format!("snake.weighting of preset `{}`", preset.name),
+                    format!("`{other}`"),
+                    "advantage or lookahead",
+                )
+                .into())
+            }
         };
         let (normalize, critic_sees_torques) =
             (preset.snake.normalize, preset.snake.critic_sees_torques);
@@ -275,13 +284,13 @@ pub struct SnakeNets {
 
 impl SnakeNets {
     /// Fresh networks from `seed`; `critic` is `mlp` or `paper`.
-    pub fn new(seed: u64, critic: &str) -> Result<SnakeNets> {
+    pub fn new(seed: u64, critic: &str) -> Result<SnakeNets, Error> {
         let mut rng = SplitMix64::new(seed);
         let actor = Mlp::snake_actor(&mut rng);
         let critic = match critic {
             "mlp" => Mlp::snake_critic(&mut rng),
             "paper" => Mlp::paper_snake_critic(&mut rng),
-            c => anyhow::bail!("unknown critic {c:?} (mlp or paper)"),
+            c => return Err(Error::config("critic", format!("`{c}`"), "mlp or paper")),
         };
         Ok(SnakeNets { actor, critic })
     }
@@ -667,14 +676,17 @@ pub fn train(
     run_dir: &Path,
     resume: bool,
     show: bool,
-) -> Result<TrainSummary> {
-    ensure!(!db.trials.is_empty(), "empty database");
+) -> Result<TrainSummary, TrainError> {
+    if db.trials.is_empty() {
+        return Err(TrainError::EmptyDatabase {
+            path: db_path.to_path_buf(),
+        });
+    }
     let workers_n = spec.preset.snake.workers;
-    ensure!(
-        (1..=6).contains(&workers_n),
-        "1..6 workers (one per window)"
-    );
-    std::fs::create_dir_all(run_dir)?;
+    if !(1..=6).contains(&workers_n) {
+        return Err(Error::config("snake.workers", workers_n, "1..6 (one per window)").into());
+    }
+    fs::create_dir_all(run_dir)?;
     let nets = SnakeNets::new(spec.seed, &spec.preset.snake.critic)?;
     let layout = nets.layout();
     let global = Global::new(nets.flat(), layout.clone(), &spec.preset.optimizer);
@@ -683,39 +695,61 @@ pub fn train(
     let mut norm = spec
         .normalize
         .then(|| InputNorm::of_db(db, spec.torque_offset));
-    if resume && checkpoint::locate(run_dir).is_ok() {
+    let found = if resume {
+        checkpoint::locate(run_dir).ok()
+    } else {
+        None
+    };
+    if let Some(c) = found {
         let ck = checkpoint::load(run_dir, &layout)?;
-        ensure!(ck.net == NET_KIND, "checkpoint holds a {} network", ck.net);
+        if ck.net != NET_KIND {
+            return Err(CheckpointError::Network {
+                dir: c,
+                found: ck.net,
+                expected: NET_KIND,
+            }
+            .into());
+        }
         let m = &ck.meta;
+        let meta_path = c.join("meta.json");
+        let field = |field| CheckpointError::MetaField {
+            path: meta_path.clone(),
+            field,
+        };
         done = m
             .get("episodes")
             .and_then(|v| v.as_u64())
-            .context("episodes in meta")?;
+            .ok_or_else(|| field("episodes"))?;
         let counters = |k: &str| m.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
-        global.restore(
-            &ck.params,
-            &ck.optimizer,
-            (
-                counters("updates"),
-                counters("skipped"),
-                counters("restores"),
-            ),
-        )?;
+        global
+            .restore(
+                &ck.params,
+                &ck.optimizer,
+                (
+                    counters("updates"),
+                    counters("skipped"),
+                    counters("restores"),
+                ),
+            )
+            .map_err(|source| CheckpointError::Tensors {
+                path: c.clone(),
+                source,
+            })?;
         let rs = m
             .get("worker_rng")
             .and_then(|v| v.as_array())
-            .context("worker_rng")?;
+            .ok_or_else(|| field("worker_rng"))?;
         for (r, s) in rngs.iter_mut().zip(rs) {
-            *r = SplitMix64(s.as_str().context("rng")?.parse()?);
+            let seed = s.as_str().and_then(|s| s.parse().ok());
+            *r = SplitMix64(seed.ok_or_else(|| field("worker_rng"))?);
         }
         // The run's own statistics (bit for bit, whatever database is passed now).
         norm = m.get("input_norm").and_then(InputNorm::from_json);
-        ensure!(
-            norm.is_some() == spec.normalize,
-            "the checkpoint's input normalisation differs from this run's"
-        );
+        if norm.is_some() != spec.normalize {
+            return Err(CheckpointError::Normalisation { dir: c }.into());
+        }
     }
-    std::fs::write(run_dir.join("preset.toml"), spec.preset.to_toml()?)?;
+    fs::write(&run_dir.join("preset.toml"), spec.preset.to_toml()?)?;
     let mut cols: Vec<String> = vec!["episode".into()];
     for w in 0..workers_n {
         cols.push(format!("reward_w{w}"));
@@ -802,7 +836,7 @@ fn save(
     norm: Option<InputNorm>,
     db_path: &Path,
     run_dir: &Path,
-) -> Result<()> {
+) -> Result<(), CheckpointError> {
     let (updates, skipped, restores) = global.counters();
     let meta = serde_json::json!({
         "episodes": done,
@@ -846,9 +880,9 @@ fn save(
 /// named in its metadata, and the metadata. If the run standardised its inputs, the
 /// standardisation is folded into both networks' first layers: what is returned takes the
 /// raw observation (amplitude force as the deployed loop shows it), as the firmware does.
-pub fn load_nets(dir: &Path) -> Result<(SnakeNets, serde_json::Value)> {
+pub fn load_nets(dir: &Path) -> Result<(SnakeNets, serde_json::Value), CheckpointError> {
     let c = checkpoint::locate(dir)?;
-    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)?;
+    let meta: serde_json::Value = checkpoint::read_meta(&c)?;
     let critic = meta
         .get("critic")
         .and_then(|v| v.as_str())
@@ -856,13 +890,22 @@ pub fn load_nets(dir: &Path) -> Result<(SnakeNets, serde_json::Value)> {
         .to_string();
     let mut nets = SnakeNets::new(0, &critic)?;
     let (kind, tensors) = checkpoint::load_weights(&c)?;
-    ensure!(
-        kind == NET_KIND,
-        "checkpoint holds a {kind} network, not {NET_KIND}"
-    );
+    if kind != NET_KIND {
+        return Err(CheckpointError::Network {
+            dir: c,
+            found: kind,
+            expected: NET_KIND,
+        });
+    }
     let layout = nets.layout();
     let mut flat = vec![0.0; layout.len()];
-    checkpoint::fill_flat(&layout, &tensors, "", &mut flat)?;
+    checkpoint::fill_flat_from(
+        &c.join("weights.safetensors"),
+        &layout,
+        &tensors,
+        "",
+        &mut flat,
+    )?;
     nets.set_flat(&flat);
     if let Some(nm) = meta.get("input_norm").and_then(InputNorm::from_json) {
         nm.fold_into(&mut nets.actor)?;

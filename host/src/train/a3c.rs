@@ -23,6 +23,7 @@ use std::sync::{Condvar, Mutex, MutexGuard};
 
 use serde::{Deserialize, Serialize};
 
+use super::checkpoint::TensorMismatch;
 use super::config::{OptimizerConfig, OptimizerKind};
 use crate::nn::{clip_global_norm, Adam, Layout};
 
@@ -256,16 +257,15 @@ impl Global {
         params: &[f32],
         opt: &OptimizerState,
         counters: (u64, u64, u64),
-    ) -> anyhow::Result<()> {
+    ) -> Result<(), TensorMismatch> {
         let mut st = self.lock();
-        anyhow::ensure!(
-            params.len() == st.params.len()
-                && opt.m.len() == st.params.len()
-                && opt.v.len() == st.params.len(),
-            "checkpoint size {} does not match the network ({})",
-            params.len(),
-            st.params.len()
-        );
+        let n = st.params.len();
+        if let Some(&have) = [params.len(), opt.m.len(), opt.v.len()]
+            .iter()
+            .find(|&&l| l != n)
+        {
+            return Err(TensorMismatch::Size { have, want: n });
+        }
         st.params.copy_from_slice(params);
         st.opt.m.copy_from_slice(&opt.m);
         st.opt.v.copy_from_slice(&opt.v);

@@ -197,32 +197,57 @@ pub(crate) const PAPER_SNAKE: &str = include_str!("../../presets/paper-snake.tom
 /// `lookahead-snake`: the snake recipe that learns in our simulator (see the file).
 pub(crate) const LOOKAHEAD_SNAKE: &str = include_str!("../../presets/lookahead-snake.toml");
 
+/// Why a preset could not be had.
+#[derive(Debug, thiserror::Error)]
+pub enum PresetError {
+    /// Neither a built-in name nor a readable file.
+    #[error("preset `{name}`: not a built-in name and not readable")]
+    Unreadable {
+        /// The name or path given.
+        name: String,
+        /// Why the file could not be read.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The preset's TOML does not parse, or has unknown keys.
+    #[error("preset `{name}`")]
+    Parse {
+        /// The name or path.
+        name: String,
+        /// The TOML error (with line and column).
+        #[source]
+        source: toml::de::Error,
+    },
+}
+
 impl Preset {
     /// Parses a preset from TOML text.
-    pub fn from_toml(text: &str) -> anyhow::Result<Self> {
-        Ok(toml::from_str(text)?)
+    pub fn from_toml(text: &str) -> Result<Self, toml::de::Error> {
+        toml::from_str(text)
     }
 
     /// A named built-in preset (`paper-hexapod`, `stable-hexapod`, `paper-snake`,
     /// `lookahead-snake`), or else a TOML file path.
-    pub fn named(name: &str) -> anyhow::Result<Self> {
-        match name {
-            "paper-hexapod" => Self::from_toml(PAPER_HEXAPOD),
-            "stable-hexapod" => Self::from_toml(STABLE_HEXAPOD),
-            "paper-snake" => Self::from_toml(PAPER_SNAKE),
-            "lookahead-snake" => Self::from_toml(LOOKAHEAD_SNAKE),
-            path => {
-                let text = std::fs::read_to_string(path).map_err(|e| {
-                    anyhow::anyhow!("preset {path:?}: not a built-in name and not readable: {e}")
-                })?;
-                Self::from_toml(&text)
-            }
-        }
+    pub fn named(name: &str) -> Result<Self, PresetError> {
+        let text = match name {
+            "paper-hexapod" => PAPER_HEXAPOD.to_string(),
+            "stable-hexapod" => STABLE_HEXAPOD.to_string(),
+            "paper-snake" => PAPER_SNAKE.to_string(),
+            "lookahead-snake" => LOOKAHEAD_SNAKE.to_string(),
+            path => std::fs::read_to_string(path).map_err(|source| PresetError::Unreadable {
+                name: path.to_string(),
+                source,
+            })?,
+        };
+        Self::from_toml(&text).map_err(|source| PresetError::Parse {
+            name: name.to_string(),
+            source,
+        })
     }
 
     /// The preset as TOML (written into every run directory).
-    pub fn to_toml(&self) -> anyhow::Result<String> {
-        Ok(toml::to_string(self)?)
+    pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string(self)
     }
 }
 
@@ -283,5 +308,19 @@ mod tests {
     #[test]
     fn unknown_keys_are_rejected() {
         assert!(Preset::from_toml("[loss]\ngama = 0.9\n").is_err());
+    }
+
+    #[test]
+    fn a_bad_preset_file_is_named_with_the_toml_error_below_it() {
+        let p = std::env::temp_dir().join(format!("ganglion-preset-{}.toml", std::process::id()));
+        std::fs::write(&p, "[loss]\ngama = 0.9\n").unwrap();
+        let name = p.display().to_string();
+        let e = Preset::named(&name).unwrap_err();
+        std::fs::remove_file(&p).unwrap();
+        assert_eq!(e.to_string(), format!("preset `{name}`"));
+        let chain = crate::error::Chain(&e).to_string();
+        assert!(chain.contains("gama"), "{chain}");
+        let e = Preset::named(&name).unwrap_err();
+        assert!(matches!(e, PresetError::Unreadable { .. }), "{e}");
     }
 }

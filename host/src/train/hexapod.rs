@@ -23,7 +23,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{anyhow, ensure};
 use serde::{Deserialize, Serialize};
 
 use super::a3c::{run_workers, Global, Schedule, UpdateStats, WorkerReport};
@@ -31,7 +30,9 @@ use super::checkpoint;
 use super::config::Preset;
 use super::metrics::MetricsWriter;
 use super::pool::{AgentEpisode, Pool};
+use super::TrainError;
 use crate::env::MultiAgentEnv;
+use crate::error::{fs, Error};
 use crate::nn::layers::{sigmoid, softmax};
 use crate::nn::loss::sample_categorical;
 use crate::nn::{
@@ -66,13 +67,15 @@ impl TrainMode {
         }
     }
     /// Parses [`TrainMode::name`] (also accepts `distributed`).
-    pub fn parse(s: &str) -> anyhow::Result<Self> {
+    pub fn parse(s: &str) -> Result<Self, Error> {
         match s {
             "hexapod-leg" | "distributed" => Ok(TrainMode::Distributed),
             "joint729" => Ok(TrainMode::Joint729),
             "factored" => Ok(TrainMode::Factored),
-            _ => Err(anyhow!(
-                "unknown network kind {s:?} (hexapod-leg, joint729, factored)"
+            _ => Err(Error::config(
+                "network kind",
+                format!("`{s}`"),
+                "hexapod-leg, joint729 or factored",
             )),
         }
     }
@@ -219,14 +222,16 @@ pub(crate) fn metrics_columns(legs: usize) -> Vec<String> {
 
 impl<E: MultiAgentEnv> HexapodTrainer<E> {
     /// A fresh trainer: network initialised from the seed, empty pools.
-    pub fn new(env: E, opts: TrainOptions) -> anyhow::Result<Self> {
+    pub fn new(env: E, opts: TrainOptions) -> Result<Self, TrainError> {
         let (na, no, nact, naux) = (env.agents(), env.obs_size(), env.actions(), env.aux_size());
-        ensure!(na > 0 && no > 0 && nact > 0, "environment has no agents");
-        if opts.mode == TrainMode::Joint729 {
-            ensure!(
-                nact.pow(na as u32) <= 100_000,
-                "joint action space too large"
-            );
+        if na == 0 || no == 0 || nact == 0 {
+            return Err(TrainError::EmptyEnvironment);
+        }
+        if opts.mode == TrainMode::Joint729 && nact.pow(na as u32) > 100_000 {
+            return Err(TrainError::JointTooLarge {
+                actions: nact,
+                agents: na,
+            });
         }
         let cfg = net_config(opts.mode, na, no, nact, naux, opts.hidden, opts.lstm);
         let mut seeder = SplitMix64::new(opts.seed);
@@ -642,9 +647,9 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
     /// Trains up to `opts.preset.hexapod.episodes` episodes in total, writing
     /// `run_dir/metrics.csv`, `run_dir/preset.toml` and checkpoints; returns the summaries
     /// of the episodes run by this call.
-    pub fn run(&mut self, run_dir: &Path) -> anyhow::Result<Vec<EpisodeSummary>> {
-        std::fs::create_dir_all(run_dir)?;
-        std::fs::write(run_dir.join("preset.toml"), self.opts.preset.to_toml()?)?;
+    pub fn run(&mut self, run_dir: &Path) -> Result<Vec<EpisodeSummary>, TrainError> {
+        fs::create_dir_all(run_dir)?;
+        fs::write(&run_dir.join("preset.toml"), self.opts.preset.to_toml()?)?;
         let legs = self.env.agents();
         let cols = metrics_columns(legs);
         let colrefs: Vec<&str> = cols.iter().map(String::as_str).collect();

@@ -4,15 +4,18 @@
 //! written with Rust's shortest round-trip float format; a missing value is `nan`.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use anyhow::{ensure, Context};
+use crate::error::{fs, CsvError, Error, FileOp};
 
 /// Appends rows to a metrics CSV.
 #[derive(Debug)]
 pub(crate) struct MetricsWriter {
     file: std::fs::File,
+    path: PathBuf,
     columns: Vec<String>,
+    /// Lines in the file (header included).
+    lines: usize,
 }
 
 impl MetricsWriter {
@@ -24,13 +27,16 @@ impl MetricsWriter {
         path: &Path,
         columns: &[&str],
         resume_after: Option<u64>,
-    ) -> anyhow::Result<Self> {
-        ensure!(
-            columns.first() == Some(&"episode"),
-            "the first metrics column must be `episode`"
-        );
+    ) -> Result<Self, Error> {
+        if columns.first() != Some(&"episode") {
+            return Err(Error::csv(path)(CsvError::MissingColumn {
+                column: "episode".into(),
+                needed: "the first metrics column must be `episode`".into(),
+            }));
+        }
         let header = columns.join(",");
         let mut kept = String::new();
+        let mut count = 1;
         if let (Some(n), Ok(text)) = (resume_after, std::fs::read_to_string(path)) {
             let mut lines = text.lines();
             if lines.next() == Some(header.as_str()) {
@@ -39,28 +45,32 @@ impl MetricsWriter {
                     if ep.is_some_and(|e| e <= n) {
                         kept.push_str(l);
                         kept.push('\n');
+                        count += 1;
                     }
                 }
             }
         }
-        let mut file =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        writeln!(file, "{header}")?;
-        file.write_all(kept.as_bytes())?;
+        let mut file = fs::create(path)?;
+        writeln!(file, "{header}")
+            .and_then(|()| file.write_all(kept.as_bytes()))
+            .map_err(Error::io(FileOp::Write, path))?;
         Ok(Self {
             file,
+            path: path.to_path_buf(),
             columns: columns.iter().map(|s| s.to_string()).collect(),
+            lines: count,
         })
     }
 
     /// Writes one row (one value per column) and flushes it.
-    pub(crate) fn row(&mut self, values: &[f64]) -> anyhow::Result<()> {
-        ensure!(
-            values.len() == self.columns.len(),
-            "metrics row has {} values for {} columns",
-            values.len(),
-            self.columns.len()
-        );
+    pub(crate) fn row(&mut self, values: &[f64]) -> Result<(), Error> {
+        if values.len() != self.columns.len() {
+            return Err(Error::csv(&self.path)(CsvError::RowLength {
+                row: self.lines + 1,
+                got: values.len(),
+                expected: self.columns.len(),
+            }));
+        }
         let line: Vec<String> = values
             .iter()
             .enumerate()
@@ -74,8 +84,10 @@ impl MetricsWriter {
                 }
             })
             .collect();
-        writeln!(self.file, "{}", line.join(","))?;
-        self.file.flush()?;
+        writeln!(self.file, "{}", line.join(","))
+            .and_then(|()| self.file.flush())
+            .map_err(Error::io(FileOp::Write, &self.path))?;
+        self.lines += 1;
         Ok(())
     }
 }
@@ -91,9 +103,8 @@ pub struct MetricsTable {
 
 impl MetricsTable {
     /// Reads a metrics CSV.
-    pub fn read(path: &Path) -> anyhow::Result<Self> {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    pub fn read(path: &Path) -> Result<Self, Error> {
+        let text = fs::read_to_string(path)?;
         let mut lines = text.lines();
         let columns: Vec<String> = lines
             .next()
@@ -147,6 +158,13 @@ mod tests {
         let t = MetricsTable::read(&p).unwrap();
         assert_eq!(t.column("episode").unwrap(), vec![1.0, 2.0, 3.0, 4.0]);
         assert_eq!(t.column("reward").unwrap()[3], 9.0);
+        // A row of the wrong width names the file and the row it would have been.
+        let mut w = MetricsWriter::open(&p, &cols, Some(4)).unwrap();
+        let e = w.row(&[5.0]).unwrap_err();
+        assert_eq!(
+            crate::error::Chain(&e).to_string(),
+            format!("in {}: row 6: 1 values, expected 3", p.display())
+        );
         std::fs::remove_file(&p).unwrap();
     }
 }

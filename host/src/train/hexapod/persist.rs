@@ -4,16 +4,16 @@
 //! evaluation and export). A child module of the trainer because save and resume read and
 //! restore its private state (acting network, RNGs); nothing else does.
 
-use anyhow::{anyhow, ensure, Context};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use super::{net_config, FloatPolicy, HexapodTrainer, TrainMode, TrainOptions};
 use crate::env::MultiAgentEnv;
 use crate::nn::{Parameterized, RecurrentNet, SplitMix64};
-use crate::train::checkpoint::{self, Checkpoint, NamedTensor};
+use crate::train::checkpoint::{self, Checkpoint, CheckpointError, NamedTensor};
 use crate::train::config::Preset;
 use crate::train::pool::AgentEpisode;
+use crate::train::TrainError;
 
 /// `meta.json` of a checkpoint: everything resume needs that is not a tensor (the tensors
 /// are in the safetensors files), so a resumed run continues bit for bit.
@@ -110,21 +110,29 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
     /// Continues from a checkpoint directory: weights, optimizer, counters, RNG states and
     /// replay pools. The preset and seed stored in the checkpoint replace `opts`'s (the
     /// episode budget and the progress flag are kept from `opts`).
-    pub fn resume(env: E, mut opts: TrainOptions, dir: &Path) -> anyhow::Result<Self> {
+    pub fn resume(env: E, mut opts: TrainOptions, dir: &Path) -> Result<Self, TrainError> {
         let c = checkpoint::locate(dir)?;
-        let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
-            .context("checkpoint metadata")?;
-        ensure!(
-            meta.format == META_FORMAT,
-            "not a hexapod training checkpoint: {}",
-            meta.format
-        );
-        ensure!(
-            meta.agents == env.agents() && meta.obs_size == env.obs_size(),
-            "checkpoint was trained with {} agents, environment has {}",
-            meta.agents,
-            env.agents()
-        );
+        let meta: Meta = checkpoint::read_meta(&c)?;
+        if meta.format != META_FORMAT {
+            return Err(CheckpointError::Format {
+                path: c.join("meta.json"),
+                found: meta.format,
+                expected: META_FORMAT,
+            }
+            .into());
+        }
+        let mismatch = |what, checkpoint, run| CheckpointError::Mismatch {
+            dir: c.clone(),
+            what,
+            checkpoint,
+            run,
+        };
+        if meta.agents != env.agents() {
+            return Err(mismatch("agents", meta.agents, env.agents()).into());
+        }
+        if meta.obs_size != env.obs_size() {
+            return Err(mismatch("observation values", meta.obs_size, env.obs_size()).into());
+        }
         let episodes = opts.preset.hexapod.episodes;
         opts.preset = meta.preset.clone();
         opts.preset.hexapod.episodes = episodes;
@@ -134,20 +142,29 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
         opts.lstm = meta.lstm;
         let mut t = Self::new(env, opts)?;
         let ck = checkpoint::load(&c, t.global.layout())?;
-        t.global.restore(&ck.params, &ck.optimizer, meta.counters)?;
+        t.global
+            .restore(&ck.params, &ck.optimizer, meta.counters)
+            .map_err(|source| CheckpointError::Tensors {
+                path: c.clone(),
+                source,
+            })?;
         t.episode = meta.episode;
         t.rng_env = SplitMix64(meta.rng_env);
         t.rng_act = SplitMix64(meta.rng_act);
-        ensure!(
-            meta.worker_rngs.len() == t.workers.len() && meta.pools.len() == t.workers.len(),
-            "worker count mismatch"
-        );
-        let find = |name: String| -> anyhow::Result<Vec<f32>> {
+        for stored in [meta.worker_rngs.len(), meta.pools.len()] {
+            if stored != t.workers.len() {
+                return Err(mismatch("workers", stored, t.workers.len()).into());
+            }
+        }
+        let find = |name: String| -> Result<Vec<f32>, CheckpointError> {
             ck.state
                 .iter()
                 .find(|x| x.name == name)
                 .map(|x| x.data.clone())
-                .ok_or_else(|| anyhow!("checkpoint lacks {name}"))
+                .ok_or_else(|| CheckpointError::MissingState {
+                    dir: c.clone(),
+                    name,
+                })
         };
         for (w, (worker, pm)) in t.workers.iter_mut().zip(&meta.pools).enumerate() {
             worker.rng = SplitMix64(meta.worker_rngs[w]);
@@ -171,7 +188,15 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
                     final_state: g("final_state")?,
                     aux_weights: g("aux_weights")?,
                 };
-                ensure!(ep.len() == m.ticks, "pool episode length mismatch");
+                if ep.len() != m.ticks {
+                    return Err(CheckpointError::PoolLength {
+                        dir: c.clone(),
+                        name: format!("pool.{w}.{e}"),
+                        stored: ep.len(),
+                        ticks: m.ticks,
+                    }
+                    .into());
+                }
                 worker.pool.episodes.push_back(ep);
             }
         }
@@ -180,10 +205,9 @@ impl<E: MultiAgentEnv> HexapodTrainer<E> {
 }
 
 /// Loads the greedy float policy of a checkpoint (any mode) and its mode.
-pub(crate) fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, TrainMode, usize)> {
+pub(crate) fn load_policy(dir: &Path) -> Result<(FloatPolicy, TrainMode, usize), CheckpointError> {
     let c = checkpoint::locate(dir)?;
-    let meta: Meta = serde_json::from_slice(&std::fs::read(c.join("meta.json"))?)
-        .context("checkpoint metadata")?;
+    let meta: Meta = checkpoint::read_meta(&c)?;
     let cfg = net_config(
         meta.mode,
         meta.agents,
@@ -196,7 +220,13 @@ pub(crate) fn load_policy(dir: &Path) -> anyhow::Result<(FloatPolicy, TrainMode,
     let mut net = RecurrentNet::new(cfg, &mut SplitMix64::new(0));
     let (_, tensors) = checkpoint::load_weights(&c)?;
     let layout = net.layout().clone();
-    checkpoint::fill_flat(&layout, &tensors, "", &mut net.params)?;
+    checkpoint::fill_flat_from(
+        &c.join("weights.safetensors"),
+        &layout,
+        &tensors,
+        "",
+        &mut net.params,
+    )?;
     Ok((
         FloatPolicy::new(net, meta.mode, meta.actions),
         meta.mode,
