@@ -66,6 +66,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     opts.chunk_size = args.chunk;
     opts.progress_bar = !args.quiet;
     let timeout = (args.timeout * 1e9) as u64;
+    let what = || {
+        format!(
+            "uploading {} to node {} on `{}`",
+            args.policy.display(),
+            args.node,
+            args.bus.bus
+        )
+    };
     let report = match open.spec() {
         BusSpec::Mem { fd } => {
             // A controller and its robot in this process, on virtual time.
@@ -99,11 +107,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if let Some(m) = &mem {
                 println!("{}", m.load().table());
             }
-            r?.0
+            r.with_context(what)?.0
         }
         BusSpec::Iface(_) => {
             let mut sched = Scheduler::real_time();
-            upload_blocking(host, &blob, opts, &mut sched, None, timeout, &mut [])?.0
+            upload_blocking(host, &blob, opts, &mut sched, None, timeout, &mut [])
+                .with_context(what)?
+                .0
         }
     };
     println!("uploaded: {report}");
