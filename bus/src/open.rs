@@ -73,8 +73,9 @@ pub enum OpenError {
 impl std::fmt::Display for OpenError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            OpenError::Log { path, error } => {
-                write!(f, "cannot create candump log {}: {error}", path.display())
+            // The OS error is the source (a chain printer shows it next), not repeated here.
+            OpenError::Log { path, .. } => {
+                write!(f, "cannot create candump log {}", path.display())
             }
             OpenError::Can(e) => write!(f, "{e}"),
         }
@@ -85,7 +86,8 @@ impl std::error::Error for OpenError {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         match self {
             OpenError::Log { error, .. } => Some(error),
-            OpenError::Can(e) => Some(e),
+            // Shown by Display already: transparent, as the SocketCAN error's own source.
+            OpenError::Can(e) => std::error::Error::source(e),
         }
     }
 }
