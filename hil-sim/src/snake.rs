@@ -343,6 +343,22 @@ impl Default for SnakePose {
     }
 }
 
+impl SnakePose {
+    /// The pose at the origin, heading +x, whose planar joints take the angles of the 16
+    /// modules in unified order `theta` (a controller's output): planar joint j is module
+    /// 2j+1, the angle at index 2j, as the modules' CAN ids carry it.
+    pub fn from_module_angles(theta: &[f32; MODULES]) -> SnakePose {
+        let mut joints = [0.0; JOINTS];
+        for (j, q) in joints.iter_mut().enumerate() {
+            *q = theta[2 * j] as f64;
+        }
+        SnakePose {
+            joints,
+            ..SnakePose::default()
+        }
+    }
+}
+
 /// One planar joint's sensed state.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct JointSense {

@@ -8,7 +8,7 @@ use ganglion_firmware::nn::{
 };
 
 use crate::env::MultiAgentEnv;
-use crate::nn::{ExportError, RecurrentNet, SplitMix64};
+use crate::nn::{EngineError, ExportError, RecurrentNet, SplitMix64};
 use crate::train::hexapod::{EvalPolicy, FloatPolicy};
 
 /// The quantization report.
@@ -81,9 +81,11 @@ pub(crate) fn export_floatnet(
         ..Default::default()
     };
     let (blob, _) = quantize(fnet, calib, &opts).map_err(ExportError::Quantize)?;
+    let check = ExportError::Check;
     let mut bank = Box::new(PolicyBank::new());
-    bank.load_from(&blob).map_err(ExportError::Load)?;
-    let policy = bank.policy().ok_or(ExportError::NoPolicy)?;
+    bank.load_from(&blob)
+        .map_err(|e| check(EngineError::Load(e)))?;
+    let policy = bank.policy().ok_or(check(EngineError::NoPolicy))?;
     let mut ws = Box::new(Workspace::new());
     let mut out = Output::new();
     let (mut n, mut agree, mut max_err) = (0usize, 0usize, 0f64);
@@ -92,10 +94,12 @@ pub(crate) fn export_floatnet(
         let mut st = AgentState::new();
         for x in seq {
             let xf: Vec<f64> = x.iter().map(|v| *v as f64).collect();
-            let f = fnet.forward(&mut fs, &xf).map_err(ExportError::Float)?;
+            let f = fnet
+                .forward(&mut fs, &xf)
+                .map_err(|e| check(EngineError::Float(e)))?;
             policy
                 .run(&mut ws, &mut st, x, &mut out)
-                .map_err(ExportError::Fixed)?;
+                .map_err(|e| check(EngineError::Fixed(e)))?;
             n += 1;
             agree += usize::from(out.argmax == f.argmax);
             for (p, q) in out.probabilities().iter().zip(&f.probs) {

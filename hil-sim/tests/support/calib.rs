@@ -87,16 +87,7 @@ pub fn cycles_per_metre(pos: &[[f64; 3]]) -> f64 {
 
 /// The start pose: the gait's initial angles, centroid at the origin, head toward +x.
 pub fn start_pose(gait: &SnakeGait) -> SnakePose {
-    let th = gait.angles();
-    let mut joints = [0.0; JOINTS];
-    for (j, q) in joints.iter_mut().enumerate() {
-        *q = th[2 * j] as f64;
-    }
-    SnakePose {
-        centroid: [0.0, 0.0],
-        heading: 0.0,
-        joints,
-    }
+    SnakePose::from_module_angles(&gait.angles())
 }
 
 /// τ_ext for the gait: planar joint j's sensed torque at index 2j, even modules 0.

@@ -36,7 +36,7 @@ use ganglion_hil_sim::world::HexapodSetup;
 use ganglion_protocol::actuator::Command;
 use ganglion_protocol::robot::HexapodDescription;
 
-use super::MultiAgentEnv;
+use super::{EpisodeProgress, MultiAgentEnv};
 use crate::nn::SplitMix64;
 
 /// Settings of [`HexapodEnv`].
@@ -96,9 +96,7 @@ pub struct HexapodEnv {
     z: Vec<Vec<f32>>,
     /// On-ground label per agent per tick.
     ground: Vec<Vec<f32>>,
-    ticks: usize,
-    success: bool,
-    done: bool,
+    progress: EpisodeProgress,
     /// True roll and pitch (rad) and body height (m) at the last tick (for reports).
     pub truth: (f32, f32, f32),
 }
@@ -107,7 +105,7 @@ impl std::fmt::Debug for HexapodEnv {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("HexapodEnv")
             .field("cfg", &self.cfg)
-            .field("ticks", &self.ticks)
+            .field("ticks", &self.progress.ticks)
             .finish()
     }
 }
@@ -132,9 +130,7 @@ impl HexapodEnv {
             obs: [[0.0; 7]; LEGS],
             z: vec![],
             ground: vec![],
-            ticks: 0,
-            success: false,
-            done: false,
+            progress: EpisodeProgress::default(),
             truth: (0.0, 0.0, 0.0),
         })
     }
@@ -265,9 +261,7 @@ impl MultiAgentEnv for HexapodEnv {
         self.gait = HexapodGait::with_state(self.gait_options(), pose.cpg);
         self.z = vec![vec![]; self.legs.len()];
         self.ground = vec![vec![]; self.legs.len()];
-        self.ticks = 0;
-        self.success = false;
-        self.done = false;
+        self.progress = EpisodeProgress::default();
         self.sense();
     }
 
@@ -287,7 +281,7 @@ impl MultiAgentEnv for HexapodEnv {
     }
 
     fn step(&mut self, actions: &[usize]) -> bool {
-        if self.done {
+        if self.progress.done {
             return true;
         }
         let g = self.ground_labels();
@@ -303,23 +297,17 @@ impl MultiAgentEnv for HexapodEnv {
         if let Some(w) = self.world.as_mut() {
             w.step();
         }
-        self.ticks += 1;
+        let ticks = self.progress.tick();
         self.sense();
         let all_done = self
             .z
             .iter()
-            .all(|z| z.last().is_some_and(|&v| fwtrain::leg_done(v, self.ticks)));
-        self.success = all_done;
-        self.done = all_done || self.ticks >= self.cfg.max_ticks;
-        self.done
+            .all(|z| z.last().is_some_and(|&v| fwtrain::leg_done(v, ticks)));
+        self.progress.end_step(all_done, self.cfg.max_ticks)
     }
 
-    fn ticks(&self) -> usize {
-        self.ticks
-    }
-
-    fn success(&self) -> bool {
-        self.success
+    fn progress(&self) -> EpisodeProgress {
+        self.progress
     }
 
     fn episode_rewards(&self) -> Vec<Vec<f32>> {

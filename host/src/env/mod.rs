@@ -10,6 +10,34 @@ use crate::nn::SplitMix64;
 pub mod hexapod;
 pub mod toy;
 
+/// Where an environment's episode is; every environment keeps one and steps it the same way
+/// ([`EpisodeProgress::tick`], then [`EpisodeProgress::end_step`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EpisodeProgress {
+    /// Ticks done.
+    pub ticks: usize,
+    /// The episode is over (succeeded, or out of ticks).
+    pub done: bool,
+    /// It ended because the task was achieved.
+    pub success: bool,
+}
+
+impl EpisodeProgress {
+    /// Counts one tick; returns the ticks done, this one included.
+    pub fn tick(&mut self) -> usize {
+        self.ticks += 1;
+        self.ticks
+    }
+
+    /// Closes the tick: the task is achieved (`succeeded`) or not; the episode is over when
+    /// it is, or at `max_ticks`. Returns whether it is over.
+    pub fn end_step(&mut self, succeeded: bool, max_ticks: usize) -> bool {
+        self.success = succeeded;
+        self.done = succeeded || self.ticks >= max_ticks;
+        self.done
+    }
+}
+
 /// A robot whose body parts are agents acting in lockstep.
 pub trait MultiAgentEnv: Send {
     /// Number of agents (fitted legs).
@@ -30,11 +58,17 @@ pub trait MultiAgentEnv: Send {
     /// Applies one action per agent for one control tick. Returns `true` when the episode
     /// is over (stabilized, or out of ticks).
     fn step(&mut self, actions: &[usize]) -> bool;
+    /// Where the current episode is (ticks done, ended, succeeded).
+    fn progress(&self) -> EpisodeProgress;
     /// Ticks done in the current episode.
-    fn ticks(&self) -> usize;
+    fn ticks(&self) -> usize {
+        self.progress().ticks
+    }
     /// Whether the episode ended because the task was achieved (a terminal state, not a
     /// time limit).
-    fn success(&self) -> bool;
+    fn success(&self) -> bool {
+        self.progress().success
+    }
     /// The rewards of the current episode so far, per agent, one per tick done
     /// (`[agents][ticks]`). Computed over the whole trajectory, because the hexapod's
     /// reward (SPEC B6) uses a centred moving mean.

@@ -8,7 +8,7 @@
 //! Reward per tick: −0.02 + (|e_prev| − |e|)/dt, clipped to ±5. The episode ends stabilized
 //! when every |e| < `threshold` after at least 5 ticks, or after `max_ticks`.
 
-use super::MultiAgentEnv;
+use super::{EpisodeProgress, MultiAgentEnv};
 use crate::nn::SplitMix64;
 
 /// The toy leveling task.
@@ -33,9 +33,7 @@ pub struct LevelToy {
     e: Vec<f32>,
     last: Vec<usize>,
     rewards: Vec<Vec<f32>>,
-    ticks: usize,
-    done: bool,
-    success: bool,
+    progress: EpisodeProgress,
     episode: u64,
 }
 
@@ -54,9 +52,7 @@ impl LevelToy {
             e: vec![0.0; n],
             last: vec![1; n],
             rewards: vec![vec![]; n],
-            ticks: 0,
-            done: false,
-            success: false,
+            progress: EpisodeProgress::default(),
             episode: 0,
         }
     }
@@ -81,9 +77,7 @@ impl MultiAgentEnv for LevelToy {
         }
         self.last.iter_mut().for_each(|a| *a = 1);
         self.rewards.iter_mut().for_each(Vec::clear);
-        self.ticks = 0;
-        self.done = false;
-        self.success = false;
+        self.progress = EpisodeProgress::default();
         self.episode = episode;
     }
     fn observe(&self, obs: &mut [f32]) {
@@ -116,22 +110,18 @@ impl MultiAgentEnv for LevelToy {
             let prev = self.e[i].abs();
             self.e[i] += (a as f32 - 1.0) * self.rate * self.dt + self.drift;
             let mut r = -0.02 + ((prev - self.e[i].abs()) / self.dt).clamp(-5.0, 5.0);
-            if self.nan_episode == Some(self.episode) && self.ticks == 0 {
+            if self.nan_episode == Some(self.episode) && self.progress.ticks == 0 {
                 r = f32::NAN;
             }
             self.rewards[i].push(r);
             self.last[i] = a;
         }
-        self.ticks += 1;
-        self.success = self.ticks >= 5 && self.e.iter().all(|e| e.abs() < self.threshold);
-        self.done = self.success || self.ticks >= self.max_ticks;
-        self.done
+        let ticks = self.progress.tick();
+        let level = ticks >= 5 && self.e.iter().all(|e| e.abs() < self.threshold);
+        self.progress.end_step(level, self.max_ticks)
     }
-    fn ticks(&self) -> usize {
-        self.ticks
-    }
-    fn success(&self) -> bool {
-        self.success
+    fn progress(&self) -> EpisodeProgress {
+        self.progress
     }
     fn episode_rewards(&self) -> Vec<Vec<f32>> {
         self.rewards.clone()

@@ -29,24 +29,33 @@ pub enum ExportError {
     /// The converted float network is malformed.
     #[error(transparent)]
     Net(#[from] FloatNetError),
-    /// The quantizer refused the network.
-    #[error("quantizing")]
-    Quantize(#[source] FloatNetError),
     /// No calibration observations were given.
     #[error("no calibration observations")]
     NoCalibration,
-    /// The quantized blob does not load into a firmware bank.
-    #[error("the quantized blob does not load")]
+    /// The quantizer refused the network.
+    #[error("quantizing")]
+    Quantize(#[source] FloatNetError),
+    /// The quantized blob failed its check against the float network.
+    #[error("checking the quantized blob")]
+    Check(#[source] EngineError),
+}
+
+/// Why a blob could not be run in the firmware's fixed-point engine, or its float reference
+/// could not be run beside it.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// The blob does not load into a firmware bank.
+    #[error("the blob does not load")]
     Load(#[source] NnError),
-    /// The bank holds no policy after loading the blob.
-    #[error("the quantized blob holds no policy")]
-    NoPolicy,
-    /// The float reference failed on a calibration observation.
-    #[error("float reference")]
-    Float(#[source] FloatNetError),
-    /// The fixed-point engine failed on a calibration observation.
+    /// The fixed-point engine failed on an observation.
     #[error("fixed-point engine")]
     Fixed(#[source] NnError),
+    /// The float network failed on an observation.
+    #[error("float reference")]
+    Float(#[source] FloatNetError),
+    /// The bank holds no policy.
+    #[error("no policy in the bank")]
+    NoPolicy,
 }
 
 type Result<T> = std::result::Result<T, ExportError>;

@@ -1,7 +1,7 @@
 //! Multi-layer perceptrons: the snake actor and critics.
 
 use super::layers::{activate, activate_backward, dense_backward, dense_forward, LayerActivation};
-use super::params::{glorot_uniform, Layout, Parameterized, SplitMix64};
+use super::params::{glorot_uniform, Layout, SplitMix64};
 use super::Float;
 
 /// A chain of dense layers, each followed by an activation.
@@ -220,14 +220,4 @@ impl<T: Float> Mlp<T> {
     }
 }
 
-impl<T: Float> Parameterized<T> for Mlp<T> {
-    fn layout(&self) -> &Layout {
-        &self.layout
-    }
-    fn params(&self) -> &[T] {
-        &self.params
-    }
-    fn params_mut(&mut self) -> &mut [T] {
-        &mut self.params
-    }
-}
+super::params::impl_parameterized!(Mlp);

@@ -48,7 +48,7 @@ mod optim;
 mod params;
 mod recurrent;
 
-pub use export::{ExportError, WeightRule};
+pub use export::{EngineError, ExportError, WeightRule};
 pub use float::Float;
 pub use ftz::{enable_flush_to_zero, flush_to_zero_enabled};
 pub use layers::LayerActivation;

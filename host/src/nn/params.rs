@@ -99,6 +99,25 @@ pub trait Parameterized<T: Float> {
     }
 }
 
+/// Implements [`Parameterized`] for a network type `$net<T>` that keeps its layout in a
+/// `layout: Layout` field and its weights in `params: Vec<T>`.
+macro_rules! impl_parameterized {
+    ($net:ident) => {
+        impl<T: $crate::nn::Float> $crate::nn::Parameterized<T> for $net<T> {
+            fn layout(&self) -> &$crate::nn::Layout {
+                &self.layout
+            }
+            fn params(&self) -> &[T] {
+                &self.params
+            }
+            fn params_mut(&mut self) -> &mut [T] {
+                &mut self.params
+            }
+        }
+    };
+}
+pub(crate) use impl_parameterized;
+
 /// The shared seeded generator (a seed gives bit-identical initial weights everywhere).
 pub use ganglion_protocol::rng::SplitMix64;
 

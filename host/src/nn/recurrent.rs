@@ -23,7 +23,7 @@ use super::layers::{
     activate, activate_backward, dense_backward, dense_forward, dot, matmul_acc, sigmoid,
     LayerActivation,
 };
-use super::params::{glorot_uniform, Layout, Parameterized, SplitMix64};
+use super::params::{glorot_uniform, Layout, SplitMix64};
 use super::Float;
 
 /// Shape of a [`RecurrentNet`].
@@ -568,31 +568,23 @@ impl<T: Float> RecurrentNet<T> {
                 5 => &a[6][..s * hd],
                 _ => &a[i - 1][..s * hd],
             };
-            if i == 0 {
-                dense_backward(
-                    input,
-                    &self.params[ko..ko + n_in * n_out],
-                    cur,
-                    &mut gk[ko..ko + n_in * n_out],
-                    Some(&mut gb[..n_out]),
-                    None,
-                    s,
-                    n_in,
-                    n_out,
-                );
-            } else {
+            // The first layer's input is the observation: no gradient flows on from it.
+            let d_input = (i > 0).then(|| {
                 nxt.iter_mut().for_each(|v| *v = z);
-                dense_backward(
-                    input,
-                    &self.params[ko..ko + n_in * n_out],
-                    cur,
-                    &mut gk[ko..ko + n_in * n_out],
-                    Some(&mut gb[..n_out]),
-                    Some(&mut *nxt),
-                    s,
-                    n_in,
-                    n_out,
-                );
+                &mut *nxt
+            });
+            dense_backward(
+                input,
+                &self.params[ko..ko + n_in * n_out],
+                cur,
+                &mut gk[ko..ko + n_in * n_out],
+                Some(&mut gb[..n_out]),
+                d_input,
+                s,
+                n_in,
+                n_out,
+            );
+            if i > 0 {
                 if i == 1 {
                     // nxt = dL/d a0 from the main path; add the residual path.
                     for (v, &r) in nxt.iter_mut().zip(&d_a0[..s * hd]) {
@@ -605,14 +597,4 @@ impl<T: Float> RecurrentNet<T> {
     }
 }
 
-impl<T: Float> Parameterized<T> for RecurrentNet<T> {
-    fn layout(&self) -> &Layout {
-        &self.layout
-    }
-    fn params(&self) -> &[T] {
-        &self.params
-    }
-    fn params_mut(&mut self) -> &mut [T] {
-        &mut self.params
-    }
-}
+super::params::impl_parameterized!(RecurrentNet);

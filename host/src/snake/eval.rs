@@ -6,6 +6,7 @@ use super::policy::PolicyError;
 use super::sim::{self, ActionChoice, SimSetting};
 use crate::error::PlotError;
 use crate::logs::{cycles_per_metre, GAIT_CYCLE_TICKS};
+use crate::nn::EngineError;
 use crate::train::plot::{drawing, finish_svg, svg_chart};
 use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::snake::{AdmittanceGains, SnakeGait, SnakeOptions};
@@ -156,12 +157,12 @@ pub fn evaluate(
         let (start, log) = match ctrl {
             Controller::Compliant(g) => sim::run_compliant_log(setting, s, ticks, g),
             Controller::Learned(bank, choice) => {
-                let p = bank.policy().ok_or(PolicyError::NoPolicy)?;
+                let p = bank.policy().ok_or(EngineError::NoPolicy)?;
                 let choice = match choice {
                     ActionChoice::Sample(k) => ActionChoice::Sample(k ^ i as u64),
                     c => *c,
                 };
-                sim::run_learned(setting, s, ticks, &p, choice).map_err(PolicyError::Run)?
+                sim::run_learned(setting, s, ticks, &p, choice).map_err(EngineError::Fixed)?
             }
         };
         if let Some(d) = log_dir {

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use super::db::{Db, DbError};
 use super::train::load_nets;
 use crate::error::{fs, CsvError, Error};
-use crate::nn::{ExportError, WeightRule};
+use crate::nn::{EngineError, ExportError, WeightRule};
 use crate::train::checkpoint::CheckpointError;
 use ganglion_firmware::snake::WINDOWS;
 
@@ -37,6 +37,9 @@ pub enum PolicyError {
     /// The network could not be converted or quantized.
     #[error(transparent)]
     Export(#[from] ExportError),
+    /// The fixed-point engine or the float network failed.
+    #[error(transparent)]
+    Engine(#[from] EngineError),
     /// A float sidecar (`P.gnw.float.json`) is malformed, or cannot be written for this
     /// network.
     #[error("in {}", path.display())]
@@ -85,9 +88,6 @@ pub enum PolicyError {
         #[source]
         source: NnError,
     },
-    /// A blob just quantized does not load.
-    #[error("loading the quantized blob")]
-    Quantized(#[source] NnError),
     /// The policy's input width is not the snake observation's.
     #[error(
         "{}: the policy takes {inputs} inputs, the snake observation has {}",
@@ -100,15 +100,6 @@ pub enum PolicyError {
         /// Its input width.
         inputs: usize,
     },
-    /// A bank without a policy.
-    #[error("no policy in the bank")]
-    NoPolicy,
-    /// The fixed-point engine failed on an observation.
-    #[error("running the policy")]
-    Run(#[source] NnError),
-    /// The float network failed on an observation.
-    #[error("running the float network")]
-    Float(#[source] FloatNetError),
     /// No calibration state was found or given.
     #[error("no calibration states: give --calib CSVs or --db")]
     NoCalibration,
@@ -300,10 +291,10 @@ impl Engine {
     }
     /// The fixed-point probabilities and argmax of one observation (stateless network).
     pub fn probs(&mut self, obs: &[f32]) -> Result<(Vec<f32>, usize)> {
-        let p = self.bank.policy().ok_or(PolicyError::NoPolicy)?;
+        let p = self.bank.policy().ok_or(EngineError::NoPolicy)?;
         let mut st = AgentState::new();
         p.run(&mut self.ws, &mut st, obs, &mut self.out)
-            .map_err(PolicyError::Run)?;
+            .map_err(EngineError::Fixed)?;
         Ok((self.out.probabilities().to_vec(), self.out.argmax))
     }
     /// The bank (for the gait's learned loop).
@@ -316,7 +307,7 @@ impl Engine {
 pub(crate) fn float_probs(net: &FloatNet, obs: &[f32]) -> Result<(Vec<f64>, usize)> {
     let mut st = net.new_state();
     let x: Vec<f64> = obs.iter().map(|v| *v as f64).collect();
-    let o = net.forward(&mut st, &x).map_err(PolicyError::Float)?;
+    let o = net.forward(&mut st, &x).map_err(EngineError::Float)?;
     Ok((o.probs, o.argmax))
 }
 
@@ -348,7 +339,7 @@ impl std::fmt::Display for Parity {
 
 /// Compares the blob (firmware engine) with the float network on `states`.
 pub fn compare(net: &FloatNet, blob: &[u8], states: &[Vec<f32>]) -> Result<Parity> {
-    let mut e = Engine::new(blob).map_err(PolicyError::Quantized)?;
+    let mut e = Engine::new(blob).map_err(EngineError::Load)?;
     let (mut agree, mut max, mut sum, mut cnt) = (0usize, 0f64, 0f64, 0usize);
     for s in states {
         let (p, a) = e.probs(s)?;

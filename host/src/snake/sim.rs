@@ -64,18 +64,10 @@ pub struct SnakeTick {
     pub shape_after: [f32; SHAPE_DIM],
 }
 
-/// The initial pose both controllers start from.
+/// The initial pose both controllers start from (the gait's angles, at the origin, heading
+/// +x).
 pub fn start_pose(gait: &SnakeGait) -> SnakePose {
-    let th = gait.angles();
-    let mut joints = [0.0; JOINTS];
-    for (j, q) in joints.iter_mut().enumerate() {
-        *q = th[2 * j] as f64;
-    }
-    SnakePose {
-        centroid: [0.0, 0.0],
-        heading: 0.0,
-        joints,
-    }
+    SnakePose::from_module_angles(&gait.angles())
 }
 
 /// The world of one trial: the peg array of `peg_seed` around the start pose.

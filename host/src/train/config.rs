@@ -218,6 +218,15 @@ pub enum PresetError {
         #[source]
         source: toml::de::Error,
     },
+    /// The preset could not be written as TOML.
+    #[error("encoding preset `{name}` as TOML")]
+    Encode {
+        /// Its name.
+        name: String,
+        /// The TOML error.
+        #[source]
+        source: toml::ser::Error,
+    },
 }
 
 impl Preset {
@@ -246,8 +255,11 @@ impl Preset {
     }
 
     /// The preset as TOML (written into every run directory).
-    pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
-        toml::to_string(self)
+    pub fn to_toml(&self) -> Result<String, PresetError> {
+        toml::to_string(self).map_err(|source| PresetError::Encode {
+            name: self.name.clone(),
+            source,
+        })
     }
 }
 

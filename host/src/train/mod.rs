@@ -35,22 +35,13 @@ use checkpoint::CheckpointError;
 /// Why a training run (hexapod or snake) could not start, resume or write its run directory.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
+    /// The environment has no agents, observations or actions.
+    #[error("the environment has no agents, observations or actions")]
+    EmptyEnvironment,
     /// A file of the run could not be read or written, or a setting is not usable (the
     /// error names it).
     #[error(transparent)]
     File(#[from] Error),
-    /// The checkpoint could not be written, read or resumed (the error names it).
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    /// The preset could not be had (the error names it).
-    #[error(transparent)]
-    Preset(#[from] PresetError),
-    /// The preset could not be written as TOML.
-    #[error("encoding the preset as TOML")]
-    PresetEncode(#[from] toml::ser::Error),
-    /// The environment has no agents, observations or actions.
-    #[error("the environment has no agents, observations or actions")]
-    EmptyEnvironment,
     /// The joint action space of the centralized baseline is too large to learn.
     #[error("joint action space too large: {actions}^{agents} actions (at most 100000)")]
     JointTooLarge {
@@ -59,12 +50,18 @@ pub enum TrainError {
         /// Agents.
         agents: usize,
     },
+    /// The checkpoint could not be written, read or resumed (the error names it).
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
     /// The snake database holds no trial.
     #[error("{}: empty database", path.display())]
     EmptyDatabase {
         /// The database.
         path: std::path::PathBuf,
     },
+    /// The preset could not be had or written (the error names it).
+    #[error(transparent)]
+    Preset(#[from] PresetError),
 }
 
 /// A progress bar over `total` items starting at `pos` (hidden when `show` is false), with

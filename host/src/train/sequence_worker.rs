@@ -23,6 +23,12 @@ pub struct SequenceWorker {
     pub rng: SplitMix64,
     seq: usize,
     loss: LossConfig,
+    buf: Buffers,
+}
+
+/// The worker's per-window buffers, kept between gradients so they are allocated once.
+#[derive(Debug, Default)]
+struct Buffers {
     x: Vec<f32>,
     d_policy: Vec<f32>,
     d_value: Vec<f32>,
@@ -49,13 +55,7 @@ impl SequenceWorker {
             rng,
             seq,
             loss,
-            x: vec![],
-            d_policy: vec![],
-            d_value: vec![],
-            d_aux: vec![],
-            adv: vec![],
-            ret: vec![],
-            aux_w: vec![],
+            buf: Buffers::default(),
         }
     }
 
@@ -73,13 +73,10 @@ impl Worker for SequenceWorker {
         self.net.params.copy_from_slice(p);
     }
     fn compute(&mut self, grads: &mut [f32]) -> Option<UpdateStats> {
-        let Self {
-            net,
-            ws,
-            pool,
-            rng,
-            seq,
-            loss,
+        // Disjoint borrows of the fields: the sample borrows the pool while the network,
+        // its workspace and the buffers are written.
+        let (net, ws, loss) = (&mut self.net, &mut self.ws, &self.loss);
+        let Buffers {
             x,
             d_policy,
             d_value,
@@ -87,8 +84,8 @@ impl Worker for SequenceWorker {
             adv,
             ret,
             aux_w,
-        } = self;
-        let s = pool.sample(*seq, rng)?;
+        } = &mut self.buf;
+        let s = self.pool.sample(self.seq, &mut self.rng)?;
         let e = s.episode;
         let (len, no) = (s.len, e.obs_size);
         let cfg = net.config().clone();
