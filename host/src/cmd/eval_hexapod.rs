@@ -7,6 +7,7 @@
 //! definition (see [`crate::env::hexapod`]): every fitted leg's |VE| < 7.07 mm after ≥ 10
 //! ticks, within `--max-ticks` (250) ticks.
 
+use anyhow::Context;
 use std::path::PathBuf;
 
 use ganglion_firmware::nn::{AgentState, Output, PolicyBank, Workspace};
@@ -63,8 +64,8 @@ impl FixedPolicy {
     /// Loads a blob.
     pub(crate) fn load(blob: &[u8]) -> anyhow::Result<Self> {
         let mut bank = Box::new(PolicyBank::new());
-        bank.load_from(blob)
-            .map_err(|e| anyhow::anyhow!("policy blob: {e}"))?;
+        // The firmware's error says "policy blob: ..." itself.
+        bank.load_from(blob)?;
         Ok(Self {
             bank,
             ws: Box::new(Workspace::new()),
@@ -122,7 +123,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (mut policy, engine): (Box<dyn EvalPolicy>, &str) = match (&args.policy, &args.checkpoint) {
         _ if args.hold => (Box::new(Hold), "hold (no action)"),
         (Some(p), _) => (
-            Box::new(FixedPolicy::load(&std::fs::read(p)?)?),
+            Box::new(
+                std::fs::read(p)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|b| FixedPolicy::load(&b))
+                    .with_context(|| format!("loading {}", p.display()))?,
+            ),
             "firmware fixed-point",
         ),
         (None, Some(c)) => {

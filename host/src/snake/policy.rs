@@ -613,3 +613,58 @@ pub fn probs(policy: &Path, input: &Path, output: &Path, float: bool) -> Result<
     write_probs_csv(output, &rows)?;
     Ok(rows)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::Chain;
+
+    /// This test process's scratch folder.
+    fn scratch() -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("ganglion-policy-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_bad_blob_names_its_file_and_says_policy_blob_once() {
+        let (blob, input, out) = (
+            scratch().join("bad.gnw"),
+            scratch().join("obs.csv"),
+            scratch().join("out.csv"),
+        );
+        std::fs::write(&blob, b"not a blob").unwrap();
+        std::fs::write(&input, format!("{}\n1,2,3,4,5,6,7\n", OBS_HEADER.join(","))).unwrap();
+        let e = probs(&blob, &input, &out, false).unwrap_err();
+        let chain = Chain(&e).to_string();
+        assert!(
+            chain.starts_with(&format!("loading {}: policy blob", blob.display())),
+            "{chain}"
+        );
+        assert_eq!(chain.matches("policy blob").count(), 1, "{chain}");
+        // Without a sidecar, the float path names where it looked.
+        let e = probs(&blob, &input, &out, true).unwrap_err();
+        let looked = sidecar_path(&blob);
+        assert!(
+            matches!(&e, PolicyError::NoFloatNet { looked: l, .. } if *l == looked),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_bad_sidecar_field_is_named_with_its_file() {
+        let path = scratch().join("bad.float.json");
+        std::fs::write(
+            &path,
+            format!(
+                r#"{{"format": "{FLOAT_FORMAT}", "input_dim": 7, "layers": [{{"act": "relu"}}]}}"#
+            ),
+        )
+        .unwrap();
+        let e = load_float(&path).unwrap_err();
+        assert_eq!(
+            Chain(&e).to_string(),
+            format!("in {}: no readable `layers[0].out`", path.display())
+        );
+    }
+}
