@@ -26,7 +26,7 @@ use super::layers::{
     LayerActivation,
 };
 use super::matmul::{matmul, Op};
-use super::params::{glorot_uniform, Layout, Parameterized, SplitMix64};
+use super::params::{glorot_uniform, Layout, SplitMix64};
 use super::Float;
 
 /// Shape of a [`RecurrentNet`].
@@ -692,17 +692,7 @@ impl<T: Float> RecurrentNet<T> {
     }
 }
 
-impl<T: Float> Parameterized<T> for RecurrentNet<T> {
-    fn layout(&self) -> &Layout {
-        &self.layout
-    }
-    fn params(&self) -> &[T] {
-        &self.params
-    }
-    fn params_mut(&mut self) -> &mut [T] {
-        &mut self.params
-    }
-}
+super::params::impl_parameterized!(RecurrentNet);
 
 #[cfg(test)]
 mod tests {
