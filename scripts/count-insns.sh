@@ -35,6 +35,7 @@ while read -r kind sym macs; do
         printf "  [self %s/call]\n", self }'
 done <<'LIST'
 dense measure_dense128 16384
+dense16 measure_dense16 16384
 lstm measure_lstm128 131072
 hexapod measure_hexapod_6legs 1287936
 snake measure_snake_6windows 1836

@@ -1,10 +1,11 @@
-//! Host benchmarks of the fixed-point kernels: one int8 x int16 dense 128x128 layer, one
-//! LSTM-128 step, the hexapod network for 6 legs, the snake actor for 6 windows.
+//! Host benchmarks of the fixed-point kernels: one dense 128x128 layer with int8 and one with
+//! int16 weights (int16 activations), one LSTM-128 step, the hexapod network for 6 legs, the
+//! snake actor for 6 windows.
 // `criterion_group!` defines an undocumented `pub fn`.
 #![allow(missing_docs)]
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use ganglion_firmware::nn::dense::{dense_i8, pack_i8, Clamp, MAX_ROWS};
+use ganglion_firmware::nn::dense::{dense, pack, Clamp, Requant, MAX_ROWS};
 use ganglion_firmware::nn::lstm::{lstm_step, LstmParams, LstmScratch};
 use ganglion_firmware::nn::{
     quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Rng, Workspace,
@@ -19,20 +20,23 @@ fn benches(c: &mut Criterion) {
     // Dense 128x128.
     let w: Vec<i8> = (0..128 * 128).map(|_| rng.next_u32() as i8).collect();
     let mut packed = vec![0u8; 128 * 128];
-    assert!(pack_i8(&w, 128, 128, &mut packed));
+    assert!(pack(&w, 128, 128, &mut packed));
     let bias = vec![0u8; 4 * 128];
     let mult: Vec<u8> = (0..128).flat_map(|_| (1i32 << 30).to_le_bytes()).collect();
     let shift = vec![40u8; 128];
     let x: Vec<i16> = (0..128).map(|_| rng.next_u32() as i16).collect();
     let mut acc = Box::new([0i32; MAX_ROWS]);
     let mut y = vec![0i16; 128];
+    let rq = Requant {
+        bias: &bias,
+        mult: &mult,
+        shift: &shift,
+    };
     c.bench_function("dense_i8 128x128", |b| {
         b.iter(|| {
-            dense_i8(
+            dense::<i8>(
                 &packed,
-                &bias,
-                &mult,
-                &shift,
+                &rq,
                 black_box(&x),
                 128,
                 Clamp::NONE,
@@ -44,7 +48,7 @@ fn benches(c: &mut Criterion) {
     // LSTM 128 step.
     let wl: Vec<i8> = (0..512 * 128).map(|_| rng.next_u32() as i8).collect();
     let mut pl = vec![0u8; 512 * 128];
-    assert!(pack_i8(&wl, 512, 128, &mut pl));
+    assert!(pack(&wl, 512, 128, &mut pl));
     let lb = vec![0u8; 4 * 512];
     let lm: Vec<u8> = (0..512).flat_map(|_| (1i32 << 30).to_le_bytes()).collect();
     let ls = vec![45u8; 512];
@@ -120,6 +124,25 @@ fn benches(c: &mut Criterion) {
                 sp.run(&mut ws, &mut sst, x, &mut out).expect("run");
             }
             out.argmax
+        })
+    });
+    // Dense 128x128 with int16 weights (its own generator: the data above stay as they were).
+    let mut rng = Rng::new(2);
+    let w16: Vec<i16> = (0..128 * 128).map(|_| rng.next_u32() as i16).collect();
+    let mut packed16 = vec![0u8; 2 * 128 * 128];
+    assert!(pack(&w16, 128, 128, &mut packed16));
+    let mut acc64 = Box::new([0i64; MAX_ROWS]);
+    c.bench_function("dense_i16 128x128", |b| {
+        b.iter(|| {
+            dense::<i16>(
+                &packed16,
+                &rq,
+                black_box(&x),
+                128,
+                Clamp::NONE,
+                &mut acc64,
+                &mut y,
+            )
         })
     });
 }

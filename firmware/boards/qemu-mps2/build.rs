@@ -1,6 +1,6 @@
 //! Quantize the measured networks into blobs (in OUT_DIR) and select what main.rs measures.
 //!
-//! `GANGLION_MEASURE` = none | dense | lstm | hexapod | snake picks the kernel main.rs calls
+//! `GANGLION_MEASURE` = none | dense | dense16 | lstm | hexapod | snake picks the kernel main.rs calls
 //! `GANGLION_REPS` times; scripts/count-insns.sh builds one image per kernel and subtracts the
 //! `none` run, so callees are counted too.
 
@@ -12,7 +12,7 @@ fn main() {
     println!("cargo:rerun-if-env-changed=GANGLION_REPS");
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-changed=build.rs");
-    println!("cargo::rustc-check-cfg=cfg(measure, values(\"none\", \"dense\", \"lstm\", \"hexapod\", \"snake\", \"ticks\", \"hexapod_tick\", \"snake_tick\"))");
+    println!("cargo::rustc-check-cfg=cfg(measure, values(\"none\", \"dense\", \"dense16\", \"lstm\", \"hexapod\", \"snake\", \"ticks\", \"hexapod_tick\", \"snake_tick\"))");
     let m = std::env::var("GANGLION_MEASURE").unwrap_or_else(|_| "none".into());
     println!("cargo:rustc-cfg=measure=\"{m}\"");
     let reps: u32 = std::env::var("GANGLION_REPS")
@@ -22,7 +22,10 @@ fn main() {
     let out = PathBuf::from(std::env::var("OUT_DIR").expect("OUT_DIR"));
     std::fs::write(
         out.join("reps.rs"),
-        format!("pub const REPS: u32 = {reps};\n"),
+        format!(
+            "/// Calls of the measured kernel.\npub const REPS: u32 = {reps};\n\
+             /// The kernel measured (`GANGLION_MEASURE`).\npub const MEASURE: &str = {m:?};\n"
+        ),
     )
     .expect("write reps");
     // memory.x next to the linker script of cortex-m-rt.

@@ -62,18 +62,28 @@ pub fn matvec_i8(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
 /// The portable reference of [`matvec_i8`]: the same sums in wrapping i32 arithmetic, on any
 /// target (the ARM kernel must equal it; on-target tests compare the two).
 pub fn matvec_i8_portable(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
+    for_each_block(w, x, cols_p, 16, acc, |blk, x, _| block_i8_portable(blk, x));
+}
+
+/// The block loop of the mat-vecs: `acc[4b..4b + 4] = block(block b, x[..cols_p], groups)`
+/// for each block of 4 rows (`tile * groups` bytes of `w`, `tile` the bytes of a 4 x 4 tile)
+/// that both `w` and `acc` hold; all of `acc` zero when `cols_p < 4` or `x` is shorter.
+#[inline(always)]
+fn for_each_block<A: Copy + Default>(
+    w: &[u8],
+    x: &[i16],
+    cols_p: usize,
+    tile: usize,
+    acc: &mut [A],
+    block: impl Fn(&[u8], &[i16], usize) -> [A; 4],
+) {
     let groups = cols_p / 4;
-    if groups == 0 {
-        acc.fill(0);
-        return;
-    }
-    let Some(x) = x.get(..cols_p) else {
-        acc.fill(0);
+    let Some(x) = x.get(..cols_p).filter(|_| groups > 0) else {
+        acc.fill(A::default());
         return;
     };
-    for (blk, a4) in w.chunks_exact(16 * groups).zip(acc.chunks_exact_mut(4)) {
-        let r = block_i8_portable(blk, x);
-        a4.copy_from_slice(&r);
+    for (blk, a4) in w.chunks_exact(tile * groups).zip(acc.chunks_exact_mut(4)) {
+        a4.copy_from_slice(&block(blk, x, groups));
     }
 }
 
@@ -365,19 +375,7 @@ pub mod arm {
 /// Accumulate `acc[r] = sum_k W[r][k] x[k]` for an int16 matrix in row-blocked layout (each
 /// row's 4 weights of a group in natural order), in i64 (`SMLALD` on ARM).
 pub fn matvec_i16(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i64]) {
-    let groups = cols_p / 4;
-    let Some(x) = x.get(..cols_p) else {
-        acc.fill(0);
-        return;
-    };
-    if groups == 0 {
-        acc.fill(0);
-        return;
-    }
-    for (blk, a4) in w.chunks_exact(32 * groups).zip(acc.chunks_exact_mut(4)) {
-        let r = block_i16(blk, x, groups);
-        a4.copy_from_slice(&r);
-    }
+    for_each_block(w, x, cols_p, 32, acc, block_i16);
 }
 
 /// The portable reference for one 4-row int16 block.
@@ -491,31 +489,82 @@ pub(crate) fn le_i32s(b: &[u8]) -> impl Iterator<Item = i32> + '_ {
         .map(|c| <[u8; 4]>::try_from(c).map_or(0, i32::from_le_bytes))
 }
 
+/// The requantization sections of a layer, as BLOB.md lists them: per output row an int32
+/// bias (little-endian), an int32 multiplier M and a shift byte S.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Requant<'a> {
+    /// int32 bias per row, in accumulator units.
+    pub bias: &'a [u8],
+    /// int32 multiplier M per row.
+    pub mult: &'a [u8],
+    /// Shift S per row.
+    pub shift: &'a [u8],
+}
+
+impl<'a> Requant<'a> {
+    /// Rows all three sections hold.
+    #[inline(always)]
+    pub fn rows(&self) -> usize {
+        (self.bias.len() / 4)
+            .min(self.mult.len() / 4)
+            .min(self.shift.len())
+    }
+
+    /// Row `i` alone (empty sections past the end).
+    #[inline]
+    pub fn row(&self, i: usize) -> Requant<'a> {
+        Requant {
+            bias: self.bias.get(4 * i..4 * i + 4).unwrap_or(&[]),
+            mult: self.mult.get(4 * i..4 * i + 4).unwrap_or(&[]),
+            shift: self.shift.get(i..i + 1).unwrap_or(&[]),
+        }
+    }
+
+    /// (bias, M, S) of each row in turn.
+    #[inline(always)]
+    pub fn iter(&self) -> impl Iterator<Item = (i32, i32, u8)> + 'a {
+        le_i32s(self.bias)
+            .zip(le_i32s(self.mult))
+            .zip(self.shift.iter().copied())
+            .map(|((b, m), s)| (b, m, s))
+    }
+}
+
+/// A row accumulator of the mat-vecs (i32 for int8 weights, i64 for int16) and its
+/// requantization to an int16 output.
+pub trait Accumulator: Copy + Default {
+    /// `clamp(sat16(rq(self + bias, m, s)))`, the sum wrapping as the accumulator does.
+    fn requant(self, bias: i32, m: i32, s: u8, clamp: Clamp) -> i16;
+}
+
+impl Accumulator for i32 {
+    #[inline(always)]
+    fn requant(self, bias: i32, m: i32, s: u8, clamp: Clamp) -> i16 {
+        requant_clamp(self.wrapping_add(bias), m, s, clamp.lo, clamp.hi)
+    }
+}
+
+impl Accumulator for i64 {
+    #[inline(always)]
+    fn requant(self, bias: i32, m: i32, s: u8, clamp: Clamp) -> i16 {
+        let v = sat16(rq_i64(self.wrapping_add(bias as i64), m, s));
+        v.clamp(clamp.lo, clamp.hi)
+    }
+}
+
 /// Requantize accumulators: `y[r] = clamp(sat16(rq(acc[r] + bias[r], M[r], S[r])))`.
 ///
-/// As many rows as the shortest of the six slices give. On ARM, rows with a shift in
+/// As many rows as the shortest of `acc`, `rq` and `y` give. On ARM, rows with a shift in
 /// 33..=62 (all of them in practice) go through `arm::ganglion_requant_i32` (15
 /// instructions a row); the others, and every row on the host, through
 /// [`requant_rows_portable`]'s arithmetic: the results are the same bit for bit.
 #[inline]
 // Calls the hand-written ARM kernel (see `arm`); portable code elsewhere.
 #[cfg_attr(target_arch = "arm", allow(unsafe_code))]
-pub fn requant_rows(
-    acc: &[i32],
-    bias: &[u8],
-    mult: &[u8],
-    shift: &[u8],
-    clamp: Clamp,
-    y: &mut [i16],
-) {
+pub fn requant_rows(acc: &[i32], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]) {
     #[cfg(target_arch = "arm")]
     {
-        let n = y
-            .len()
-            .min(acc.len())
-            .min(bias.len() / 4)
-            .min(mult.len() / 4)
-            .min(shift.len());
+        let n = y.len().min(acc.len()).min(rq.rows());
         let hi = clamp.hi.max(clamp.lo);
         let mode = match (clamp.lo, hi) {
             (i16::MIN, i16::MAX) => 0,
@@ -530,9 +579,9 @@ pub fn requant_rows(
             let done = unsafe {
                 arm::ganglion_requant_i32(
                     acc.as_ptr().add(i),
-                    bias.as_ptr().add(4 * i),
-                    mult.as_ptr().add(4 * i),
-                    shift.as_ptr().add(i),
+                    rq.bias.as_ptr().add(4 * i),
+                    rq.mult.as_ptr().add(4 * i),
+                    rq.shift.as_ptr().add(i),
                     y.as_mut_ptr().add(i),
                     (n - i) as u32,
                     mode,
@@ -545,9 +594,7 @@ pub fn requant_rows(
                 // A row with a shift outside 33..=62: the general path.
                 requant_rows_portable(
                     acc.get(i..i + 1).unwrap_or(&[]),
-                    bias.get(4 * i..4 * i + 4).unwrap_or(&[]),
-                    mult.get(4 * i..4 * i + 4).unwrap_or(&[]),
-                    shift.get(i..i + 1).unwrap_or(&[]),
+                    &rq.row(i),
                     clamp,
                     y.get_mut(i..i + 1).unwrap_or(&mut []),
                 );
@@ -556,154 +603,124 @@ pub fn requant_rows(
         }
     }
     #[cfg(not(target_arch = "arm"))]
-    requant_rows_portable(acc, bias, mult, shift, clamp, y);
+    requant_rows_portable(acc, rq, clamp, y);
 }
 
-/// The portable reference of [`requant_rows`].
+/// The portable reference of [`requant_rows`], and the requantization of 64-bit
+/// accumulators everywhere.
 #[inline]
-pub fn requant_rows_portable(
-    acc: &[i32],
-    bias: &[u8],
-    mult: &[u8],
-    shift: &[u8],
+pub fn requant_rows_portable<A: Accumulator>(
+    acc: &[A],
+    rq: &Requant<'_>,
     clamp: Clamp,
     y: &mut [i16],
 ) {
-    for ((((y, a), b), m), s) in y
-        .iter_mut()
-        .zip(acc)
-        .zip(le_i32s(bias))
-        .zip(le_i32s(mult))
-        .zip(shift)
-    {
-        *y = requant_clamp(a.wrapping_add(b), m, *s, clamp.lo, clamp.hi);
+    for ((y, a), (b, m, s)) in y.iter_mut().zip(acc).zip(rq.iter()) {
+        *y = a.requant(b, m, s, clamp);
     }
 }
 
-/// [`requant_rows`] for 64-bit accumulators.
-#[inline]
-pub fn requant_rows_i64(
-    acc: &[i64],
-    bias: &[u8],
-    mult: &[u8],
-    shift: &[u8],
-    clamp: Clamp,
-    y: &mut [i16],
-) {
-    for ((((y, a), b), m), s) in y
-        .iter_mut()
-        .zip(acc)
-        .zip(le_i32s(bias))
-        .zip(le_i32s(mult))
-        .zip(shift)
-    {
-        let v = sat16(rq_i64(a.wrapping_add(b as i64), m, *s));
-        *y = v.clamp(clamp.lo, clamp.hi);
+/// A weight storage type of the dense layers, with its mat-vec and requantization: `i8`
+/// (int8 weights, i32 sums) or `i16` (int16 weights, i64 sums), laid out row-blocked as
+/// BLOB.md describes (see [`pack`]).
+pub trait Weight: Copy + Default {
+    /// The row accumulator.
+    type Acc: Accumulator;
+    /// Bytes of one weight.
+    const BYTES: usize;
+    /// Where a row's 4 weights of a group of columns are stored: offsets from the group's
+    /// first column, in storage order.
+    const GROUP_ORDER: [usize; 4];
+    /// `acc[r] = sum_k W[r][k] x[k]` ([`matvec_i8`], [`matvec_i16`]).
+    fn matvec(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [Self::Acc]);
+    /// [`requant_rows`] for these accumulators.
+    fn requant_rows(acc: &[Self::Acc], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]);
+    /// The weight's little-endian bytes into `out` (`BYTES` long).
+    fn write_le(self, out: &mut [u8]);
+}
+
+impl Weight for i8 {
+    type Acc = i32;
+    const BYTES: usize = 1;
+    // Interleaved for SXTB16 (module docs).
+    const GROUP_ORDER: [usize; 4] = [0, 2, 1, 3];
+    #[inline(always)]
+    fn matvec(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
+        matvec_i8(w, x, cols_p, acc);
+    }
+    #[inline(always)]
+    fn requant_rows(acc: &[i32], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]) {
+        requant_rows(acc, rq, clamp, y);
+    }
+    fn write_le(self, out: &mut [u8]) {
+        out.copy_from_slice(&self.to_le_bytes());
+    }
+}
+
+impl Weight for i16 {
+    type Acc = i64;
+    const BYTES: usize = 2;
+    const GROUP_ORDER: [usize; 4] = [0, 1, 2, 3];
+    #[inline(always)]
+    fn matvec(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i64]) {
+        matvec_i16(w, x, cols_p, acc);
+    }
+    #[inline(always)]
+    fn requant_rows(acc: &[i64], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]) {
+        requant_rows_portable(acc, rq, clamp, y);
+    }
+    fn write_le(self, out: &mut [u8]) {
+        out.copy_from_slice(&self.to_le_bytes());
     }
 }
 
 /// Largest padded row count of one matrix (LSTM gates: 4 x 128).
 pub const MAX_ROWS: usize = 4 * ganglion_protocol::blob::MAX_LSTM_HIDDEN;
 
-/// A dense int8 layer: `y = clamp(requant(W x + b))`. `x` padded to `pad4(in)` values.
-#[allow(clippy::too_many_arguments)]
+/// A dense layer with `W` weights (`dense::<i8>`, `dense::<i16>`):
+/// `y = clamp(requant(W x + b))`, `x` padded to `pad4(in_dim)` values, `y.len()` outputs.
 #[inline(never)]
-pub fn dense_i8(
+pub fn dense<W: Weight>(
     w: &[u8],
-    bias: &[u8],
-    mult: &[u8],
-    shift: &[u8],
+    rq: &Requant<'_>,
     x: &[i16],
     in_dim: usize,
     clamp: Clamp,
-    acc: &mut [i32; MAX_ROWS],
+    acc: &mut [W::Acc; MAX_ROWS],
     y: &mut [i16],
 ) {
     let cols_p = ganglion_protocol::blob::pad4(in_dim);
     let rows_p = ganglion_protocol::blob::pad4(y.len()).min(MAX_ROWS);
     let acc = acc.get_mut(..rows_p).unwrap_or(&mut []);
-    matvec_i8(w, x, cols_p, acc);
-    requant_rows(acc, bias, mult, shift, clamp, y);
+    W::matvec(w, x, cols_p, acc);
+    W::requant_rows(acc, rq, clamp, y);
 }
 
-/// A dense int16-weight layer.
-#[allow(clippy::too_many_arguments)]
-#[inline(never)]
-pub fn dense_i16(
-    w: &[u8],
-    bias: &[u8],
-    mult: &[u8],
-    shift: &[u8],
-    x: &[i16],
-    in_dim: usize,
-    clamp: Clamp,
-    acc: &mut [i64; MAX_ROWS],
-    y: &mut [i16],
-) {
-    let cols_p = ganglion_protocol::blob::pad4(in_dim);
-    let rows_p = ganglion_protocol::blob::pad4(y.len()).min(MAX_ROWS);
-    let acc = acc.get_mut(..rows_p).unwrap_or(&mut []);
-    matvec_i16(w, x, cols_p, acc);
-    requant_rows_i64(acc, bias, mult, shift, clamp, y);
-}
-
-/// Lay out a row-major `rows x cols` int8 matrix in the row-blocked, interleaved blob order.
-/// `out` must hold `pad4(rows) * pad4(cols)` bytes; returns false when it does not.
-pub fn pack_i8(w: &[i8], rows: usize, cols: usize, out: &mut [u8]) -> bool {
+/// Lay out a row-major `rows x cols` matrix in the row-blocked blob order of its weight type
+/// (int8 interleaved, int16 in natural order). `out` must hold
+/// `W::BYTES * pad4(rows) * pad4(cols)` bytes; returns false when it does not.
+pub fn pack<W: Weight>(w: &[W], rows: usize, cols: usize, out: &mut [u8]) -> bool {
     let (rp, cp) = (
         ganglion_protocol::blob::pad4(rows),
         ganglion_protocol::blob::pad4(cols),
     );
-    if out.len() != rp * cp || w.len() != rows * cols {
+    if out.len() != W::BYTES * rp * cp || w.len() != rows * cols {
         return false;
     }
-    let get = |r: usize, c: usize| -> u8 {
+    let get = |r: usize, c: usize| -> W {
         if r < rows && c < cols {
-            w.get(r * cols + c).map_or(0, |v| *v as u8)
+            w.get(r * cols + c).copied().unwrap_or_default()
         } else {
-            0
+            W::default()
         }
     };
-    let mut it = out.iter_mut();
+    let mut it = out.chunks_exact_mut(W::BYTES);
     for b in 0..rp / 4 {
         for g in 0..cp / 4 {
             for r in 0..4 {
-                let row = 4 * b + r;
-                let k = 4 * g;
-                for c in [k, k + 2, k + 1, k + 3] {
+                for k in W::GROUP_ORDER {
                     if let Some(o) = it.next() {
-                        *o = get(row, c);
-                    }
-                }
-            }
-        }
-    }
-    true
-}
-
-/// Lay out a row-major `rows x cols` int16 matrix in the row-blocked blob order.
-pub fn pack_i16(w: &[i16], rows: usize, cols: usize, out: &mut [u8]) -> bool {
-    let (rp, cp) = (
-        ganglion_protocol::blob::pad4(rows),
-        ganglion_protocol::blob::pad4(cols),
-    );
-    if out.len() != 2 * rp * cp || w.len() != rows * cols {
-        return false;
-    }
-    let get = |r: usize, c: usize| -> i16 {
-        if r < rows && c < cols {
-            w.get(r * cols + c).copied().unwrap_or(0)
-        } else {
-            0
-        }
-    };
-    let mut it = out.chunks_exact_mut(2);
-    for b in 0..rp / 4 {
-        for g in 0..cp / 4 {
-            for r in 0..4 {
-                for c in 4 * g..4 * g + 4 {
-                    if let Some(o) = it.next() {
-                        o.copy_from_slice(&get(4 * b + r, c).to_le_bytes());
+                        get(4 * b + r, 4 * g + k).write_le(o);
                     }
                 }
             }
@@ -740,7 +757,7 @@ mod tests {
                 .map(|i| if i < cols { rng.next_u32() as i16 } else { 0 })
                 .collect();
             let mut packed = vec![0u8; crate::nn::pad4(rows) * crate::nn::pad4(cols)];
-            assert!(pack_i8(&w, rows, cols, &mut packed));
+            assert!(pack(&w, rows, cols, &mut packed));
             let mut acc = vec![0i32; crate::nn::pad4(rows)];
             matvec_i8(&packed, &x, crate::nn::pad4(cols), &mut acc);
             for r in 0..rows {
@@ -764,7 +781,7 @@ mod tests {
                 .map(|i| if i < cols { rng.next_u32() as i16 } else { 0 })
                 .collect();
             let mut packed = vec![0u8; 2 * crate::nn::pad4(rows) * crate::nn::pad4(cols)];
-            assert!(pack_i16(&w, rows, cols, &mut packed));
+            assert!(pack(&w, rows, cols, &mut packed));
             let mut acc = vec![0i64; crate::nn::pad4(rows)];
             matvec_i16(&packed, &x, crate::nn::pad4(cols), &mut acc);
             for r in 0..rows {
@@ -803,21 +820,16 @@ mod tests {
             shift.push(s);
         }
         let mut packed = vec![0u8; crate::nn::pad4(rows) * crate::nn::pad4(cols)];
-        assert!(pack_i8(&wq, rows, cols, &mut packed));
+        assert!(pack(&wq, rows, cols, &mut packed));
         let xq: Vec<i16> = xf.iter().map(|v| libm::round(v / sx) as i16).collect();
         let mut acc = [0i32; MAX_ROWS];
         let mut y = vec![0i16; rows];
-        dense_i8(
-            &packed,
-            &bias,
-            &mult,
-            &shift,
-            &xq,
-            cols,
-            Clamp::NONE,
-            &mut acc,
-            &mut y,
-        );
+        let rq = Requant {
+            bias: &bias,
+            mult: &mult,
+            shift: &shift,
+        };
+        dense::<i8>(&packed, &rq, &xq, cols, Clamp::NONE, &mut acc, &mut y);
         let mut worst = 0f64;
         for r in 0..rows {
             let e: f64 = bf[r] + (0..cols).map(|c| wf[r * cols + c] * xf[c]).sum::<f64>();

@@ -3,7 +3,7 @@
 
 use super::dense::{le_i32s, matvec_i8, MAX_ROWS};
 use super::fixed::{rq_i32, sat16};
-use super::tables::{SIGMOID_Q15, TANH_Q15};
+use super::tables::{interp_i16, SIGMOID_Q15, TANH_Q15};
 use ganglion_protocol::blob::pad4;
 
 /// Parameter sections of an LSTM op, as BLOB.md lists them.
@@ -112,18 +112,12 @@ pub fn lstm_step(
     }
 }
 
-/// `tables::sigmoid_q15`, computed the same way (one bounds check for both table entries;
-/// no final clamp: the table holds 16384..=32767, so v and 32768 - v are already in
-/// 0..=32767). Equal to it for every i32 (tested exhaustively over the int16 range).
+/// `tables::sigmoid_q15` without its final clamp: the table holds 16384..=32767, so v and
+/// 32768 - v are already in 0..=32767. Equal to it for every i32 (tested exhaustively over
+/// the int16 range).
 #[inline(always)]
 fn sigmoid(x: i32) -> i32 {
-    let a = x.unsigned_abs();
-    let idx = (a >> 7) as usize;
-    let frac = (a & 127) as i32;
-    let v = match SIGMOID_Q15.get(idx..idx + 2) {
-        Some(&[lo, hi]) => lo as i32 + (((hi as i32 - lo as i32) * frac + 64) >> 7),
-        _ => SIGMOID_Q15[512] as i32,
-    };
+    let v = interp_i16(&SIGMOID_Q15, x.unsigned_abs());
     if x < 0 {
         32768 - v
     } else {
@@ -131,16 +125,10 @@ fn sigmoid(x: i32) -> i32 {
     }
 }
 
-/// `tables::tanh_q15`, computed the same way (the table holds 0..=32767, so no clamp).
+/// `tables::tanh_q15` without its final clamp (the table holds 0..=32767).
 #[inline(always)]
 fn tanh(x: i32) -> i32 {
-    let a = x.unsigned_abs();
-    let idx = (a >> 7) as usize;
-    let frac = (a & 127) as i32;
-    let v = match TANH_Q15.get(idx..idx + 2) {
-        Some(&[lo, hi]) => lo as i32 + (((hi as i32 - lo as i32) * frac + 64) >> 7),
-        _ => TANH_Q15[256] as i32,
-    };
+    let v = interp_i16(&TANH_Q15, x.unsigned_abs());
     if x < 0 {
         -v
     } else {

@@ -7,7 +7,7 @@
 
 // Never on the MCU and never on bus data: host-only (std) code: shapes are checked by `FloatNet::dims` before any indexing.
 #![allow(clippy::indexing_slicing)]
-use super::dense::{pack_i16, pack_i8};
+use super::dense::pack;
 use super::fixed::encode_multiplier;
 use super::float_ref::{FloatNet, FloatNetError, FloatOp};
 use super::{Activation, WeightType};
@@ -212,10 +212,10 @@ pub fn quantize(
                 let mut packed = vec![0u8; matrix_bytes(m, n, *weight_type)];
                 let ok = if *weight_type == WeightType::I16 {
                     let q16: Vec<i16> = q.iter().map(|v| *v as i16).collect();
-                    pack_i16(&q16, m, n, &mut packed)
+                    pack(&q16, m, n, &mut packed)
                 } else {
                     let q8: Vec<i8> = q.iter().map(|v| *v as i8).collect();
-                    pack_i8(&q8, m, n, &mut packed)
+                    pack(&q8, m, n, &mut packed)
                 };
                 if !ok {
                     return Err(FloatNetError(std::format!("op {i}: packing failed")));
@@ -282,7 +282,7 @@ pub fn quantize(
                 let q8h: Vec<i8> = qh.iter().map(|v| *v as i8).collect();
                 let mut px = vec![0u8; matrix_bytes(g, n, WeightType::I8)];
                 let mut ph = vec![0u8; matrix_bytes(g, hd, WeightType::I8)];
-                if !(pack_i8(&q8x, g, n, &mut px) && pack_i8(&q8h, g, hd, &mut ph)) {
+                if !(pack(&q8x, g, n, &mut px) && pack(&q8h, g, hd, &mut ph)) {
                     return Err(FloatNetError(std::format!("op {i}: packing failed")));
                 }
                 desc.kind = OpKind::Lstm;

@@ -10,12 +10,13 @@ const STEP_Q12: i32 = 128;
 const STEP_BITS: u32 = 7;
 
 /// Linear interpolation in a table indexed by `a >> STEP_BITS`; past the end, the last entry.
+/// One bounds check for both entries (the LSTM's gates call it for every row).
 #[inline(always)]
-fn interp_i16(t: &[i16], a: i32) -> i32 {
+pub(crate) fn interp_i16(t: &[i16], a: u32) -> i32 {
     let idx = (a >> STEP_BITS) as usize;
-    let frac = a & (STEP_Q12 - 1);
-    match (t.get(idx), t.get(idx + 1)) {
-        (Some(&lo), Some(&hi)) => {
+    let frac = (a & (STEP_Q12 as u32 - 1)) as i32;
+    match t.get(idx..idx + 2) {
+        Some(&[lo, hi]) => {
             let (lo, hi) = (lo as i32, hi as i32);
             lo + (((hi - lo) * frac + (STEP_Q12 / 2)) >> STEP_BITS)
         }
@@ -26,8 +27,7 @@ fn interp_i16(t: &[i16], a: i32) -> i32 {
 /// sigmoid(x) in Q15 (0..=32767) for `x` in Q3.12 (any i32; saturates beyond +-16).
 #[inline]
 pub fn sigmoid_q15(x_q12: i32) -> i16 {
-    let a = x_q12.unsigned_abs().min(i32::MAX as u32) as i32;
-    let v = interp_i16(&SIGMOID_Q15, a);
+    let v = interp_i16(&SIGMOID_Q15, x_q12.unsigned_abs());
     let v = if x_q12 < 0 { 32768 - v } else { v };
     v.clamp(0, 32767) as i16
 }
@@ -35,8 +35,7 @@ pub fn sigmoid_q15(x_q12: i32) -> i16 {
 /// tanh(x) in Q15 (-32767..=32767) for `x` in Q3.12 (any i32; saturates beyond +-8).
 #[inline]
 pub fn tanh_q15(x_q12: i32) -> i16 {
-    let a = x_q12.unsigned_abs().min(i32::MAX as u32) as i32;
-    let v = interp_i16(&TANH_Q15, a);
+    let v = interp_i16(&TANH_Q15, x_q12.unsigned_abs());
     let v = if x_q12 < 0 { -v } else { v };
     v.clamp(-32767, 32767) as i16
 }

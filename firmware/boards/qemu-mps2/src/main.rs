@@ -14,15 +14,15 @@
 use core::hint::black_box;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use ganglion_firmware::nn::dense::{dense_i8, Clamp, MAX_ROWS};
+use ganglion_firmware::nn::dense::{dense, pack, Clamp, Requant, MAX_ROWS};
 use ganglion_firmware::nn::lstm::{lstm_step, LstmParams, LstmScratch};
-use ganglion_firmware::nn::{AgentState, Output, Plan, Policy, Workspace};
-use ganglion_firmware::nn::PolicyBank;
+use ganglion_firmware::nn::{AgentState, Output, Plan, Policy, PolicyBank, Workspace};
 use ganglion_firmware::node::script::{reference_config, run_ticks, ScriptedModules};
 use ganglion_firmware::node::Node;
 use ganglion_firmware::protocol::blob::Blob;
 use ganglion_firmware::protocol::robot::RobotKind;
 
+/// `REPS` and `MEASURE`, from build.rs.
 mod reps {
     include!(concat!(env!("OUT_DIR"), "/reps.rs"));
 }
@@ -36,29 +36,59 @@ static SNAKE: &[u8] = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/snake.
 
 /// One int8 x int16 dense 128x128 layer (the hexapod's second layer: 16,384 MACs).
 #[inline(never)]
-fn measure_dense128(
-    p: &Policy<'_>,
-    blob: &Blob<'_>,
-    x: &[i16],
-    acc: &mut [i32; MAX_ROWS],
-    y: &mut [i16],
-) {
-    let _ = p;
+fn measure_dense128(blob: &Blob<'_>, x: &[i16], acc: &mut [i32; MAX_ROWS], y: &mut [i16]) {
     let s = |k| blob.section(1, k).unwrap_or(&[]);
-    dense_i8(
-        s(3),
-        s(0),
-        s(1),
-        s(2),
-        x,
-        128,
-        Clamp {
-            lo: 0,
-            hi: i16::MAX,
-        },
-        acc,
-        y,
-    );
+    let rq = Requant {
+        bias: s(0),
+        mult: s(1),
+        shift: s(2),
+    };
+    let relu = Clamp {
+        lo: 0,
+        hi: i16::MAX,
+    };
+    dense::<i8>(s(3), &rq, x, 128, relu, acc, y);
+}
+
+/// One int16 x int16 dense 128x128 layer (16,384 MACs into i64; no reference network has
+/// one this large, so `Dense16` makes its weights at start-up).
+#[inline(never)]
+fn measure_dense16(d: &Dense16, x: &[i16], acc: &mut [i64; MAX_ROWS], y: &mut [i16]) {
+    let rq = Requant {
+        bias: &d.bias,
+        mult: &d.mult,
+        shift: &d.shift,
+    };
+    dense::<i16>(&d.w.0, &rq, x, 128, Clamp::NONE, acc, y);
+}
+
+/// The int16 layer [`measure_dense16`] runs: pseudo-random weights, zero bias, M = 2^30,
+/// S = 40.
+struct Dense16 {
+    w: Aligned<{ 2 * 128 * 128 }>,
+    bias: [u8; 4 * 128],
+    mult: [u8; 4 * 128],
+    shift: [u8; 128],
+}
+
+impl Dense16 {
+    fn new() -> Dense16 {
+        let raw: [i16; 128 * 128] =
+            core::array::from_fn(|k| ((k as u32).wrapping_mul(2654435761) >> 16) as i16);
+        let mut d = Dense16 {
+            w: Aligned([0; 2 * 128 * 128]),
+            bias: [0; 4 * 128],
+            mult: [0; 4 * 128],
+            shift: [40; 128],
+        };
+        if !pack(&raw, 128, 128, &mut d.w.0) {
+            fail("dense16", "pack");
+        }
+        for m in d.mult.chunks_exact_mut(4) {
+            m.copy_from_slice(&(1i32 << 30).to_le_bytes());
+        }
+        d
+    }
 }
 
 /// One LSTM-128 step (input 128, 4 x 128 gate rows: 131,072 MACs).
@@ -78,6 +108,24 @@ fn measure_lstm128(blob: &Blob<'_>, x: &[i16], st: &mut AgentState, scratch: &mu
     lstm_step(&p, x, 128, 128, cell, &mut st.h, &mut st.c, scratch);
 }
 
+/// Run `p` for one agent (state `s`, observation `x`) and fold its action and first
+/// probability into `sum`.
+fn run_agent(
+    p: &Policy<'_>,
+    ws: &mut Workspace,
+    s: &mut AgentState,
+    x: &[f32],
+    out: &mut Output,
+    sum: u32,
+) -> u32 {
+    if p.run(ws, s, x, out).is_err() {
+        return sum;
+    }
+    sum.wrapping_mul(31)
+        .wrapping_add(out.argmax as u32)
+        .wrapping_add(out.probs_q15[0] as u32)
+}
+
 /// The whole hexapod network for 6 legs (each its own recurrent state).
 #[inline(never)]
 fn measure_hexapod_6legs(
@@ -87,19 +135,11 @@ fn measure_hexapod_6legs(
     obs: &[[f32; 7]; 6],
     out: &mut Output,
 ) -> u32 {
-    let mut sum = 0u32;
-    for (s, x) in legs.iter_mut().zip(obs) {
-        if p.run(ws, s, x, out).is_ok() {
-            sum = sum
-                .wrapping_mul(31)
-                .wrapping_add(out.argmax as u32)
-                .wrapping_add(out.probs_q15[0] as u32);
-        }
-    }
-    sum
+    let legs = legs.iter_mut().zip(obs);
+    legs.fold(0, |sum, (s, x)| run_agent(p, ws, s, x, out, sum))
 }
 
-/// The snake actor for 6 windows.
+/// The snake actor for 6 windows (one recurrent state).
 #[inline(never)]
 fn measure_snake_6windows(
     p: &Policy<'_>,
@@ -108,41 +148,28 @@ fn measure_snake_6windows(
     obs: &[[f32; 7]; 6],
     out: &mut Output,
 ) -> u32 {
-    let mut sum = 0u32;
-    for x in obs {
-        if p.run(ws, st, x, out).is_ok() {
-            sum = sum
-                .wrapping_mul(31)
-                .wrapping_add(out.argmax as u32)
-                .wrapping_add(out.probs_q15[0] as u32);
-        }
-    }
-    sum
+    obs.iter()
+        .fold(0, |sum, x| run_agent(p, ws, st, x, out, sum))
 }
 
-/// One whole hexapod control tick: 6 legs of inference, CPG, IK, leveling estimator,
-/// command and telemetry encoding.
+/// One whole control tick of either robot: hexapod 6 legs of inference, CPG, IK, leveling
+/// estimator, command and telemetry encoding; snake Jacobian projection, 6 windows of
+/// inference, serpenoid.
 #[inline(never)]
-fn measure_hexapod_tick(node: &mut Node<'_>, now: u64) {
+fn measure_tick(node: &mut Node<'_>, now: u64) {
     node.poll(now);
 }
 
-/// One whole snake control tick: Jacobian projection, 6 windows of inference, serpenoid.
-#[inline(never)]
-fn measure_snake_tick(node: &mut Node<'_>, now: u64) {
-    node.poll(now);
-}
-
-/// Run `warmup` ticks, then `reps` measured ticks through `measure` (feedback answered
-/// outside the measured call). Returns the command checksum.
-fn tick_loop(node: &mut Node<'_>, warmup: u32, reps: u32, measure: fn(&mut Node<'_>, u64)) -> u32 {
+/// Run `warmup` ticks, then `reps` measured ticks through [`measure_tick`] (feedback
+/// answered outside the measured call). Returns the command checksum.
+fn tick_loop(node: &mut Node<'_>, warmup: u32, reps: u32) -> u32 {
     let (mut sum, _) = run_ticks(node, warmup);
     let (first, count, limits) = node.body().joint_layout();
     let mut modules = ScriptedModules::new(first, count, limits, true, true);
     let period = node.period_ns();
     for k in 0..u64::from(reps) {
         let now = (u64::from(warmup) + k) * period;
-        measure(node, now);
+        measure_tick(node, now);
         while let Some(f) = node.pop_tx() {
             sum.add(&f);
             if let Some(fb) = modules.on_frame(&f) {
@@ -161,15 +188,31 @@ fn with_node<R>(kind: RobotKind, blob: &[u8], f: impl FnOnce(&mut Node<'_>) -> R
     let mut a = PolicyBank::new();
     let mut b = PolicyBank::new();
     if a.load_from(blob).is_err() {
-        fail("policy bank");
+        fail("policy", "bank");
     }
     let mut node = Node::new(reference_config(kind), &mut a, &mut b);
     f(&mut node)
 }
 
-fn fail(msg: &str) -> ! {
-    hprintln!("error: {}", msg);
-    debug::exit(debug::EXIT_FAILURE);
+/// The parsed blob `bytes` of `robot` and its plan.
+fn load(robot: &str, bytes: &'static [u8]) -> (Blob<'static>, Plan) {
+    let Ok(blob) = Blob::parse(bytes) else {
+        fail(robot, "blob")
+    };
+    let Ok(plan) = Plan::new(&blob) else {
+        fail(robot, "plan")
+    };
+    (blob, plan)
+}
+
+fn fail(what: &str, part: &str) -> ! {
+    hprintln!("error: {} {}", what, part);
+    exit(debug::EXIT_FAILURE)
+}
+
+/// End the run with `status` (QEMU exits through semihosting).
+fn exit(status: debug::ExitStatus) -> ! {
+    debug::exit(status);
     loop {
         cortex_m::asm::nop();
     }
@@ -177,18 +220,8 @@ fn fail(msg: &str) -> ! {
 
 #[entry]
 fn main() -> ! {
-    let Ok(hb) = Blob::parse(HEX) else {
-        fail("hexapod blob")
-    };
-    let Ok(sb) = Blob::parse(SNAKE) else {
-        fail("snake blob")
-    };
-    let Ok(hplan) = Plan::new(&hb) else {
-        fail("hexapod plan")
-    };
-    let Ok(splan) = Plan::new(&sb) else {
-        fail("snake plan")
-    };
+    let (hb, hplan) = load("hexapod", HEX);
+    let (_, splan) = load("snake", SNAKE);
     let hp = Policy::new_unchecked(HEX, &hplan);
     let sp = Policy::new_unchecked(SNAKE, &splan);
     let mut ws = Workspace::new();
@@ -196,6 +229,8 @@ fn main() -> ! {
     let mut snake_state = AgentState::new();
     let mut out = Output::new();
     let mut acc = [0i32; MAX_ROWS];
+    let mut acc64 = [0i64; MAX_ROWS];
+    let d16 = Dense16::new();
     let mut scratch = LstmScratch::new();
     #[repr(C, align(8))]
     struct X([i16; 128]);
@@ -220,6 +255,8 @@ fn main() -> ! {
     let mut check = 0u32;
     let _ = (
         &mut acc,
+        &mut acc64,
+        &d16,
         &mut scratch,
         &mut y,
         &mut legs,
@@ -230,7 +267,12 @@ fn main() -> ! {
     for _ in 0..black_box(reps::REPS) {
         #[cfg(measure = "dense")]
         {
-            measure_dense128(&hp, &hb, &x.0, &mut acc, &mut y);
+            measure_dense128(&hb, &x.0, &mut acc, &mut y);
+            check = check.wrapping_add(y[3] as u32);
+        }
+        #[cfg(measure = "dense16")]
+        {
+            measure_dense16(&d16, &x.0, &mut acc64, &mut y);
             check = check.wrapping_add(y[3] as u32);
         }
         #[cfg(measure = "lstm")]
@@ -273,55 +315,33 @@ fn main() -> ! {
     #[cfg(measure = "hexapod_tick")]
     {
         check = with_node(RobotKind::Hexapod, HEX, |node| {
-            tick_loop(node, 5, reps::REPS, measure_hexapod_tick)
+            tick_loop(node, 5, reps::REPS)
         });
     }
     #[cfg(measure = "snake_tick")]
     {
         check = with_node(RobotKind::Snake, SNAKE, |node| {
-            tick_loop(node, 5, reps::REPS, measure_snake_tick)
+            tick_loop(node, 5, reps::REPS)
         });
     }
     // Keep every measured function in the image whatever the build measures.
     if black_box(false) {
-        measure_dense128(&hp, &hb, &x.0, &mut acc, &mut y);
+        measure_dense128(&hb, &x.0, &mut acc, &mut y);
+        measure_dense16(&d16, &x.0, &mut acc64, &mut y);
         measure_lstm128(&hb, &x.0, &mut legs[0], &mut scratch);
         check ^= measure_hexapod_6legs(&hp, &mut ws, &mut legs, &hex_obs, &mut out);
         check ^= measure_snake_6windows(&sp, &mut ws, &mut snake_state, &snake_obs, &mut out);
     }
     hprintln!(
         "measure={} reps={} checksum={:#010x}",
-        MEASURE,
+        reps::MEASURE,
         reps::REPS,
         check
     );
-    debug::exit(debug::EXIT_SUCCESS);
-    loop {
-        cortex_m::asm::nop();
-    }
+    exit(debug::EXIT_SUCCESS)
 }
-
-#[cfg(measure = "none")]
-const MEASURE: &str = "none";
-#[cfg(measure = "dense")]
-const MEASURE: &str = "dense";
-#[cfg(measure = "lstm")]
-const MEASURE: &str = "lstm";
-#[cfg(measure = "hexapod")]
-const MEASURE: &str = "hexapod";
-#[cfg(measure = "snake")]
-const MEASURE: &str = "snake";
-#[cfg(measure = "ticks")]
-const MEASURE: &str = "ticks";
-#[cfg(measure = "hexapod_tick")]
-const MEASURE: &str = "hexapod_tick";
-#[cfg(measure = "snake_tick")]
-const MEASURE: &str = "snake_tick";
 
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo) -> ! {
-    debug::exit(debug::EXIT_FAILURE);
-    loop {
-        cortex_m::asm::nop();
-    }
+    exit(debug::EXIT_FAILURE)
 }
