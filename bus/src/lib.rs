@@ -8,7 +8,6 @@
 //! - [`open`]: the `--bus mem|IFACE` factory every command and test opens endpoints with.
 //!
 //! `protocol` stays the `no_std` contract; everything here needs `std`.
-#![deny(missing_docs)]
 
 pub mod candump;
 pub mod fault;

@@ -5,7 +5,7 @@
 #![allow(missing_docs)]
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use ganglion_firmware::nn::dense::{dense, pack, Clamp, Requant, MAX_ROWS};
+use ganglion_firmware::nn::dense::{dense, pack, Clamp, MAX_ROWS};
 use ganglion_firmware::nn::lstm::{lstm_step, LstmParams, LstmScratch};
 use ganglion_firmware::nn::{
     quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Rng, Workspace,
@@ -27,16 +27,13 @@ fn benches(c: &mut Criterion) {
     let x: Vec<i16> = (0..128).map(|_| rng.next_u32() as i16).collect();
     let mut acc = Box::new([0i32; MAX_ROWS]);
     let mut y = vec![0i16; 128];
-    let rq = Requant {
-        bias: &bias,
-        mult: &mult,
-        shift: &shift,
-    };
     c.bench_function("dense_i8 128x128", |b| {
         b.iter(|| {
             dense::<i8>(
                 &packed,
-                &rq,
+                &bias,
+                &mult,
+                &shift,
                 black_box(&x),
                 128,
                 Clamp::NONE,
@@ -136,7 +133,9 @@ fn benches(c: &mut Criterion) {
         b.iter(|| {
             dense::<i16>(
                 &packed16,
-                &rq,
+                &bias,
+                &mult,
+                &shift,
                 black_box(&x),
                 128,
                 Clamp::NONE,

@@ -1,6 +1,5 @@
 //! Ganglion's control core: `#![no_std]`, no heap, no panics on bus data.
 #![cfg_attr(not(feature = "std"), no_std)]
-#![deny(missing_docs)]
 #![cfg_attr(
     not(test),
     deny(

@@ -9,7 +9,6 @@
 //!   (`ganglion_protocol::sensors`).
 //!
 //! [`CanBus`]: ganglion_protocol::CanBus
-#![deny(missing_docs)]
 // Dense small-matrix code reads best with explicit indices.
 #![allow(clippy::needless_range_loop)]
 

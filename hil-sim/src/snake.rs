@@ -743,15 +743,22 @@ impl SnakeWorld {
         let mut v = [self.v[0], self.v[1]];
         for i in 0..=k {
             let (s, c) = sc[i];
-            let a = if i == k {
-                self.d[i][k] + off
-            } else {
-                self.d[i][k]
-            };
+            let a = self.lever(i, k, off);
             v[0] += -a * s * self.v[2 + i];
             v[1] += a * c * self.v[2 + i];
         }
         v
+    }
+
+    /// How far along u_i a material point on body `k` at offset `off` lies (i <= k): its
+    /// position moves by this times u_perp_i per radian of theta_i.
+    #[inline(always)]
+    fn lever(&self, i: usize, k: usize, off: f64) -> f64 {
+        if i == k {
+            self.d[i][k] + off
+        } else {
+            self.d[i][k]
+        }
     }
 
     fn sincos(&self) -> [(f64, f64); BODIES] {
@@ -777,11 +784,7 @@ impl SnakeWorld {
         g[1] = dir[1];
         for i in 0..=k {
             let (s, c) = sc[i];
-            let a = if i == k {
-                self.d[i][k] + off
-            } else {
-                self.d[i][k]
-            };
+            let a = self.lever(i, k, off);
             // d p / d theta_i = a u_perp_i = a (-s, c)
             g[2 + i] = a * (-s * dir[0] + c * dir[1]);
         }

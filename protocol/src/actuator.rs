@@ -20,16 +20,22 @@ pub struct Limits {
     pub t_max: f32,
 }
 
+impl Limits {
+    /// The MIT mini-cheetah ranges: ±12.5 rad, ±65 rad/s, kp 0..500, kd 0..5, ±18 N m (the
+    /// default, and the ranges of the paper's modules in both robots).
+    pub const MIT: Limits = Limits {
+        p_max: 12.5,
+        v_max: 65.0,
+        kp_max: 500.0,
+        kd_max: 5.0,
+        t_max: 18.0,
+    };
+}
+
 impl Default for Limits {
-    /// The MIT mini-cheetah defaults: ±12.5 rad, ±65 rad/s, kp 0..500, kd 0..5, ±18 N m.
+    /// [`Limits::MIT`].
     fn default() -> Self {
-        Limits {
-            p_max: 12.5,
-            v_max: 65.0,
-            kp_max: 500.0,
-            kd_max: 5.0,
-            t_max: 18.0,
-        }
+        Self::MIT
     }
 }
 

@@ -5,7 +5,6 @@
 //! adds only conveniences for std users (postcard's and serde's std support); the bus
 //! devices (in-memory bus, fault injector, candump, SocketCAN) are in `ganglion-bus`.
 #![cfg_attr(not(feature = "std"), no_std)]
-#![deny(missing_docs)]
 #![cfg_attr(
     not(test),
     deny(

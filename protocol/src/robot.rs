@@ -41,13 +41,7 @@ impl SnakeDescription {
         module_diameter: 0.051,
         first_module_id: 1,
         peak_torque: 7.0,
-        limits: Limits {
-            p_max: 12.5,
-            v_max: 65.0,
-            kp_max: 500.0,
-            kd_max: 5.0,
-            t_max: 18.0,
-        },
+        limits: Limits::MIT,
     };
 
     /// Is module `m` (1-based, unified order) one of the 8 planar (actuated) joints?
@@ -119,13 +113,7 @@ impl HexapodDescription {
         module_mass: 0.205,
         first_module_id: 1,
         peak_torque: 7.0,
-        limits: Limits {
-            p_max: 12.5,
-            v_max: 65.0,
-            kp_max: 500.0,
-            kd_max: 5.0,
-            t_max: 18.0,
-        },
+        limits: Limits::MIT,
     };
 
     /// The 4-legged variant: the middle legs (3 and 4) removed, nothing else changed.

@@ -160,12 +160,10 @@ impl ReceiverConfig {
     }
 }
 
+/// The transfer a BEGIN opened: the policy it announced, its architecture and chunking.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Session {
-    policy_id: u32,
-    version: u32,
-    length: u32,
-    crc32: u32,
+    policy: PolicyInfo,
     arch: ArchDescriptor,
     chunk_size: u16,
     chunks: u32,
@@ -177,73 +175,61 @@ struct Session {
 /// `BITMAP_BYTES * 8` is the largest number of chunks per blob.
 #[derive(Clone, Debug)]
 pub struct UploadReceiver<const BITMAP_BYTES: usize = 1024> {
-    cfg: ReceiverConfig,
-    state: UploadState,
-    session: Option<Session>,
-    got: [u8; BITMAP_BYTES],
-    received: u32,
-    active: Option<PolicyInfo>,
-    swap_pending: bool,
     reasm: Reassembler<MAX_HOST_MSG, 2>,
-    tx: heapless::Deque<Frame, RX_TX_QUEUE>,
-    tid: u8,
+    core: Core<BITMAP_BYTES>,
 }
 
 impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
     /// A receiver with no transfer and no known live policy.
     pub fn new(cfg: ReceiverConfig) -> Self {
         UploadReceiver {
-            cfg,
-            state: UploadState::Idle,
-            session: None,
-            got: [0; BITMAP_BYTES],
-            received: 0,
-            active: None,
-            swap_pending: false,
             reasm: Reassembler::new(),
-            tx: heapless::Deque::new(),
-            tid: 0,
+            core: Core {
+                cfg,
+                state: UploadState::Idle,
+                session: None,
+                got: [0; BITMAP_BYTES],
+                received: 0,
+                active: None,
+                swap_pending: false,
+                tx: heapless::Deque::new(),
+                tid: 0,
+            },
         }
     }
 
     /// Tell the receiver which policy is live (e.g. the one loaded at boot), for STATUS.
     pub fn set_active(&mut self, info: Option<PolicyInfo>) {
-        self.active = info;
+        self.core.active = info;
     }
 
     /// The live policy as the receiver knows it.
     pub fn active(&self) -> Option<PolicyInfo> {
-        self.active
+        self.core.active
     }
 
     /// Receiver state.
     pub fn state(&self) -> UploadState {
-        self.state
+        self.core.state
     }
 
     /// Chunks received in the current transfer, and its total.
     pub fn progress(&self) -> (u32, u32) {
-        (self.received, self.session.map_or(0, |s| s.chunks))
+        let c = &self.core;
+        (c.received, c.session.map_or(0, |s| s.chunks))
     }
 
     /// True between a commit and [`Self::bank_swapped`].
     pub fn swap_pending(&self) -> bool {
-        self.swap_pending
+        self.core.swap_pending
     }
 
     /// The committed policy waiting for the bank swap, as its BEGIN announced it (`None`
     /// unless [`Self::swap_pending`]): what the node checks the inactive bank against before
     /// it makes that bank live.
     pub fn pending_commit(&self) -> Option<PolicyInfo> {
-        if !self.swap_pending {
-            return None;
-        }
-        self.session.map(|s| PolicyInfo {
-            policy_id: s.policy_id,
-            version: s.version,
-            length: s.length,
-            crc32: s.crc32,
-        })
+        let c = &self.core;
+        c.session.map(|s| s.policy).filter(|_| c.swap_pending)
     }
 
     /// The node swapped banks after [`UploadEvent::Committed`]: the old live bank is now the
@@ -251,66 +237,36 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
     /// found it in the bank it made live (length and CRC-32C computed over that bank's
     /// bytes, not the BEGIN's figures): STATUS reports it as active from now on.
     pub fn bank_swapped(&mut self, live: PolicyInfo) {
-        if self.swap_pending {
-            self.swap_pending = false;
-            self.session = None;
-            self.active = Some(live);
-            self.queue_status();
+        let c = &mut self.core;
+        if c.swap_pending {
+            c.swap_pending = false;
+            c.session = None;
+            c.active = Some(live);
+            c.queue_status_reports(1);
         }
     }
 
     /// Next frame to transmit (STATUS / Error answers, on `ctrl_to_host(node)`).
     pub fn poll_transmit(&mut self) -> Option<Frame> {
-        self.tx.pop_front()
+        self.core.tx.pop_front()
     }
 
     /// Frames waiting in [`Self::poll_transmit`].
     pub fn pending_frames(&self) -> usize {
-        self.tx.len()
-    }
-
-    /// The reassembler and the state machine's view of the rest (disjoint borrows: a message
-    /// borrowed from the reassembler is handled by the core).
-    fn split(&mut self) -> (&mut Reassembler<MAX_HOST_MSG, 2>, Core<'_, BITMAP_BYTES>) {
-        let Self {
-            reasm,
-            cfg,
-            state,
-            session,
-            got,
-            received,
-            active,
-            swap_pending,
-            tx,
-            tid,
-        } = self;
-        (
-            reasm,
-            Core {
-                cfg,
-                state,
-                session,
-                got,
-                received,
-                active,
-                swap_pending,
-                tx,
-                tid,
-            },
-        )
+        self.core.tx.len()
     }
 
     /// Feed a received frame. Frames on other ids than `host_to_ctrl(node)` and `bulk(node)`
     /// are ignored. `bank` is the inactive weight bank.
     pub fn on_frame(&mut self, frame: &Frame, bank: &mut [u8]) -> Result<Received<'_>, LinkError> {
         let id = frame.id();
-        let mine =
-            Some(id) == ids::host_to_ctrl(self.cfg.node) || Some(id) == ids::bulk(self.cfg.node);
+        let node = self.core.cfg.node;
+        let mine = Some(id) == ids::host_to_ctrl(node) || Some(id) == ids::bulk(node);
         if !mine {
             return Ok(Received::Nothing);
         }
-        let (reasm, mut core) = self.split();
-        let Some(t) = reasm.push(frame)? else {
+        // The message borrows the reassembler's buffer; the state machine is a disjoint field.
+        let Some(t) = self.reasm.push(frame)? else {
             return Ok(Received::Nothing);
         };
         let msg = HostMsg::decode(t.payload)?;
@@ -320,7 +276,7 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
             | HostMsg::End
             | HostMsg::Commit
             | HostMsg::Abort
-            | HostMsg::Query => Ok(Received::Event(core.handle(&msg, bank))),
+            | HostMsg::Query => Ok(Received::Event(self.core.handle(&msg, bank))),
             other => Ok(Received::Other(other)),
         }
     }
@@ -328,29 +284,26 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
     /// Handle an upload message decoded elsewhere (Begin, Chunk, End, Commit, Abort, Query;
     /// other messages are ignored and give `None`).
     pub fn on_msg(&mut self, msg: &HostMsg<'_>, bank: &mut [u8]) -> Option<UploadEvent> {
-        self.split().1.handle(msg, bank)
-    }
-
-    fn queue_status(&mut self) {
-        self.split().1.queue_status_reports(1);
+        self.core.handle(msg, bank)
     }
 }
 
-/// The receiver's fields other than its reassembler, borrowed apart so a decoded message
-/// (which borrows the reassembler's buffer) can be handled.
-struct Core<'r, const B: usize> {
-    cfg: &'r ReceiverConfig,
-    state: &'r mut UploadState,
-    session: &'r mut Option<Session>,
-    got: &'r mut [u8; B],
-    received: &'r mut u32,
-    active: &'r mut Option<PolicyInfo>,
-    swap_pending: &'r mut bool,
-    tx: &'r mut heapless::Deque<Frame, RX_TX_QUEUE>,
-    tid: &'r mut u8,
+/// The receiver's state machine: everything but its reassembler, a field apart from it so a
+/// decoded message (which borrows the reassembler's buffer) can be handled.
+#[derive(Clone, Debug)]
+struct Core<const B: usize> {
+    cfg: ReceiverConfig,
+    state: UploadState,
+    session: Option<Session>,
+    got: [u8; B],
+    received: u32,
+    active: Option<PolicyInfo>,
+    swap_pending: bool,
+    tx: heapless::Deque<Frame, RX_TX_QUEUE>,
+    tid: u8,
 }
 
-impl<const B: usize> Core<'_, B> {
+impl<const B: usize> Core<B> {
     fn handle(&mut self, msg: &HostMsg<'_>, bank: &mut [u8]) -> Option<UploadEvent> {
         match *msg {
             HostMsg::Begin {
@@ -362,20 +315,22 @@ impl<const B: usize> Core<'_, B> {
                 chunk_size,
             } => {
                 let new = Session {
-                    policy_id,
-                    version,
-                    length,
-                    crc32,
+                    policy: PolicyInfo {
+                        policy_id,
+                        version,
+                        length,
+                        crc32,
+                    },
                     arch,
                     chunk_size,
                     chunks: chunk_count(length, chunk_size),
                 };
-                if *self.session == Some(new) && *self.state != UploadState::Idle {
+                if self.session == Some(new) && self.state != UploadState::Idle {
                     // Resume: same transfer, keep what has arrived.
                     self.queue_status_reports(self.cfg.max_windows);
                     return None;
                 }
-                if *self.swap_pending {
+                if self.swap_pending {
                     return self.refuse(ErrorCode::Busy);
                 }
                 if length as usize > bank.len() {
@@ -387,15 +342,15 @@ impl<const B: usize> Core<'_, B> {
                 if new.chunks as usize > B * 8 {
                     return self.refuse(ErrorCode::TooManyChunks);
                 }
-                *self.session = Some(new);
-                *self.state = UploadState::Receiving;
+                self.session = Some(new);
+                self.state = UploadState::Receiving;
                 self.got.fill(0);
-                *self.received = 0;
+                self.received = 0;
                 self.queue_status_reports(1);
                 Some(UploadEvent::Started { policy_id, version })
             }
             HostMsg::Chunk { index, data } => {
-                let s = match (*self.state, *self.session) {
+                let s = match (self.state, self.session) {
                     (UploadState::Receiving, Some(s)) => s,
                     // Late duplicates after verification are harmless.
                     (UploadState::Verified | UploadState::Committed, _) => return None,
@@ -405,7 +360,7 @@ impl<const B: usize> Core<'_, B> {
                     return self.refuse(ErrorCode::BadChunk);
                 }
                 let off = index as usize * s.chunk_size as usize;
-                let want = (s.length as usize - off).min(s.chunk_size as usize);
+                let want = (s.policy.length as usize - off).min(s.chunk_size as usize);
                 if data.len() != want {
                     return self.refuse(ErrorCode::BadChunk);
                 }
@@ -415,27 +370,27 @@ impl<const B: usize> Core<'_, B> {
                 dst.copy_from_slice(data);
                 if !bit(&self.got[..], index) {
                     set_bit(&mut self.got[..], index, true);
-                    *self.received += 1;
+                    self.received += 1;
                 }
                 None
             }
-            HostMsg::End => match (*self.state, *self.session) {
+            HostMsg::End => match (self.state, self.session) {
                 (UploadState::Receiving, Some(s)) => {
-                    if *self.received < s.chunks {
+                    if self.received < s.chunks {
                         self.queue_status_reports(self.cfg.max_windows);
                         return None;
                     }
                     let ok = bank
-                        .get(..s.length as usize)
-                        .is_some_and(|b| crc32(b) == s.crc32);
+                        .get(..s.policy.length as usize)
+                        .is_some_and(|b| crc32(b) == s.policy.crc32);
                     if ok {
-                        *self.state = UploadState::Verified;
+                        self.state = UploadState::Verified;
                         self.queue_status_reports(1);
                         Some(UploadEvent::Verified)
                     } else {
                         // A chunk was corrupted past every check: start the data over.
                         self.got.fill(0);
-                        *self.received = 0;
+                        self.received = 0;
                         let ev = self.refuse(ErrorCode::CrcMismatch);
                         self.queue_status_reports(1);
                         ev
@@ -447,16 +402,16 @@ impl<const B: usize> Core<'_, B> {
                     None
                 }
             },
-            HostMsg::Commit => match (*self.state, *self.session) {
+            HostMsg::Commit => match (self.state, self.session) {
                 (UploadState::Verified, Some(s)) => {
-                    *self.state = UploadState::Committed;
-                    *self.swap_pending = true;
+                    self.state = UploadState::Committed;
+                    self.swap_pending = true;
                     self.queue_status_reports(1);
                     Some(UploadEvent::Committed {
-                        len: s.length,
-                        crc: s.crc32,
-                        policy_id: s.policy_id,
-                        version: s.version,
+                        len: s.policy.length,
+                        crc: s.policy.crc32,
+                        policy_id: s.policy.policy_id,
+                        version: s.policy.version,
                     })
                 }
                 (UploadState::Committed, _) => {
@@ -467,10 +422,10 @@ impl<const B: usize> Core<'_, B> {
                 _ => self.refuse(ErrorCode::NoTransfer),
             },
             HostMsg::Abort => {
-                if matches!(*self.state, UploadState::Receiving | UploadState::Verified) {
-                    *self.state = UploadState::Idle;
-                    *self.session = None;
-                    *self.received = 0;
+                if matches!(self.state, UploadState::Receiving | UploadState::Verified) {
+                    self.state = UploadState::Idle;
+                    self.session = None;
+                    self.received = 0;
                     self.queue_status_reports(1);
                     Some(UploadEvent::Aborted)
                 } else {
@@ -498,12 +453,12 @@ impl<const B: usize> Core<'_, B> {
         let Some(id) = ids::ctrl_to_host(self.cfg.node) else {
             return;
         };
-        let mut seg = SegState::new(id, self.cfg.kind, *self.tid, payload);
+        let mut seg = SegState::new(id, self.cfg.kind, self.tid, payload);
         // All or nothing: half a message would only cost bus time.
         if self.tx.capacity() - self.tx.len() < seg.remaining() {
             return;
         }
-        *self.tid = next_transfer_id(*self.tid);
+        self.tid = next_transfer_id(self.tid);
         while let Some(f) = seg.next_frame(payload) {
             let _ = self.tx.push_back(f);
         }
@@ -513,13 +468,13 @@ impl<const B: usize> Core<'_, B> {
     /// missing chunk (up to `max`), else one.
     fn queue_status_reports(&mut self, max: usize) {
         let wbytes = self.cfg.window_bytes.clamp(1, MAX_WINDOW_BYTES);
-        let (policy_id, version, total) = self
-            .session
-            .map_or((0, 0, 0), |s| (s.policy_id, s.version, s.chunks));
+        let (policy_id, version, total) = self.session.map_or((0, 0, 0), |s| {
+            (s.policy.policy_id, s.policy.version, s.chunks)
+        });
         let first_missing = (0..total)
             .find(|&i| !bit(&self.got[..], i))
             .unwrap_or(total);
-        let receiving = *self.state == UploadState::Receiving;
+        let receiving = self.state == UploadState::Receiving;
         let mut start = first_missing & !7;
         let mut sent = 0;
         loop {
@@ -541,15 +496,15 @@ impl<const B: usize> Core<'_, B> {
             }
             if any || sent == 0 {
                 let msg = CtrlMsg::Status {
-                    state: *self.state,
+                    state: self.state,
                     policy_id,
                     version,
-                    received: *self.received,
+                    received: self.received,
                     total,
                     first_missing,
                     window_start: start,
                     missing: window.get(..used).unwrap_or(&[]),
-                    active: *self.active,
+                    active: self.active,
                 };
                 let mut buf = [0u8; MAX_STATUS_MSG];
                 if let Ok(n) = msg.encode(&mut buf) {

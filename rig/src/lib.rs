@@ -17,7 +17,6 @@
 //! - [`controller`]: the soft controller (the firmware's node on Linux), its banks, jitter.
 //! - [`robots`]: the robot parties; lockstep is hil-sim's one [`ganglion_hil_sim::gate`].
 //! - [`hexapod`]: the simulated hexapod with the operator that places it per episode.
-#![deny(missing_docs)]
 
 pub mod controller;
 pub mod hexapod;

@@ -12,7 +12,7 @@
 //!   traffic on a 1 Mbit/s classic bus (virtual time, exact frame timing): seconds, achieved
 //!   bus share against the capacity the control traffic leaves free, deadline misses.
 
-use ganglion_bus::mem::{BusConfig, MemBus};
+use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_host::uploader::{upload_blocking, UploadOptions};
 use ganglion_protocol::msg::Mode;
 use ganglion_rig::{
@@ -48,6 +48,23 @@ fn realtime(prio: i32) -> String {
     }
 }
 
+/// A 1 Mbit/s classic in-memory bus with the soft controller (hexapod, the learned policy in
+/// `banks`, greedy) and the simulated hexapod on it.
+fn learned_hexapod(
+    banks: &mut Banks,
+) -> (
+    MemBus,
+    SoftController<'_, MemEndpoint>,
+    RobotParty<MemEndpoint>,
+) {
+    let bus = MemBus::new(BusConfig::CLASSIC_1M);
+    let mut cfg = node_config(RobotKind::Hexapod, Mode::Learned, false);
+    cfg.greedy = true;
+    let ctl = SoftController::new(cfg, banks, bus.endpoint("controller"));
+    let robot = RobotParty::new(RobotKind::Hexapod, bus.endpoint("robot"), 1);
+    (bus, ctl, robot)
+}
+
 fn jitter(args: &[String]) {
     let seconds: f64 = arg(args, "--seconds", 60.0);
     let prio: i32 = arg(args, "--fifo", 50);
@@ -57,13 +74,8 @@ fn jitter(args: &[String]) {
         "normal scheduling".to_string()
     };
     println!("jitter: {rt}");
-    let v1 = hexapod_blob(1, 7, 1);
-    let mut banks = Banks::with_policy(&v1).expect("policy");
-    let bus = MemBus::new(BusConfig::CLASSIC_1M);
-    let mut cfg = node_config(RobotKind::Hexapod, Mode::Learned, false);
-    cfg.greedy = true;
-    let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
-    let mut robot = RobotParty::new(RobotKind::Hexapod, bus.endpoint("robot"), 1);
+    let mut banks = Banks::with_policy(&hexapod_blob(1, 7, 1)).expect("policy");
+    let (bus, mut ctl, mut robot) = learned_hexapod(&mut banks);
     let mut host = Drain(bus.endpoint("host"));
     let mut sched = Scheduler::real_time_on(Some(bus.clone()));
     let until = (seconds * 1e9) as u64;
@@ -112,11 +124,7 @@ fn upload(_args: &[String]) {
     let v1 = hexapod_blob(1, 7, 1);
     let v2 = hexapod_blob(2, 7, 2);
     let mut banks = Banks::with_policy(&v1).expect("policy");
-    let bus = MemBus::new(BusConfig::CLASSIC_1M);
-    let mut cfg = node_config(RobotKind::Hexapod, Mode::Learned, false);
-    cfg.greedy = true;
-    let mut ctl = SoftController::new(cfg, &mut banks, bus.endpoint("controller"));
-    let mut robot = RobotParty::new(RobotKind::Hexapod, bus.endpoint("robot"), 1);
+    let (bus, mut ctl, mut robot) = learned_hexapod(&mut banks);
     let host = bus.endpoint("host");
     let mut sched = Scheduler::virtual_time(bus.clone());
     // 1 s of control traffic alone: what it leaves free.
@@ -185,7 +193,7 @@ fn main() {
 }
 
 /// The host on the bus, draining what it receives.
-struct Drain(ganglion_bus::mem::MemEndpoint);
+struct Drain(MemEndpoint);
 
 impl Party for Drain {
     fn poll(&mut self, now: u64) -> Result<(), RigError> {

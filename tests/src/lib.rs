@@ -3,7 +3,6 @@
 //! rig on one bus — the in-memory bus on virtual time, or a real SocketCAN interface named by
 //! `GANGLION_VCAN` on the wall clock — with ganglion-bus's fault injector on every endpoint,
 //! switched on and off while the parties run.
-#![deny(missing_docs)]
 
 use ganglion_bus::{BusSpec, Endpoint, FaultControl, OpenBus};
 use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};

@@ -678,11 +678,18 @@ impl Weight for i16 {
 pub const MAX_ROWS: usize = 4 * ganglion_protocol::blob::MAX_LSTM_HIDDEN;
 
 /// A dense layer with `W` weights (`dense::<i8>`, `dense::<i16>`):
-/// `y = clamp(requant(W x + b))`, `x` padded to `pad4(in_dim)` values, `y.len()` outputs.
+/// `y = clamp(requant(W x + b))`, `x` padded to `pad4(in_dim)` values, `y.len()` outputs;
+/// `bias`, `mult`, `shift` are the layer's [`Requant`] sections.
+// The sections come as separate slices rather than a `Requant`: a struct built by the
+// caller costs ~19 instructions a call on the Cortex-M7 (stores, then loads through a
+// pointer), a tenth of a small layer; inside, it is scalarized away.
+#[allow(clippy::too_many_arguments)]
 #[inline(never)]
 pub fn dense<W: Weight>(
     w: &[u8],
-    rq: &Requant<'_>,
+    bias: &[u8],
+    mult: &[u8],
+    shift: &[u8],
     x: &[i16],
     in_dim: usize,
     clamp: Clamp,
@@ -693,7 +700,8 @@ pub fn dense<W: Weight>(
     let rows_p = ganglion_protocol::blob::pad4(y.len()).min(MAX_ROWS);
     let acc = acc.get_mut(..rows_p).unwrap_or(&mut []);
     W::matvec(w, x, cols_p, acc);
-    W::requant_rows(acc, rq, clamp, y);
+    let rq = Requant { bias, mult, shift };
+    W::requant_rows(acc, &rq, clamp, y);
 }
 
 /// Lay out a row-major `rows x cols` matrix in the row-blocked blob order of its weight type
@@ -824,12 +832,8 @@ mod tests {
         let xq: Vec<i16> = xf.iter().map(|v| libm::round(v / sx) as i16).collect();
         let mut acc = [0i32; MAX_ROWS];
         let mut y = vec![0i16; rows];
-        let rq = Requant {
-            bias: &bias,
-            mult: &mult,
-            shift: &shift,
-        };
-        dense::<i8>(&packed, &rq, &xq, cols, Clamp::NONE, &mut acc, &mut y);
+        let (b, m, s) = (&bias, &mult, &shift);
+        dense::<i8>(&packed, b, m, s, &xq, cols, Clamp::NONE, &mut acc, &mut y);
         let mut worst = 0f64;
         for r in 0..rows {
             let e: f64 = bf[r] + (0..cols).map(|c| wf[r * cols + c] * xf[c]).sum::<f64>();

@@ -2,7 +2,7 @@
 //! bytes, weights used in place), static buffers ([`Workspace`], [`AgentState`]) and the
 //! weight bank ([`PolicyBank`]) the controller keeps two of.
 
-use super::dense::{dense, Clamp, Requant, MAX_ROWS};
+use super::dense::{dense, Clamp, MAX_ROWS};
 use super::fixed::{quantize_input, rq_i32, sat16};
 use super::lstm::{lstm_step, LstmParams, LstmScratch};
 use super::tables::{exp_neg_q30, sigmoid_q15};
@@ -354,15 +354,12 @@ impl<'a> Policy<'a> {
             let b = self.bytes;
             match op.kind {
                 OpKind::Dense => {
-                    let rq = Requant {
-                        bias: sec(b, op, 0),
-                        mult: sec(b, op, 1),
-                        shift: sec(b, op, 2),
-                    };
-                    let (w, n) = (sec(b, op, 3), op.in_dim as usize);
+                    let (bias, mult, shift, w) =
+                        (sec(b, op, 0), sec(b, op, 1), sec(b, op, 2), sec(b, op, 3));
+                    let (n, c) = (op.in_dim as usize, op.clamp);
                     match op.wtype {
-                        WeightType::I16 => dense::<i16>(w, &rq, x, n, op.clamp, acc64, y),
-                        _ => dense::<i8>(w, &rq, x, n, op.clamp, acc, y),
+                        WeightType::I16 => dense::<i16>(w, bias, mult, shift, x, n, c, acc64, y),
+                        _ => dense::<i8>(w, bias, mult, shift, x, n, c, acc, y),
                     }
                 }
                 OpKind::Relu | OpKind::Relu6 => {

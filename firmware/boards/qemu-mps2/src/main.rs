@@ -14,7 +14,7 @@
 use core::hint::black_box;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use ganglion_firmware::nn::dense::{dense, pack, Clamp, Requant, MAX_ROWS};
+use ganglion_firmware::nn::dense::{dense, pack, Clamp, MAX_ROWS};
 use ganglion_firmware::nn::lstm::{lstm_step, LstmParams, LstmScratch};
 use ganglion_firmware::nn::{AgentState, Output, Plan, Policy, PolicyBank, Workspace};
 use ganglion_firmware::node::script::{reference_config, run_ticks, ScriptedModules};
@@ -38,28 +38,19 @@ static SNAKE: &[u8] = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/snake.
 #[inline(never)]
 fn measure_dense128(blob: &Blob<'_>, x: &[i16], acc: &mut [i32; MAX_ROWS], y: &mut [i16]) {
     let s = |k| blob.section(1, k).unwrap_or(&[]);
-    let rq = Requant {
-        bias: s(0),
-        mult: s(1),
-        shift: s(2),
-    };
     let relu = Clamp {
         lo: 0,
         hi: i16::MAX,
     };
-    dense::<i8>(s(3), &rq, x, 128, relu, acc, y);
+    dense::<i8>(s(3), s(0), s(1), s(2), x, 128, relu, acc, y);
 }
 
 /// One int16 x int16 dense 128x128 layer (16,384 MACs into i64; no reference network has
 /// one this large, so `Dense16` makes its weights at start-up).
 #[inline(never)]
 fn measure_dense16(d: &Dense16, x: &[i16], acc: &mut [i64; MAX_ROWS], y: &mut [i16]) {
-    let rq = Requant {
-        bias: &d.bias,
-        mult: &d.mult,
-        shift: &d.shift,
-    };
-    dense::<i16>(&d.w.0, &rq, x, 128, Clamp::NONE, acc, y);
+    let c = Clamp::NONE;
+    dense::<i16>(&d.w.0, &d.bias, &d.mult, &d.shift, x, 128, c, acc, y);
 }
 
 /// The int16 layer [`measure_dense16`] runs: pseudo-random weights, zero bias, M = 2^30,
