@@ -5,7 +5,7 @@
 #![allow(missing_docs)]
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use ganglion_firmware::nn::dense::{dense, pack, Clamp, MAX_ROWS};
+use ganglion_firmware::nn::dense::{dense, pack, Clamp, Weight, MAX_ROWS};
 use ganglion_firmware::nn::lstm::{lstm_step, LstmParams, LstmScratch};
 use ganglion_firmware::nn::{
     quantize, AgentState, FloatNet, Output, PolicyBank, QuantOptions, Rng, Workspace,
@@ -19,29 +19,8 @@ fn benches(c: &mut Criterion) {
     let mut rng = Rng::new(1);
     // Dense 128x128.
     let w: Vec<i8> = (0..128 * 128).map(|_| rng.next_u32() as i8).collect();
-    let mut packed = vec![0u8; 128 * 128];
-    assert!(pack(&w, 128, 128, &mut packed));
-    let bias = vec![0u8; 4 * 128];
-    let mult: Vec<u8> = (0..128).flat_map(|_| (1i32 << 30).to_le_bytes()).collect();
-    let shift = vec![40u8; 128];
     let x: Vec<i16> = (0..128).map(|_| rng.next_u32() as i16).collect();
-    let mut acc = Box::new([0i32; MAX_ROWS]);
-    let mut y = vec![0i16; 128];
-    c.bench_function("dense_i8 128x128", |b| {
-        b.iter(|| {
-            dense::<i8>(
-                &packed,
-                &bias,
-                &mult,
-                &shift,
-                black_box(&x),
-                128,
-                Clamp::NONE,
-                &mut acc,
-                &mut y,
-            )
-        })
-    });
+    bench_dense(c, "dense_i8 128x128", &w, &x);
     // LSTM 128 step.
     let wl: Vec<i8> = (0..512 * 128).map(|_| rng.next_u32() as i8).collect();
     let mut pl = vec![0u8; 512 * 128];
@@ -126,20 +105,29 @@ fn benches(c: &mut Criterion) {
     // Dense 128x128 with int16 weights (its own generator: the data above stay as they were).
     let mut rng = Rng::new(2);
     let w16: Vec<i16> = (0..128 * 128).map(|_| rng.next_u32() as i16).collect();
-    let mut packed16 = vec![0u8; 2 * 128 * 128];
-    assert!(pack(&w16, 128, 128, &mut packed16));
-    let mut acc64 = Box::new([0i64; MAX_ROWS]);
-    c.bench_function("dense_i16 128x128", |b| {
+    bench_dense(c, "dense_i16 128x128", &w16, &x);
+}
+
+/// One 128x128 dense layer with the row-major weights `w`: zero bias, M = 2^30, S = 40.
+fn bench_dense<W: Weight>(c: &mut Criterion, name: &str, w: &[W], x: &[i16]) {
+    let mut packed = vec![0u8; size_of::<W>() * 128 * 128];
+    assert!(pack(w, 128, 128, &mut packed));
+    let bias = vec![0u8; 4 * 128];
+    let mult: Vec<u8> = (0..128).flat_map(|_| (1i32 << 30).to_le_bytes()).collect();
+    let shift = vec![40u8; 128];
+    let mut acc = Box::new([W::Acc::default(); MAX_ROWS]);
+    let mut y = vec![0i16; 128];
+    c.bench_function(name, |b| {
         b.iter(|| {
-            dense::<i16>(
-                &packed16,
+            dense::<W>(
+                &packed,
                 &bias,
                 &mult,
                 &shift,
-                black_box(&x),
+                black_box(x),
                 128,
                 Clamp::NONE,
-                &mut acc64,
+                &mut acc,
                 &mut y,
             )
         })

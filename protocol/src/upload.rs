@@ -314,13 +314,14 @@ impl<const B: usize> Core<B> {
                 arch,
                 chunk_size,
             } => {
+                let policy = PolicyInfo {
+                    policy_id,
+                    version,
+                    length,
+                    crc32,
+                };
                 let new = Session {
-                    policy: PolicyInfo {
-                        policy_id,
-                        version,
-                        length,
-                        crc32,
-                    },
+                    policy,
                     arch,
                     chunk_size,
                     chunks: chunk_count(length, chunk_size),

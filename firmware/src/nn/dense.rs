@@ -502,14 +502,6 @@ pub struct Requant<'a> {
 }
 
 impl<'a> Requant<'a> {
-    /// Rows all three sections hold.
-    #[inline(always)]
-    pub fn rows(&self) -> usize {
-        (self.bias.len() / 4)
-            .min(self.mult.len() / 4)
-            .min(self.shift.len())
-    }
-
     /// Row `i` alone (empty sections past the end).
     #[inline]
     pub fn row(&self, i: usize) -> Requant<'a> {
@@ -564,7 +556,12 @@ impl Accumulator for i64 {
 pub fn requant_rows(acc: &[i32], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]) {
     #[cfg(target_arch = "arm")]
     {
-        let n = y.len().min(acc.len()).min(rq.rows());
+        let n = y
+            .len()
+            .min(acc.len())
+            .min(rq.bias.len() / 4)
+            .min(rq.mult.len() / 4)
+            .min(rq.shift.len());
         let hi = clamp.hi.max(clamp.lo);
         let mode = match (clamp.lo, hi) {
             (i16::MIN, i16::MAX) => 0,
@@ -620,58 +617,41 @@ pub fn requant_rows_portable<A: Accumulator>(
     }
 }
 
-/// A weight storage type of the dense layers, with its mat-vec and requantization: `i8`
-/// (int8 weights, i32 sums) or `i16` (int16 weights, i64 sums), laid out row-blocked as
-/// BLOB.md describes (see [`pack`]).
-pub trait Weight: Copy + Default {
+/// A mat-vec kernel: `acc[r] = sum_k W[r][k] x[k]` over `cols_p` padded columns.
+pub type MatVec<A> = fn(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [A]);
+
+/// A requantization of accumulator rows to int16 outputs ([`requant_rows`]).
+pub type RequantRows<A> = fn(acc: &[A], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]);
+
+/// A weight storage type of the dense layers, with its mat-vec: `i8` (int8 weights, i32
+/// sums) or `i16` (int16 weights, i64 sums), laid out row-blocked as BLOB.md describes (see
+/// [`pack`]); stored as its little-endian bytes.
+pub trait Weight: Copy + Default + Into<i16> {
     /// The row accumulator.
     type Acc: Accumulator;
-    /// Bytes of one weight.
-    const BYTES: usize;
     /// Where a row's 4 weights of a group of columns are stored: offsets from the group's
     /// first column, in storage order.
     const GROUP_ORDER: [usize; 4];
-    /// `acc[r] = sum_k W[r][k] x[k]` ([`matvec_i8`], [`matvec_i16`]).
-    fn matvec(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [Self::Acc]);
-    /// [`requant_rows`] for these accumulators.
-    fn requant_rows(acc: &[Self::Acc], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]);
-    /// The weight's little-endian bytes into `out` (`BYTES` long).
-    fn write_le(self, out: &mut [u8]);
+    /// The mat-vec ([`matvec_i8`], [`matvec_i16`]).
+    const MATVEC: MatVec<Self::Acc>;
+    /// The requantization of its sums (the ARM kernel's [`requant_rows`] for i32, the
+    /// portable loop for i64).
+    const REQUANT_ROWS: RequantRows<Self::Acc>;
 }
 
 impl Weight for i8 {
     type Acc = i32;
-    const BYTES: usize = 1;
     // Interleaved for SXTB16 (module docs).
     const GROUP_ORDER: [usize; 4] = [0, 2, 1, 3];
-    #[inline(always)]
-    fn matvec(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i32]) {
-        matvec_i8(w, x, cols_p, acc);
-    }
-    #[inline(always)]
-    fn requant_rows(acc: &[i32], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]) {
-        requant_rows(acc, rq, clamp, y);
-    }
-    fn write_le(self, out: &mut [u8]) {
-        out.copy_from_slice(&self.to_le_bytes());
-    }
+    const MATVEC: MatVec<i32> = matvec_i8;
+    const REQUANT_ROWS: RequantRows<i32> = requant_rows;
 }
 
 impl Weight for i16 {
     type Acc = i64;
-    const BYTES: usize = 2;
     const GROUP_ORDER: [usize; 4] = [0, 1, 2, 3];
-    #[inline(always)]
-    fn matvec(w: &[u8], x: &[i16], cols_p: usize, acc: &mut [i64]) {
-        matvec_i16(w, x, cols_p, acc);
-    }
-    #[inline(always)]
-    fn requant_rows(acc: &[i64], rq: &Requant<'_>, clamp: Clamp, y: &mut [i16]) {
-        requant_rows_portable(acc, rq, clamp, y);
-    }
-    fn write_le(self, out: &mut [u8]) {
-        out.copy_from_slice(&self.to_le_bytes());
-    }
+    const MATVEC: MatVec<i64> = matvec_i16;
+    const REQUANT_ROWS: RequantRows<i64> = requant_rows_portable;
 }
 
 /// Largest padded row count of one matrix (LSTM gates: 4 x 128).
@@ -699,20 +679,21 @@ pub fn dense<W: Weight>(
     let cols_p = ganglion_protocol::blob::pad4(in_dim);
     let rows_p = ganglion_protocol::blob::pad4(y.len()).min(MAX_ROWS);
     let acc = acc.get_mut(..rows_p).unwrap_or(&mut []);
-    W::matvec(w, x, cols_p, acc);
+    (W::MATVEC)(w, x, cols_p, acc);
     let rq = Requant { bias, mult, shift };
-    W::requant_rows(acc, &rq, clamp, y);
+    (W::REQUANT_ROWS)(acc, &rq, clamp, y);
 }
 
 /// Lay out a row-major `rows x cols` matrix in the row-blocked blob order of its weight type
 /// (int8 interleaved, int16 in natural order). `out` must hold
-/// `W::BYTES * pad4(rows) * pad4(cols)` bytes; returns false when it does not.
+/// `size_of::<W>() * pad4(rows) * pad4(cols)` bytes; returns false when it does not.
 pub fn pack<W: Weight>(w: &[W], rows: usize, cols: usize, out: &mut [u8]) -> bool {
+    let bytes = size_of::<W>();
     let (rp, cp) = (
         ganglion_protocol::blob::pad4(rows),
         ganglion_protocol::blob::pad4(cols),
     );
-    if out.len() != W::BYTES * rp * cp || w.len() != rows * cols {
+    if out.len() != bytes * rp * cp || w.len() != rows * cols {
         return false;
     }
     let get = |r: usize, c: usize| -> W {
@@ -722,13 +703,17 @@ pub fn pack<W: Weight>(w: &[W], rows: usize, cols: usize, out: &mut [u8]) -> boo
             W::default()
         }
     };
-    let mut it = out.chunks_exact_mut(W::BYTES);
+    let mut it = out.chunks_exact_mut(bytes);
     for b in 0..rp / 4 {
         for g in 0..cp / 4 {
             for r in 0..4 {
                 for k in W::GROUP_ORDER {
                     if let Some(o) = it.next() {
-                        get(4 * b + r, 4 * g + k).write_le(o);
+                        // The low bytes of the sign-extended value: an int8's own byte.
+                        let le = get(4 * b + r, 4 * g + k).into().to_le_bytes();
+                        for (o, b) in o.iter_mut().zip(le) {
+                            *o = b;
+                        }
                     }
                 }
             }

@@ -117,7 +117,7 @@ pub fn lstm_step(
 /// the int16 range).
 #[inline(always)]
 fn sigmoid(x: i32) -> i32 {
-    let v = interp_i16(&SIGMOID_Q15, x.unsigned_abs());
+    let v = interp_i16(&SIGMOID_Q15, abs_sat(x));
     if x < 0 {
         32768 - v
     } else {
@@ -125,10 +125,16 @@ fn sigmoid(x: i32) -> i32 {
     }
 }
 
+/// |x|, saturated to `i32::MAX` (as `tables` does).
+#[inline(always)]
+fn abs_sat(x: i32) -> i32 {
+    x.unsigned_abs().min(i32::MAX as u32) as i32
+}
+
 /// `tables::tanh_q15` without its final clamp (the table holds 0..=32767).
 #[inline(always)]
 fn tanh(x: i32) -> i32 {
-    let v = interp_i16(&TANH_Q15, x.unsigned_abs());
+    let v = interp_i16(&TANH_Q15, abs_sat(x));
     if x < 0 {
         -v
     } else {
