@@ -9,14 +9,18 @@ const KP: f32 = HexapodDescription::MODULE_KP;
 const KD: f32 = HexapodDescription::MODULE_KD;
 
 fn standing(terrain: Terrain, desc: HexapodDescription) -> HexapodWorld {
-    let params = HexapodParams {
+    standing_with(HexapodParams {
         terrain,
         // The rocks of `rocks_and_determinism` (seed 3 since it was written).
         terrain_seed: 3,
         desc,
         ..HexapodParams::default()
-    };
-    let q = desc.standing_pose();
+    })
+}
+
+/// The robot of `params` dropped onto the ground in its standing pose, holding it.
+fn standing_with(params: HexapodParams) -> HexapodWorld {
+    let q = params.desc.standing_pose();
     let mut w = HexapodWorld::new(params, q, 0.3, 0.0, 1);
     w.drop_to(0.0);
     w.hold(&q, KP, KD);
@@ -216,15 +220,12 @@ fn moving_legs_stay_stable_and_converged_in_step_size() {
 fn moving_legs_at(substeps: u32) {
     use ganglion_protocol::actuator::Command;
     let run = |substeps: u32| {
-        let desc = HexapodDescription::PAPER;
         let params = HexapodParams {
             substeps,
             ..HexapodParams::default()
         };
-        let q0 = desc.standing_pose();
-        let mut w = HexapodWorld::new(params, q0, 0.3, 0.0, 1);
-        w.drop_to(0.0);
-        w.hold(&q0, KP, KD);
+        let q0 = params.desc.standing_pose();
+        let mut w = standing_with(params);
         for _ in 0..25 {
             w.step();
         }

@@ -20,20 +20,19 @@ pub const DONE_THRESHOLD: f32 = 5e-3;
 
 /// too_high label: 1 if VE > 0, 0 otherwise, 0.5 when |VE| < 0.015 m (undecided).
 pub fn too_high_label(ve: f32) -> f32 {
-    if libm::fabsf(ve) < 0.015 {
-        0.5
-    } else if ve > 0.0 {
-        1.0
-    } else {
-        0.0
-    }
+    sign_label(ve, 0.015)
 }
 
 /// on_ground label: 1 if f_z > 0, 0 otherwise, 0.5 when |f_z| < 5 N (undecided).
 pub fn on_ground_label(fz: f32) -> f32 {
-    if libm::fabsf(fz) < 5.0 {
+    sign_label(fz, 5.0)
+}
+
+/// 1 if `v` > 0, 0 otherwise, 0.5 (undecided) when |v| < `band`.
+fn sign_label(v: f32, band: f32) -> f32 {
+    if libm::fabsf(v) < band {
         0.5
-    } else if fz > 0.0 {
+    } else if v > 0.0 {
         1.0
     } else {
         0.0
