@@ -711,8 +711,8 @@ pub fn pack<W: Weight>(w: &[W], rows: usize, cols: usize, out: &mut [u8]) -> boo
                     if let Some(o) = it.next() {
                         // The low bytes of the sign-extended value: an int8's own byte.
                         let le = get(4 * b + r, 4 * g + k).into().to_le_bytes();
-                        for (o, b) in o.iter_mut().zip(le) {
-                            *o = b;
+                        for (o, byte) in o.iter_mut().zip(le) {
+                            *o = byte;
                         }
                     }
                 }
