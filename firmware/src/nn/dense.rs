@@ -729,14 +729,36 @@ mod tests {
     use std::vec;
     use std::vec::Vec;
 
-    fn rand_mat(rng: &mut Rng, n: usize) -> Vec<i8> {
-        (0..n).map(|_| rng.next_u32() as i8).collect()
+    /// `W::MATVEC` over random `rows x cols` matrices (weights `weight(u32)`) and inputs:
+    /// the exact sums, and 0 in the padding rows.
+    fn check_matvec<W: Weight>(seed: u64, shapes: &[(usize, usize)], weight: fn(u32) -> W)
+    where
+        W::Acc: Into<i64>,
+    {
+        let mut rng = Rng::new(seed);
+        for &(rows, cols) in shapes {
+            let w: Vec<W> = (0..rows * cols).map(|_| weight(rng.next_u32())).collect();
+            let (rp, cp) = (crate::nn::pad4(rows), crate::nn::pad4(cols));
+            let x: Vec<i16> = (0..cp)
+                .map(|i| if i < cols { rng.next_u32() as i16 } else { 0 })
+                .collect();
+            let mut packed = vec![0u8; size_of::<W>() * rp * cp];
+            assert!(pack(&w, rows, cols, &mut packed));
+            let mut acc = vec![W::Acc::default(); rp];
+            (W::MATVEC)(&packed, &x, cp, &mut acc);
+            for (r, a) in acc.iter().enumerate() {
+                let e: i64 = (0..cols)
+                    .filter(|_| r < rows)
+                    .map(|c| i64::from(w[r * cols + c].into()) * x[c] as i64)
+                    .sum();
+                assert_eq!((*a).into(), e, "{rows}x{cols} row {r}");
+            }
+        }
     }
 
     #[test]
     fn matvec_i8_matches_naive_sums() {
-        let mut rng = Rng::new(11);
-        for &(rows, cols) in &[
+        let shapes = [
             (1, 1),
             (3, 7),
             (9, 9),
@@ -744,46 +766,13 @@ mod tests {
             (128, 128),
             (512, 128),
             (5, 64),
-        ] {
-            let w = rand_mat(&mut rng, rows * cols);
-            let x: Vec<i16> = (0..crate::nn::pad4(cols))
-                .map(|i| if i < cols { rng.next_u32() as i16 } else { 0 })
-                .collect();
-            let mut packed = vec![0u8; crate::nn::pad4(rows) * crate::nn::pad4(cols)];
-            assert!(pack(&w, rows, cols, &mut packed));
-            let mut acc = vec![0i32; crate::nn::pad4(rows)];
-            matvec_i8(&packed, &x, crate::nn::pad4(cols), &mut acc);
-            for r in 0..rows {
-                let e: i64 = (0..cols)
-                    .map(|c| w[r * cols + c] as i64 * x[c] as i64)
-                    .sum();
-                assert_eq!(acc[r] as i64, e, "{rows}x{cols} row {r}");
-            }
-            for a in &acc[rows..] {
-                assert_eq!(*a, 0);
-            }
-        }
+        ];
+        check_matvec(11, &shapes, |u| u as i8);
     }
 
     #[test]
     fn matvec_i16_matches_naive_sums() {
-        let mut rng = Rng::new(12);
-        for &(rows, cols) in &[(1, 1), (3, 7), (128, 128), (6, 20)] {
-            let w: Vec<i16> = (0..rows * cols).map(|_| rng.next_u32() as i16).collect();
-            let x: Vec<i16> = (0..crate::nn::pad4(cols))
-                .map(|i| if i < cols { rng.next_u32() as i16 } else { 0 })
-                .collect();
-            let mut packed = vec![0u8; 2 * crate::nn::pad4(rows) * crate::nn::pad4(cols)];
-            assert!(pack(&w, rows, cols, &mut packed));
-            let mut acc = vec![0i64; crate::nn::pad4(rows)];
-            matvec_i16(&packed, &x, crate::nn::pad4(cols), &mut acc);
-            for r in 0..rows {
-                let e: i64 = (0..cols)
-                    .map(|c| w[r * cols + c] as i64 * x[c] as i64)
-                    .sum();
-                assert_eq!(acc[r], e);
-            }
-        }
+        check_matvec(12, &[(1, 1), (3, 7), (128, 128), (6, 20)], |u| u as i16);
     }
 
     #[test]
