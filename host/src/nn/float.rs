@@ -54,10 +54,39 @@ pub trait Float:
     fn is_finite(self) -> bool;
     /// x^n for an integer n.
     fn powi(self, n: i32) -> Self;
+    /// e^x by an inlined, branch-free formula the compiler can vectorise (the LSTM's gate
+    /// activations); `f64` keeps the library's `exp`, so the gradient checks stay exact.
+    fn exp_fast(self) -> Self;
+}
+
+/// e^x for f32 without a library call: x = n ln 2 + r with n = round(x / ln 2) (by the
+/// 1.5·2^23 trick: float adds only), Cephes' degree-7 polynomial for e^r on
+/// |r| ≤ ln2 / 2, and 2^n built in the exponent bits. Within 2 ulp of `f32::exp` on
+/// [-87, 88] (tested); the input is clamped there, so the result is always a normal number
+/// (no denormals with flush-to-zero, no overflow).
+#[inline(always)]
+fn exp_f32(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.0, 88.0);
+    let t = x * core::f32::consts::LOG2_E + MAGIC;
+    let n = t - MAGIC;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.987_569_1e-4f32;
+    let p = p * r + 1.398_2e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 1.666_666_5e-1;
+    let p = p * r + 5.000_000_1e-1;
+    let y = p * r * r + r + 1.0;
+    // The low mantissa bits of t hold n (two's complement around MAGIC's bit pattern).
+    let k = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+    y * f32::from_bits(((k + 127) << 23) as u32)
 }
 
 macro_rules! impl_float {
-    ($t:ty) => {
+    ($t:ty, $exp_fast:path) => {
         impl Float for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -106,8 +135,31 @@ macro_rules! impl_float {
             fn powi(self, n: i32) -> Self {
                 <$t>::powi(self, n)
             }
+            #[inline(always)]
+            fn exp_fast(self) -> Self {
+                $exp_fast(self)
+            }
         }
     };
 }
-impl_float!(f32);
-impl_float!(f64);
+impl_float!(f32, exp_f32);
+impl_float!(f64, f64::exp);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_is_within_two_ulp_of_libm_and_saturates_to_normal_numbers() {
+        let mut worst = 0.0f64;
+        for i in -870_000..=880_000 {
+            let x = i as f32 * 1e-4;
+            let (a, b) = (x.exp_fast() as f64, (x as f64).exp());
+            worst = worst.max(((a - b) / b).abs());
+        }
+        assert!(worst < 2.5e-7, "worst relative error {worst}");
+        assert!(f32::INFINITY.exp_fast().is_finite());
+        assert!((-1e4f32).exp_fast() >= f32::MIN_POSITIVE);
+        assert_eq!(0.3f64.exp_fast(), 0.3f64.exp());
+    }
+}

@@ -40,14 +40,16 @@ impl LayerActivation {
     }
 }
 
-/// Numerically safe logistic function.
+/// Numerically safe logistic function: one e^{-|x|} ∈ (0, 1], no overflow; branch-free
+/// (a select), so loops over it vectorise.
 #[inline(always)]
 pub fn sigmoid<T: Float>(x: T) -> T {
+    let e = (-x.abs()).exp_fast();
+    let inv = T::ONE / (T::ONE + e);
     if x >= T::ZERO {
-        T::ONE / (T::ONE + (-x).exp())
+        inv
     } else {
-        let e = x.exp();
-        e / (T::ONE + e)
+        e * inv
     }
 }
 
@@ -61,7 +63,7 @@ pub fn sigmoid<T: Float>(x: T) -> T {
 #[inline(always)]
 pub fn tanh_exp<T: Float>(x: T) -> T {
     let a = x.abs();
-    let t = T::ONE - (T::ONE + T::ONE) / ((a + a).exp() + T::ONE);
+    let t = T::ONE - (T::ONE + T::ONE) / ((a + a).exp_fast() + T::ONE);
     if x < T::ZERO {
         -t
     } else {

@@ -461,23 +461,31 @@ impl<T: Float> RecurrentNet<T> {
                 .zip(h_next.chunks_exact_mut(n))
                 .zip(tc.chunks_exact_mut(n))
             {
+                // Simple passes (each vectorises): the gates' activations in place, then
+                // c = σ(f) c_prev + σ(i) tanh(g), h = σ(o) tanh(c).
                 let (gi, rest) = g.split_at_mut(n);
                 let (gg, rest) = rest.split_at_mut(n);
                 let (gf, go) = rest.split_at_mut(n);
-                for j in 0..n {
-                    let i_ = sigmoid(gi[j]);
-                    let g_ = tanh_exp(gg[j]);
-                    let f_ = sigmoid(gf[j]);
-                    let o_ = sigmoid(go[j]);
-                    let c = f_ * c_prev[j] + i_ * g_;
-                    let th = tanh_exp(c);
-                    gi[j] = i_;
-                    gg[j] = g_;
-                    gf[j] = f_;
-                    go[j] = o_;
-                    c_next[j] = c;
-                    tc[j] = th;
-                    h_next[j] = o_ * th;
+                for gate in [&mut *gi, &mut *gf, &mut *go] {
+                    gate.iter_mut().for_each(|v| *v = sigmoid(*v));
+                }
+                for v in gg.iter_mut() {
+                    *v = tanh_exp(*v);
+                }
+                for ((((c, &cp), &i_), &g_), &f_) in c_next
+                    .iter_mut()
+                    .zip(&*c_prev)
+                    .zip(&*gi)
+                    .zip(&*gg)
+                    .zip(&*gf)
+                {
+                    *c = f_ * cp + i_ * g_;
+                }
+                for (((h, th), &c), &o_) in
+                    h_next.iter_mut().zip(tc.iter_mut()).zip(&*c_next).zip(&*go)
+                {
+                    *th = tanh_exp(c);
+                    *h = o_ * *th;
                 }
             }
         }
