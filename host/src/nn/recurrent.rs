@@ -474,7 +474,7 @@ impl<T: Float> RecurrentNet<T> {
                 }
                 for ((((c, &cp), &i_), &g_), &f_) in c_next
                     .iter_mut()
-                    .zip(&*c_prev)
+                    .zip(c_prev)
                     .zip(&*gi)
                     .zip(&*gg)
                     .zip(&*gf)
