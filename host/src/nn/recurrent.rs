@@ -472,12 +472,8 @@ impl<T: Float> RecurrentNet<T> {
                 for v in gg.iter_mut() {
                     *v = tanh_exp(*v);
                 }
-                for ((((c, &cp), &i_), &g_), &f_) in c_next
-                    .iter_mut()
-                    .zip(c_prev)
-                    .zip(&*gi)
-                    .zip(&*gg)
-                    .zip(&*gf)
+                for ((((c, &cp), &i_), &g_), &f_) in
+                    c_next.iter_mut().zip(c_prev).zip(&*gi).zip(&*gg).zip(&*gf)
                 {
                     *c = f_ * cp + i_ * g_;
                 }
