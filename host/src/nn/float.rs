@@ -145,18 +145,25 @@ macro_rules! impl_float {
 impl_float!(f32, exp_f32);
 impl_float!(f64, f64::exp);
 
+/// The largest `err(x)` over `x = i * 1e-4` for `i` in `range` (the approximations' tests).
+#[cfg(test)]
+pub(crate) fn worst_on_grid(
+    range: core::ops::RangeInclusive<i32>,
+    err: impl Fn(f32) -> f64,
+) -> f64 {
+    range.map(|i| err(i as f32 * 1e-4)).fold(0.0, f64::max)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn fast_exp_is_within_two_ulp_of_libm_and_saturates_to_normal_numbers() {
-        let mut worst = 0.0f64;
-        for i in -870_000..=880_000 {
-            let x = i as f32 * 1e-4;
+        let worst = worst_on_grid(-870_000..=880_000, |x| {
             let (a, b) = (x.exp_fast() as f64, (x as f64).exp());
-            worst = worst.max(((a - b) / b).abs());
-        }
+            ((a - b) / b).abs()
+        });
         assert!(worst < 2.5e-7, "worst relative error {worst}");
         assert!(f32::INFINITY.exp_fast().is_finite());
         assert!((-1e4f32).exp_fast() >= f32::MIN_POSITIVE);

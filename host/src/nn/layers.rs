@@ -228,12 +228,9 @@ mod tests {
 
     #[test]
     fn tanh_through_exp_is_within_a_few_epsilon_of_libm() {
-        let mut worst = 0.0f64;
-        for i in -200_000..=200_000 {
-            let x = i as f32 * 1e-4;
-            let err = (tanh_exp(x) as f64 - (x as f64).tanh()).abs();
-            worst = worst.max(err);
-        }
+        let worst = crate::nn::float::worst_on_grid(-200_000..=200_000, |x| {
+            (tanh_exp(x) as f64 - (x as f64).tanh()).abs()
+        });
         assert!(worst < 3e-7, "worst absolute error {worst}");
         for x in [1e3f32, -1e3, f32::MAX, f32::MIN] {
             assert_eq!(tanh_exp(x).abs(), 1.0);
