@@ -20,8 +20,8 @@ use ganglion_protocol::blob::{Blob, BlobError};
 use ganglion_protocol::crc::crc32;
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids;
-use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, PolicyInfo};
-use ganglion_protocol::transfer::{FrameKind, Reassembler};
+use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, HostMsg, PolicyInfo};
+use ganglion_protocol::transfer::{next_transfer_id, FrameKind, Reassembler, Segmenter};
 use ganglion_protocol::upload::{
     Pacing, Progress, SendFailure, SenderConfig, SenderState, UploadSender,
 };
@@ -291,6 +291,10 @@ struct EarlierAttempts {
     chunks_resent: u32,
 }
 
+/// How long after the commit, and then how often, the uploader asks which policy is live
+/// while the controller has not reported the new one (its one post-swap STATUS may be lost).
+const QUERY_EVERY_NS: u64 = 200_000_000;
+
 /// One upload in progress.
 pub struct Uploader<'b> {
     blob: &'b [u8],
@@ -306,6 +310,8 @@ pub struct Uploader<'b> {
     reasm: Reassembler<256, 2>,
     started: Option<u64>,
     committed_at: Option<u64>,
+    /// When to ask again which policy is live (after the commit, until it matches).
+    next_query_at: u64,
     live: Option<PolicyInfo>,
     frames: u64,
     frame_ns: u64,
@@ -341,6 +347,7 @@ impl<'b> Uploader<'b> {
             reasm: Reassembler::new(),
             started: None,
             committed_at: None,
+            next_query_at: 0,
             live: None,
             frames: 0,
             frame_ns: 0,
@@ -439,6 +446,24 @@ impl<'b> Uploader<'b> {
         Ok(())
     }
 
+    /// Queues a QUERY on the control id, continuing the sender's transfer ids.
+    fn queue_query(&mut self) {
+        let Some(id) = ids::host_to_ctrl(self.opts.node) else {
+            return;
+        };
+        let mut buf = [0u8; 8];
+        let Ok(n) = HostMsg::Query.encode(&mut buf) else {
+            return;
+        };
+        let (ctrl, bulk) = self.sender.transfer_ids();
+        for f in Segmenter::new(id, self.opts.kind, ctrl, buf.get(..n).unwrap_or(&[])) {
+            self.frames += 1;
+            self.frame_ns += frame_time_ns(&f, &self.bus_cfg);
+            self.outbox.push(f);
+        }
+        self.sender.set_transfer_ids(next_transfer_id(ctrl), bulk);
+    }
+
     /// Continue the transfer-id sequences of earlier messages on the same ids (a previous
     /// upload, or the caller's own link messages); call before the first poll.
     pub fn set_transfer_ids(&mut self, ids: (u8, u8)) {
@@ -478,6 +503,13 @@ impl<'b> Uploader<'b> {
                         self.bar.finish_and_clear();
                         return Ok(UploadPoll::Done(self.report(now - started, live)));
                     }
+                }
+                // The controller reports the swap once, in one STATUS; on a lossy bus that
+                // report can be lost. Ask again (QUERY: it answers with STATUS) every
+                // QUERY_EVERY_NS until the new policy is seen live or the wait expires.
+                if now >= self.next_query_at.max(at + QUERY_EVERY_NS) {
+                    self.queue_query();
+                    self.next_query_at = now + QUERY_EVERY_NS;
                 }
                 if now.saturating_sub(at) > self.opts.live_timeout_ns {
                     return Err(UploadError::WrongLive {
