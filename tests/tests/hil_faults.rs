@@ -1,10 +1,13 @@
-//! HIL (d): faults on the bus. 5 % frame loss during an upload; a module that stops
+//! HIL (d): faults on the bus. 5 % frame loss during an upload; the controller's report of
+//! its bank swap lost (the uploader asks again); a module that stops
 //! answering (watchdog -> safe state -> recovery); the controller bus-off for 100 ms; the
 //! host killed mid-upload and restarted (the old policy keeps running, the retry completes).
 
+use ganglion_bus::fault::FaultConfig;
 use ganglion_host::uploader::{UploadOptions, Uploader};
 use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::msg::Mode;
+use ganglion_protocol::upload::SenderState;
 use ganglion_rig::{Banks, RobotKind};
 use ganglion_tests::{hexapod_blob, on_vcan, Hil};
 
@@ -54,6 +57,38 @@ fn upload_completes_through_five_percent_frame_loss() {
     );
     assert_eq!(hil.ctl.stats().overruns, 0);
     assert_eq!(hil.ctl.stats().swaps, 1);
+}
+
+#[test]
+fn upload_completes_when_the_status_after_the_bank_swap_is_lost() {
+    // The controller reports its bank swap in one STATUS. Everything it sends is dropped
+    // from the moment the sender has seen COMMITTED until after the swap, so that report
+    // never arrives: the uploader must ask again instead of failing with "committed but
+    // reports v1 live" (CI's vcan run once lost that STATUS to the 5 % loss above).
+    let v1 = hexapod_blob(1, 7, 1);
+    let v2 = hexapod_blob(2, 7, 2);
+    let mut banks = Banks::with_policy(&v1).unwrap();
+    let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Baseline).unwrap();
+    hil.run_for(200_000_000, None).unwrap();
+    let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
+    let mut spent = 0;
+    while up.progress().state != SenderState::Done {
+        let early = hil.run_for(1_000_000, Some(&mut up)).unwrap();
+        assert!(early.is_none(), "the new policy went live before COMMITTED was seen");
+        spent += 1_000_000;
+        assert!(spent < budget(30), "no COMMITTED: {}", up.progress_line());
+    }
+    hil.faults.controller.set_tx(FaultConfig {
+        drop: 1.0,
+        ..FaultConfig::NONE
+    });
+    let during = hil.run_for(100_000_000, Some(&mut up)).unwrap();
+    assert!(during.is_none(), "the swap was reported through a dead transmitter");
+    assert_eq!(hil.ctl.stats().swaps, 1, "the swap happened meanwhile");
+    hil.faults.controller.clear();
+    let r = upload_until_done(&mut hil, &mut up, budget(5));
+    println!("after a lost swap report: {r}");
+    assert_eq!((r.live.version, r.live.crc32), (2, crc32(&v2)));
 }
 
 #[test]
