@@ -74,7 +74,10 @@ fn upload_completes_when_the_status_after_the_bank_swap_is_lost() {
     let mut spent = 0;
     while up.progress().state != SenderState::Done {
         let early = hil.run_for(1_000_000, Some(&mut up)).unwrap();
-        assert!(early.is_none(), "the new policy went live before COMMITTED was seen");
+        assert!(
+            early.is_none(),
+            "the new policy went live before COMMITTED was seen"
+        );
         spent += 1_000_000;
         assert!(spent < budget(30), "no COMMITTED: {}", up.progress_line());
     }
@@ -83,7 +86,10 @@ fn upload_completes_when_the_status_after_the_bank_swap_is_lost() {
         ..FaultConfig::NONE
     });
     let during = hil.run_for(100_000_000, Some(&mut up)).unwrap();
-    assert!(during.is_none(), "the swap was reported through a dead transmitter");
+    assert!(
+        during.is_none(),
+        "the swap was reported through a dead transmitter"
+    );
     assert_eq!(hil.ctl.stats().swaps, 1, "the swap happened meanwhile");
     hil.faults.controller.clear();
     let r = upload_until_done(&mut hil, &mut up, budget(5));
