@@ -65,6 +65,13 @@ fn upload_completes_when_the_status_after_the_bank_swap_is_lost() {
     // from the moment the sender has seen COMMITTED until after the swap, so that report
     // never arrives: the uploader must ask again instead of failing with "committed but
     // reports v1 live" (CI's vcan run once lost that STATUS to the 5 % loss above).
+    if on_vcan() {
+        // The staging (drop from the exact moment COMMITTED is seen until after the swap)
+        // needs virtual time: in real time the swap can be reported with COMMITTED itself.
+        // The 5 % loss test above covers vcan.
+        println!("in-memory only: the staging needs virtual time");
+        return;
+    }
     let v1 = hexapod_blob(1, 7, 1);
     let v2 = hexapod_blob(2, 7, 2);
     let mut banks = Banks::with_policy(&v1).unwrap();
