@@ -252,6 +252,8 @@ pub struct HexapodWorld {
     rng: SimRng,
     /// Pushes (a stream of its own, so noise settings do not move them).
     push_rng: SimRng,
+    /// Pushes applied so far.
+    pushes: u32,
 }
 
 /// An IMU reading: orientation (w, x, y, z) and body rates, rad/s.
@@ -477,6 +479,7 @@ impl HexapodWorld {
             time: 0.0,
             rng: SimRng::new(seed, 0x6865_7861),      // "hexa"
             push_rng: SimRng::new(seed, 0x7075_7368), // "push"
+            pushes: 0,
         };
         w.set_leg_angles(&q);
         w
@@ -612,6 +615,7 @@ impl HexapodWorld {
                 let a = self.push_rng.range(0.0, core::f64::consts::TAU) as f32;
                 if let Some(b) = self.bodies.get_mut(self.body) {
                     b.apply_impulse(Vector::new(a.cos(), a.sin(), 0.0) * r.push_impulse, true);
+                    self.pushes += 1;
                 }
             }
         }
@@ -804,6 +808,19 @@ impl HexapodWorld {
             let t = b.translation();
             [t.x, t.y, t.z]
         })
+    }
+
+    /// Body linear velocity (world, m/s), true value.
+    pub fn body_velocity(&self) -> [f32; 3] {
+        self.bodies.get(self.body).map_or([0.0; 3], |b| {
+            let v = b.linvel();
+            [v.x, v.y, v.z]
+        })
+    }
+
+    /// Random pushes applied to the body so far ([`crate::realism::Randomization::push_rate`]).
+    pub fn pushes(&self) -> u32 {
+        self.pushes
     }
 
     /// Body orientation quaternion (w, x, y, z), true value.
