@@ -51,6 +51,9 @@ pub const FLAG_POLICY: u16 = 1 << 1;
 pub const FLAG_SWAP_PENDING: u16 = 1 << 2;
 /// Heartbeat flag: ticking on SYNC frames.
 pub const FLAG_SYNC: u16 = 1 << 3;
+/// Heartbeat flag: the bank found at boot (flashed, or given to the soft controller) was
+/// refused (it does not fit this robot), so the node runs the baseline gait.
+pub const FLAG_BOOT_REFUSED: u16 = 1 << 4;
 
 /// Node settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -158,6 +161,8 @@ pub struct Node<'a> {
     hold: [f32; joints::MAX_JOINTS],
     in_tick: bool,
     last_telemetry: [Option<TelemetryRecord>; body::MAX_AGENTS],
+    /// Why the policy found in bank A at boot was refused (`None`: none was, or it fits).
+    boot_refusal: Option<ErrorCode>,
 }
 
 /// A host request other than the upload, copied out of the receiver's buffer.
@@ -225,14 +230,27 @@ impl<'a> Node<'a> {
         receiver_config(&self.cfg)
     }
 
-    /// A node over two weight banks (bank A is live first; either may already hold a
-    /// loaded policy, e.g. from flash).
+    /// A node over two weight banks (bank A is live first and may already hold a loaded
+    /// policy, e.g. from flash).
+    ///
+    /// Boot validation: a policy in bank A goes live only if it fits this robot, the check an
+    /// upload gets before it may commit (its parse and CRC are [`PolicyBank::load_from`]'s).
+    /// A bank that does not fit is cleared, the node runs the baseline gait, says so once
+    /// with an `UnsupportedArch` error on its link and in every heartbeat
+    /// ([`FLAG_BOOT_REFUSED`]), and [`Node::boot_refusal`] tells the board.
     pub fn new(
         cfg: NodeConfig,
         bank_a: &'a mut PolicyBank,
         bank_b: &'a mut PolicyBank,
     ) -> Node<'a> {
         let mut body = Body::new(&cfg.body);
+        let boot_refusal = match bank_a.plan() {
+            Some(plan) if !body::accepts(body.kind(), plan) => {
+                bank_a.clear();
+                Some(ErrorCode::UnsupportedArch)
+            }
+            _ => None,
+        };
         if cfg.training {
             body.set_training(true);
         }
@@ -249,7 +267,7 @@ impl<'a> Node<'a> {
             crc32: transfer_crc(bank_a.blob_bytes()),
         });
         rx.set_active(info);
-        Node {
+        let mut node = Node {
             ticker: Ticker::new(cfg.tick, period),
             joints: Joints::new(first, count, limits),
             watchdog,
@@ -269,7 +287,26 @@ impl<'a> Node<'a> {
             infos: [info, None],
             rx,
             cfg,
+            boot_refusal,
+        };
+        if let Some(code) = boot_refusal {
+            node.refuse_boot_bank(code);
         }
+        node
+    }
+
+    /// The board found no usable policy where it boots from (`code`: `CrcMismatch` for a
+    /// flashed bank that fails its own CRC or does not parse, `UnsupportedArch` for one that
+    /// does not fit the robot): the node runs the baseline gait and reports it as
+    /// [`Node::new`] does for a bank it refuses itself.
+    pub fn refuse_boot_bank(&mut self, code: ErrorCode) {
+        self.boot_refusal = Some(code);
+        self.send_msg(&CtrlMsg::Error { code });
+    }
+
+    /// Why the policy found in bank A at boot was refused, if it was (see [`Node::new`]).
+    pub fn boot_refusal(&self) -> Option<ErrorCode> {
+        self.boot_refusal
     }
 
     /// The configuration.
@@ -567,6 +604,9 @@ impl<'a> Node<'a> {
         }
         if self.rx.swap_pending() {
             f |= FLAG_SWAP_PENDING;
+        }
+        if self.boot_refusal.is_some() {
+            f |= FLAG_BOOT_REFUSED;
         }
         if self.ticker.source() == TickSource::Sync {
             f |= FLAG_SYNC;

@@ -1,6 +1,7 @@
 //! The check at the swap (`check_committed`): a committed bank that no longer holds what was
 //! verified, or holds a blob for another robot, never goes live; the old policy keeps running
 //! and the node reports why. These reach into the node's banks, which no bus message can.
+//! And the check at boot: a bank found at start-up that does not fit the robot never runs.
 
 use std::boxed::Box;
 use std::vec::Vec;
@@ -221,4 +222,99 @@ fn a_snake_blob_never_goes_live_on_the_hexapod() {
     let period = node.period_ns();
     tick(&mut node, period, &mut reports);
     assert_refused(&node, &v1, &reports, ErrorCode::UnsupportedArch);
+}
+
+/// The heartbeat flags of the node's frames (the last heartbeat seen).
+fn heartbeat_flags(frames: &[Frame]) -> Option<u16> {
+    let mut reasm: Reassembler<256, 2> = Reassembler::new();
+    let mut flags = None;
+    for f in frames.iter().filter(|f| Some(f.id()) == ids::heartbeat(0)) {
+        if let Ok(Some(t)) = reasm.push(f) {
+            if let Ok(CtrlMsg::Heartbeat { flags: fl, .. }) = CtrlMsg::decode(t.payload) {
+                flags = Some(fl);
+            }
+        }
+    }
+    flags
+}
+
+#[test]
+fn a_wrong_robot_bank_at_boot_runs_the_baseline_and_says_so() {
+    // A snake-shaped blob flashed into a hexapod's bank A, in learned mode.
+    let snake = blob(3, 1, 9);
+    let mut node = node(&snake);
+    assert_eq!(node.boot_refusal(), Some(ErrorCode::UnsupportedArch));
+    assert_eq!(
+        node.live_policy(),
+        None,
+        "the refused bank is not reported live"
+    );
+    assert!(
+        node.banks[0].plan().is_none(),
+        "the refused bank is cleared"
+    );
+    let mut reports = Reports::default();
+    let mut frames = Vec::new();
+    // The baseline gait: a node that never had a policy, in baseline mode.
+    let (a, b) = (Box::leak(Box::default()), Box::leak(Box::default()));
+    let mut baseline = Node::new(
+        NodeConfig::new(BodyConfig::Hexapod(HexapodConfig::default())),
+        a,
+        b,
+    );
+    let commands = |fs: &[Frame]| -> Vec<Frame> {
+        let cmd = |f: &&Frame| ids::cmd_module(f.id()).is_some();
+        fs.iter().filter(cmd).copied().collect()
+    };
+    let mut expected = Vec::new();
+    for k in 0..3 {
+        node.poll(k * node.period_ns());
+        baseline.poll(k * node.period_ns());
+        while let Some(f) = node.pop_tx() {
+            reports.on_frame(&f);
+            frames.push(f);
+        }
+        while let Some(f) = baseline.pop_tx() {
+            expected.push(f);
+        }
+    }
+    assert_eq!(reports.errors, [ErrorCode::UnsupportedArch], "said once");
+    let flags = heartbeat_flags(&frames).expect("a heartbeat");
+    assert!(
+        flags & FLAG_BOOT_REFUSED != 0 && flags & FLAG_POLICY == 0,
+        "{flags:#x}"
+    );
+    assert_eq!(node.stats().policy_errors, 0);
+    assert!(!commands(&frames).is_empty());
+    assert_eq!(
+        commands(&frames),
+        commands(&expected),
+        "the baseline gait's commands"
+    );
+    // A fitting bank boots as before, with no report.
+    let mut good = self::node(&blob(1, 1, 3));
+    assert_eq!(good.boot_refusal(), None);
+    assert!(good.live_policy().is_some());
+    good.poll(0);
+    let mut frames = Vec::new();
+    while let Some(f) = good.pop_tx() {
+        frames.push(f);
+    }
+    let flags = heartbeat_flags(&frames).expect("a heartbeat");
+    assert!(
+        flags & FLAG_BOOT_REFUSED == 0 && flags & FLAG_POLICY != 0,
+        "{flags:#x}"
+    );
+}
+
+#[test]
+fn a_corrupted_bank_never_loads() {
+    // A flashed bank with one flipped byte fails its own CRC-32 at load: the board then
+    // starts the node with an empty bank (the baseline gait).
+    let mut bad = blob(1, 1, 3);
+    let k = bad.len() / 2;
+    bad[k] ^= 0x01;
+    let mut bank = Box::new(PolicyBank::new());
+    assert!(bank.load_from(&bad).is_err());
+    assert!(bank.plan().is_none());
 }

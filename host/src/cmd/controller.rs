@@ -15,7 +15,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use ganglion_protocol::msg::Mode;
+use ganglion_protocol::msg::{ErrorCode, Mode};
 
 use crate::bus::BusArgs;
 use ganglion_bus::BusSpec;
@@ -54,10 +54,20 @@ pub struct Args {
 /// Run the soft controller.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut open = args.bus.open()?;
+    // A blob that does not load (or, below, does not fit the robot) boots the baseline gait,
+    // reported on the bus, as the board does with its flashed bank.
+    let mut boot_error = None;
     let mut banks = match &args.policy {
         Some(p) => {
             let blob = std::fs::read(p).with_context(|| format!("read {}", p.display()))?;
-            Banks::with_policy(&blob)?
+            Banks::with_policy(&blob).unwrap_or_else(|e| {
+                eprintln!(
+                    "controller: {}: {e}; running the baseline gait (reported on the bus)",
+                    p.display()
+                );
+                boot_error = Some(ErrorCode::CrcMismatch);
+                Banks::new()
+            })
         }
         None => Banks::new(),
     };
@@ -71,6 +81,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let in_process = matches!(open.spec(), BusSpec::Mem { .. });
     let ctl_bus = open.endpoint("controller")?;
     let mut ctl = SoftController::new(cfg, &mut banks, ctl_bus);
+    if let Some(code) = boot_error {
+        ctl.node_mut().refuse_boot_bank(code);
+    } else if let (Some(p), Some(_)) = (&args.policy, ctl.node().boot_refusal()) {
+        eprintln!(
+            "controller: {} does not fit the {} (its inputs or actions are another robot's); \
+             running the baseline gait (reported on the bus)",
+            p.display(),
+            args.robot
+        );
+    }
     let mut robot = if in_process {
         let mut r = RobotParty::new(args.robot, open.endpoint("robot")?, 1);
         if args.lockstep {
