@@ -24,6 +24,7 @@ pub mod msg;
 pub mod rng;
 pub mod robot;
 pub mod sensors;
+pub mod slcan;
 pub mod transfer;
 pub mod upload;
 
