@@ -23,8 +23,9 @@
 //! - `>TTTTTTTTTTTTTTTT\r` (16 hex, ns): the time of the frames that follow, and of the
 //!   next poll. The image answers nothing.
 //! - `!\r`: poll the node at that time. The image answers with every frame the node sent
-//!   (`t`/`T` lines), then `!CCCCCCCC DDDDDDDDDDDDDDDD\r`: the poll's cost in emulated
-//!   clock counts (8 hex) and the node's next deadline in ns (16 hex, or `-` for none).
+//!   (`t`/`T` lines), then `!CCCCCCCC KKKKKKKK DDDDDDDDDDDDDDDD\r`: the poll's cost in
+//!   emulated clock counts (8 hex), the ticks the node has run (8 hex), and its next
+//!   deadline in ns (16 hex, or `-` for none).
 //!
 //! Lines starting with `>` or `!` are not Lawicel commands, so a standard tool on the same
 //! line (`slcand`) never sends them; the image acts on them only when it was booted for
@@ -32,9 +33,9 @@
 
 use crate::frame::{Frame, Id};
 
-/// Longest line this module writes or accepts, CR included: `T`, 8 id digits, the length,
-/// 16 data digits, a 4-digit timestamp, CR.
-pub const MAX_LINE: usize = 1 + 8 + 1 + 16 + 4 + 1;
+/// Longest line this module writes or accepts, CR included: the lockstep poll's answer (a
+/// frame is at most 31: `T`, 8 id digits, the length, 16 data digits, a timestamp, CR).
+pub const MAX_LINE: usize = 1 + 8 + 1 + 8 + 1 + 16 + 1;
 
 /// Carriage return: ends every line.
 pub const CR: u8 = b'\r';
@@ -150,15 +151,18 @@ pub fn encode_time(now_ns: u64, out: &mut [u8]) -> Result<usize, SlcanError> {
     Ok(w.n)
 }
 
-/// Write the lockstep poll's answer `!C D\r` (see the module docs); returns its length.
+/// Write the lockstep poll's answer `!C K D\r` (see the module docs); returns its length.
 pub fn encode_polled(
     counts: u32,
+    ticks: u32,
     deadline_ns: Option<u64>,
     out: &mut [u8],
 ) -> Result<usize, SlcanError> {
     let mut w = Out { buf: out, n: 0 };
     w.byte(b'!')?;
     w.hex(u64::from(counts), 8)?;
+    w.byte(b' ')?;
+    w.hex(u64::from(ticks), 8)?;
     w.byte(b' ')?;
     match deadline_ns {
         Some(d) => w.hex(d, 16)?,
@@ -197,6 +201,8 @@ pub enum Line {
     Polled {
         /// The poll's cost, in the emulated board's clock counts.
         counts: u32,
+        /// Ticks the node has run.
+        ticks: u32,
         /// The node's next deadline, ns.
         deadline_ns: Option<u64>,
     },
@@ -249,14 +255,21 @@ pub fn decode_line(line: &[u8], refusal: bool) -> Result<Line, SlcanError> {
         b'>' => return parse_hex(rest).map(Line::Time),
         b'!' if rest.is_empty() => return Ok(Line::Poll),
         b'!' => {
-            let (c, d) = (rest.get(..8), rest.get(8..));
-            let (Some(c), Some([b' ', d @ ..])) = (c, d) else {
+            let (Some(c), Some(b' '), Some(k), Some(b' '), Some(d)) = (
+                rest.get(..8),
+                rest.get(8),
+                rest.get(9..17),
+                rest.get(17),
+                rest.get(18..),
+            ) else {
                 return Err(SlcanError::BadLength);
             };
             let counts = parse_hex(c)? as u32;
+            let ticks = parse_hex(k)? as u32;
             let deadline_ns = if d == b"-" { None } else { Some(parse_hex(d)?) };
             return Ok(Line::Polled {
                 counts,
+                ticks,
                 deadline_ns,
             });
         }
@@ -379,13 +392,13 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn line(f: &Frame) -> std::string::String {
+    fn line(f: &Frame) -> String {
         let mut b = [0u8; MAX_LINE];
         let n = encode(f, &mut b).unwrap();
-        std::string::String::from_utf8(b[..n].to_vec()).unwrap()
+        String::from_utf8(b[..n].to_vec()).unwrap()
     }
 
-    fn decode_all(bytes: &[u8]) -> std::vec::Vec<Result<Line, SlcanError>> {
+    fn decode_all(bytes: &[u8]) -> Vec<Result<Line, SlcanError>> {
         let mut d = Decoder::new();
         bytes.iter().filter_map(|&b| d.push(b)).collect()
     }
@@ -422,7 +435,7 @@ mod tests {
     #[test]
     fn commands_acks_and_lockstep_lines() {
         let got = decode_all(
-            b"S8\rO\r\r\x07C\r>00000000000F4240\r!\r!00001234 -\r!0000FFFF 0000000001312D00\r",
+            b"S8\rO\r\r\x07C\r>00000000000F4240\r!\r!00001234 00000002 -\r!0000FFFF 00000010 0000000001312D00\r",
         );
         assert!(matches!(got[0], Ok(Line::Command(c)) if c.bytes() == b"S8"));
         assert!(matches!(got[1], Ok(Line::Command(c)) if c.letter() == b'O'));
@@ -431,25 +444,20 @@ mod tests {
         assert!(matches!(got[4], Ok(Line::Command(c)) if c.letter() == b'C'));
         assert_eq!(got[5], Ok(Line::Time(1_000_000)));
         assert_eq!(got[6], Ok(Line::Poll));
-        assert_eq!(
-            got[7],
+        let polled = |counts, ticks, deadline_ns| {
             Ok(Line::Polled {
-                counts: 0x1234,
-                deadline_ns: None
+                counts,
+                ticks,
+                deadline_ns,
             })
-        );
-        assert_eq!(
-            got[8],
-            Ok(Line::Polled {
-                counts: 0xFFFF,
-                deadline_ns: Some(20_000_000)
-            })
-        );
+        };
+        assert_eq!(got[7], polled(0x1234, 2, None));
+        assert_eq!(got[8], polled(0xFFFF, 16, Some(20_000_000)));
         let mut b = [0u8; MAX_LINE];
         let n = encode_time(1_000_000, &mut b).unwrap();
         assert_eq!(&b[..n], b">00000000000F4240\r");
-        let n = encode_polled(0xFFFF, Some(20_000_000), &mut b).unwrap();
-        assert_eq!(&b[..n], b"!0000FFFF 0000000001312D00\r");
+        let n = encode_polled(0xFFFF, 16, Some(20_000_000), &mut b).unwrap();
+        assert_eq!(&b[..n], b"!0000FFFF 00000010 0000000001312D00\r");
     }
 
     #[test]
