@@ -12,6 +12,7 @@
 
 pub use ganglion_protocol as protocol;
 
+pub mod board;
 pub mod hexapod;
 pub mod nn;
 pub mod node;
