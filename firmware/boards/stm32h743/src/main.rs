@@ -6,11 +6,13 @@
 //!   TIM2 compare (deadline) ───────┘
 //! ```
 //!
-//! One task, one loop: wait for the node's next tick deadline (embassy-time on TIM2) or a
-//! received frame, whichever comes first; hand received frames to the node; poll it; move
-//! every frame it produced into the FDCAN transmit queue without ever waiting for the bus
-//! (a full queue drops the frame and counts it, so a silent or saturated bus can never
-//! stretch a tick). See README.md for pinout, clocks and memory placement.
+//! One task, one loop: the core's [`board::run`], shared with the emulated board. It waits
+//! for the node's next tick deadline (embassy-time on TIM2) or a received frame, whichever
+//! comes first; hands received frames to the node; polls it; moves every frame it produced
+//! into the FDCAN transmit queue without ever waiting for the bus (a full queue drops the
+//! frame and counts it, so a silent or saturated bus can never stretch a tick). This file
+//! holds only the drivers ([`Fdcan`]: CAN, clock, wait, the defmt status line), the clocks
+//! and the memory placement. See README.md for pinout, clocks and memory placement.
 #![no_std]
 #![no_main]
 #![deny(missing_docs)]
@@ -37,6 +39,7 @@ use embassy_stm32::time::Hertz;
 use embassy_stm32::{bind_interrupts, pac};
 use embassy_time::Instant;
 
+use ganglion_firmware::board::{self, Board, BoardStats, CanDriver, Clock, RecvError, SendError};
 use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::node::body::BodyConfig;
 #[cfg(not(feature = "snake"))]
@@ -199,21 +202,75 @@ fn from_bus(f: &can::Frame) -> Option<Frame> {
     Frame::new(id, f.data()).ok()
 }
 
-/// Board-level counters (the node keeps its own in `NodeStats`).
-#[derive(Default)]
-struct BoardStats {
-    rx_frames: u32,
-    rx_ignored: u32,
-    tx_frames: u32,
-    /// Frames dropped because the transmit queue was full (never waited for).
-    tx_dropped: u32,
-    /// Frames the classic bus cannot carry (FD frames from the node).
-    tx_unsendable: u32,
-    bus_errors: u32,
-}
-
 fn now_ns() -> u64 {
     Instant::now().as_micros().saturating_mul(1000)
+}
+
+/// The board's drivers for the core's main loop ([`board::run`]): FDCAN1 through embassy's
+/// buffered driver, embassy-time on TIM2.
+struct Fdcan<'a> {
+    tx: can::BufferedCanSender,
+    rx: can::BufferedCanReceiver,
+    props: &'a can::Properties,
+    /// A frame (or error) the wait took off the receive queue, handed out first.
+    pending: Option<Result<can::frame::Envelope, can::enums::BusError>>,
+}
+
+impl CanDriver for Fdcan<'_> {
+    fn try_send(&mut self, f: &Frame) -> Result<(), SendError> {
+        let bf = to_bus(f).ok_or(SendError::Unsendable)?;
+        self.tx.try_write(bf).map_err(|_| SendError::Full)
+    }
+
+    fn try_recv(&mut self) -> Option<Result<Frame, RecvError>> {
+        let r = match self.pending.take() {
+            Some(r) => r,
+            None => self.rx.try_receive().ok()?,
+        };
+        Some(match r {
+            Ok(env) => from_bus(&env.frame).ok_or(RecvError),
+            Err(_) => Err(RecvError),
+        })
+    }
+}
+
+impl Clock for Fdcan<'_> {
+    fn now_ns(&mut self) -> u64 {
+        now_ns()
+    }
+}
+
+impl Board for Fdcan<'_> {
+    async fn wait(&mut self, deadline_ns: u64) {
+        if self.pending.is_some() {
+            return;
+        }
+        match select(embassy_time::Timer::at(instant_at(deadline_ns)), self.rx.receive()).await {
+            Either::First(()) => {}
+            Either::Second(r) => self.pending = Some(r),
+        }
+    }
+
+    fn report(&mut self, node: &Node<'_>, b: &BoardStats) {
+        let s = node.stats();
+        defmt::info!(
+            "ticks {=u32} overruns {=u32} trips {=u32} safe {=bool} swaps {=u32} boot-refused {=bool} | rx {=u32} err {=u32} tx {=u32} drop {=u32}+{=u32} unsendable {=u32} | tec {=u8} rec {=u8}",
+            s.ticks,
+            s.overruns,
+            s.trips,
+            node.is_safe_state(),
+            s.swaps,
+            node.boot_refusal().is_some(),
+            b.rx_frames,
+            b.rx_errors,
+            b.tx_frames,
+            b.tx_dropped,
+            s.tx_dropped,
+            b.tx_unsendable,
+            self.props.tx_error_count(),
+            self.props.rx_error_count()
+        );
+    }
 }
 
 /// The node's deadline (ns) as an embassy instant, rounded up to the next microsecond so
@@ -327,69 +384,11 @@ async fn main(_spawner: Spawner) {
         (&raw mut TX_BUF, &raw mut RX_BUF);
     let (tx_buf, rx_buf) = unsafe { (&mut *tx_buf, &mut *rx_buf) };
     let can = can.buffered(tx_buf, rx_buf);
-    let mut tx = can.writer();
-    let rx = can.reader();
-
-    let mut stats = BoardStats::default();
-    let mut next_log_ns = now_ns();
-    const LOG_EVERY_NS: u64 = 1_000_000_000;
-
-    loop {
-        let now = now_ns();
-        node.poll(now);
-        while let Some(f) = node.pop_tx() {
-            match to_bus(&f) {
-                Some(bf) => match tx.try_write(bf) {
-                    Ok(()) => stats.tx_frames = stats.tx_frames.wrapping_add(1),
-                    Err(_) => stats.tx_dropped = stats.tx_dropped.wrapping_add(1),
-                },
-                None => stats.tx_unsendable = stats.tx_unsendable.wrapping_add(1),
-            }
-        }
-
-        if now >= next_log_ns {
-            next_log_ns = next_log_ns.saturating_add(LOG_EVERY_NS);
-            let s = node.stats();
-            defmt::info!(
-                "ticks {=u32} overruns {=u32} trips {=u32} safe {=bool} swaps {=u32} | rx {=u32} ign {=u32} tx {=u32} drop {=u32}+{=u32} unsendable {=u32} bus_err {=u32} | tec {=u8} rec {=u8}",
-                s.ticks,
-                s.overruns,
-                s.trips,
-                node.is_safe_state(),
-                s.swaps,
-                stats.rx_frames,
-                stats.rx_ignored,
-                stats.tx_frames,
-                stats.tx_dropped,
-                s.tx_dropped,
-                stats.tx_unsendable,
-                stats.bus_errors,
-                can.properties().tx_error_count(),
-                can.properties().rx_error_count()
-            );
-        }
-
-        // Sleep until the next tick (or the next log line, in SYNC mode) or a frame.
-        let wake_ns = node.next_deadline().unwrap_or(next_log_ns).min(next_log_ns);
-        match select(embassy_time::Timer::at(instant_at(wake_ns)), rx.receive()).await {
-            Either::First(()) => {}
-            Either::Second(first) => {
-                // Take everything that is already queued before polling again.
-                let mut item = Some(first);
-                while let Some(r) = item {
-                    match r {
-                        Ok(env) => match from_bus(&env.frame) {
-                            Some(f) => {
-                                stats.rx_frames = stats.rx_frames.wrapping_add(1);
-                                node.on_frame(now_ns(), &f);
-                            }
-                            None => stats.rx_ignored = stats.rx_ignored.wrapping_add(1),
-                        },
-                        Err(_) => stats.bus_errors = stats.bus_errors.wrapping_add(1),
-                    }
-                    item = rx.try_receive().ok();
-                }
-            }
-        }
-    }
+    let mut board = Fdcan {
+        tx: can.writer(),
+        rx: can.reader(),
+        props: can.properties(),
+        pending: None,
+    };
+    board::run(node, &mut board).await
 }
