@@ -11,7 +11,7 @@ use ganglion_hil_sim::hexapod::*;
 use ganglion_hil_sim::node::SimNodeConfig;
 use ganglion_hil_sim::run::{Driver, HexapodRun, Logged, SnakeRun};
 use ganglion_hil_sim::snake::*;
-use ganglion_rig::run::LockstepRun;
+use ganglion_rig::run::{DriverNode, LockstepRun};
 
 /// Ticks every world (in process and on the bus) runs after it is built and before any
 /// timing, about 0.5 s simulated: the dropped hexapod lands (the training environment settles
@@ -24,7 +24,7 @@ const WARM_UP: u64 = 25;
 /// row written to a sink as `ganglion sim` writes it to its log), without the construction
 /// that `run_snake_mem` / `run_hexapod_mem` do on every call.
 struct BusRun<R: Logged> {
-    run: LockstepRun<MemEndpoint, MemEndpoint, R>,
+    run: LockstepRun<MemEndpoint, DriverNode<MemEndpoint>, R>,
 }
 
 impl<R: Logged> BusRun<R> {
@@ -34,7 +34,7 @@ impl<R: Logged> BusRun<R> {
             ..SimNodeConfig::default()
         };
         let bus = MemBus::new(BusConfig::CLASSIC_1M);
-        let run = LockstepRun::new(
+        let run = LockstepRun::with_driver(
             &bus,
             bus.endpoint("sim"),
             bus.endpoint("driver"),

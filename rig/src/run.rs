@@ -100,25 +100,27 @@ pub fn run_lockstep_mem<R: Logged>(
 ) -> Result<SimNode<MemEndpoint, R>, RunError> {
     let bus = MemBus::new(BusConfig::CLASSIC_1M);
     let (sim, drv) = (bus.endpoint("sim"), bus.endpoint("driver"));
-    LockstepRun::new(&bus, sim, drv, world, driver, cfg).run(ticks, out)
+    LockstepRun::with_driver(&bus, sim, drv, world, driver, cfg).run(ticks, out)
 }
 
 /// A lockstep run built and ready: the node (the SYNC master through the one gate) and the
-/// driver on the scheduler. [`LockstepRun::tick`] runs one control tick; the whole-run
-/// functions and the simulator bench both step it.
-pub struct LockstepRun<B: CanBus, D: CanBus, R: Logged> {
+/// party that commands the robot (the open-loop driver, the soft controller, the emulated
+/// board of `ganglion pil`) on the scheduler. [`LockstepRun::tick`] runs one control tick;
+/// the whole-run functions, `sim`, `pil` and the simulator bench all step it.
+pub struct LockstepRun<B: CanBus, C: Party, R: Logged> {
     /// The simulated robot.
     pub node: SimNode<B, R>,
-    /// The open-loop driver.
-    pub driver: DriverNode<D>,
+    /// What commands it.
+    pub controller: C,
     sched: Scheduler,
     logged: u64,
 }
 
-impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
+impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, DriverNode<D>, R> {
     /// `world` behind `node_bus`, `driver` behind `driver_bus`, both endpoints of `bus`
-    /// (possibly wrapped); `cfg.clock` is replaced by the lockstep gate.
-    pub fn new(
+    /// (possibly wrapped); `cfg.clock` is replaced by the lockstep gate. The driver commands
+    /// tick 0 unprompted, so the first SYNC waits for it too.
+    pub fn with_driver(
         bus: &MemBus,
         node_bus: B,
         driver_bus: D,
@@ -127,6 +129,23 @@ impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
         cfg: SimNodeConfig,
     ) -> Self {
         let dt = world.dt();
+        let mut run = LockstepRun::new(
+            bus,
+            node_bus,
+            DriverNode::new(driver_bus, driver, dt),
+            world,
+            cfg,
+        );
+        run.node.gate_mut().set_first_waits(true);
+        run
+    }
+}
+
+impl<B: CanBus, C: Party, R: Logged> LockstepRun<B, C, R> {
+    /// `world` behind `node_bus` (an endpoint of `bus`, possibly wrapped) and `controller`
+    /// on its own endpoint of `bus`; `cfg.clock` is replaced by the lockstep gate. A
+    /// controller ticking on SYNC gets the first SYNC at once.
+    pub fn new(bus: &MemBus, node_bus: B, controller: C, world: R, cfg: SimNodeConfig) -> Self {
         let cfg = SimNodeConfig {
             clock: SimClock::Gated {
                 timeout_ns: LOCKSTEP_TIMEOUT_NS,
@@ -134,11 +153,9 @@ impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
             },
             ..cfg
         };
-        let mut node = SimNode::new(node_bus, world, cfg);
-        node.gate_mut().set_first_waits(true);
         LockstepRun {
-            node,
-            driver: DriverNode::new(driver_bus, driver, dt),
+            node: SimNode::new(node_bus, world, cfg),
+            controller,
             sched: Scheduler::virtual_time(bus.clone()),
             logged: 0,
         }
@@ -146,12 +163,21 @@ impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
 
     /// Write the CSV header, run `ticks` ticks writing a row each, and hand back the node
     /// (for the final state and counters).
-    pub fn run(mut self, ticks: u64, out: &mut dyn Write) -> Result<SimNode<B, R>, RunError> {
+    pub fn run(self, ticks: u64, out: &mut dyn Write) -> Result<SimNode<B, R>, RunError> {
+        Ok(self.run_both(ticks, out)?.0)
+    }
+
+    /// [`Self::run`], handing back the controller too.
+    pub fn run_both(
+        mut self,
+        ticks: u64,
+        out: &mut dyn Write,
+    ) -> Result<(SimNode<B, R>, C), RunError> {
         writeln!(out, "{}", self.node.robot().log_header())?;
         for _ in 0..ticks {
             self.tick(out)?;
         }
-        Ok(self.node)
+        Ok((self.node, self.controller))
     }
 
     /// Run until the physics stepped once more, then write its CSV row to `out`.
@@ -160,7 +186,7 @@ impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, D, R> {
         while u64::from(self.node.ticks()) < target {
             self.sched
                 .step(
-                    &mut [&mut self.driver as &mut dyn Party, &mut self.node],
+                    &mut [&mut self.controller as &mut dyn Party, &mut self.node],
                     u64::MAX,
                 )
                 .map_err(|e| bus_err(&e))?;

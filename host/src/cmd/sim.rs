@@ -310,7 +310,7 @@ fn run_on<S: RunSpec>(
         // The node and the driver are endpoints of the opened bus, so a --candump tap sees
         // their traffic; the run is the library's, bit for bit.
         let (sim, drv) = (open.endpoint("sim")?, open.endpoint("driver")?);
-        let node = LockstepRun::new(&mem, sim, drv, world, driver, cfg).run(ticks, out)?;
+        let node = LockstepRun::with_driver(&mem, sim, drv, world, driver, cfg).run(ticks, out)?;
         return Ok((
             node,
             WallStats {

@@ -1,0 +1,218 @@
+//! The controller image for processor-in-the-loop runs: Ganglion's node on an emulated
+//! Cortex-M7 (QEMU mps2-an500), talking SLCAN on UART0 (`ganglion pil` bridges it to a bus).
+//!
+//! ```text
+//!   PSRAM 0x6000_0000: boot block (firmware::board::boot) ─> node settings, policy slot
+//!   UART0 ── SLCAN lines ── port::SlcanPort (CanDriver)
+//!   SysTick ── clock::SysTickClock (Clock)
+//!   timer mode:    firmware::board::run (the STM32 image's main loop), real time
+//!   lockstep mode: the host's `>T` / frames / `!` lines drive the same node calls as the
+//!                  rig's soft controller, each poll's cost measured in SysTick counts
+//! ```
+//!
+//! The boot block is what `ganglion pil` writes with QEMU's `-device loader` (the bytes a
+//! flash sector would hold). Without one the image boots the hexapod in baseline mode on its
+//! own timer. A policy in the slot goes live only if it loads (parse, CRC) and fits the
+//! robot; otherwise the node runs the baseline gait and reports it on the bus.
+//! Semihosting prints the boot line and, when the host closes the line (`C`), the counters.
+#![no_std]
+#![no_main]
+
+mod clock;
+mod port;
+mod uart;
+
+use core::mem::MaybeUninit;
+
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use ganglion_firmware::board::boot::{self, BootConfig};
+use ganglion_firmware::board::{self, Board, BoardStats, CanDriver, Clock, RecvError};
+use ganglion_firmware::nn::{PolicyBank, MAX_BLOB_LEN};
+use ganglion_firmware::node::{Node, TickSource};
+use ganglion_protocol::msg::{ErrorCode, Mode};
+use ganglion_protocol::robot::RobotKind;
+use ganglion_protocol::slcan::Line;
+
+use clock::SysTickClock;
+use port::SlcanPort;
+
+/// The boot block: the start of the AN500's 16 MiB PSRAM.
+const BOOT_BLOCK: usize = 0x6000_0000;
+/// Bytes of the boot block the image reads (config, slot header, the largest blob).
+const BOOT_BLOCK_LEN: usize = boot::SLOT_OFFSET + boot::SLOT_HEADER_LEN + MAX_BLOB_LEN;
+
+static mut BANK_A: MaybeUninit<PolicyBank> = MaybeUninit::uninit();
+static mut BANK_B: MaybeUninit<PolicyBank> = MaybeUninit::uninit();
+static mut NODE: MaybeUninit<Node<'static>> = MaybeUninit::uninit();
+
+/// Write an empty bank in place (`inline(never)`: no 256 KiB temporary on the stack).
+#[inline(never)]
+fn init_bank(slot: &'static mut MaybeUninit<PolicyBank>) -> &'static mut PolicyBank {
+    slot.write(PolicyBank::new())
+}
+
+/// The board for [`board::run`]: the SLCAN port and SysTick.
+struct Mps2 {
+    port: SlcanPort,
+    clock: SysTickClock,
+}
+
+impl CanDriver for Mps2 {
+    fn try_send(&mut self, f: &ganglion_protocol::frame::Frame) -> Result<(), board::SendError> {
+        self.port.try_send(f)
+    }
+    fn try_recv(&mut self) -> Option<Result<ganglion_protocol::frame::Frame, RecvError>> {
+        self.port.try_recv()
+    }
+}
+
+impl Clock for Mps2 {
+    fn now_ns(&mut self) -> u64 {
+        self.clock.now_ns()
+    }
+}
+
+impl Board for Mps2 {
+    async fn wait(&mut self, deadline_ns: u64) {
+        // Polled: return at the deadline or as soon as a byte is in (the loop decodes it).
+        // QEMU's idle WFI needs an interrupt vector per source; polling keeps the image
+        // free of them, at the cost of a host core while it runs.
+        while self.clock.now_ns() < deadline_ns {
+            self.port.pump();
+            if self.port.has_input() {
+                return;
+            }
+        }
+    }
+}
+
+fn robot_name(r: RobotKind) -> &'static str {
+    match r {
+        RobotKind::Hexapod => "hexapod",
+        RobotKind::Snake => "snake",
+    }
+}
+
+/// The host's lockstep: `>T` sets the time, frames go to the node at that time, `!` polls
+/// and answers with the node's frames and `!counts ticks deadline`; `C` ends the run.
+fn lockstep(node: &mut Node<'_>, port: &mut SlcanPort, clock: &mut SysTickClock) -> BoardStats {
+    let mut stats = BoardStats::default();
+    let mut now = 0u64;
+    loop {
+        match port.next_line() {
+            Ok(Line::Time(t)) => now = t,
+            Ok(Line::Frame { frame, .. }) => {
+                stats.rx_frames = stats.rx_frames.wrapping_add(1);
+                node.on_frame(now, &frame);
+            }
+            Ok(Line::Poll) => {
+                let c0 = clock.counts();
+                node.poll(now);
+                let c1 = clock.counts();
+                board::flush(node, port, &mut stats);
+                let counts = u32::try_from(c1 - c0).unwrap_or(u32::MAX);
+                port.send_polled(counts, node.stats().ticks, node.next_deadline());
+                port.drain();
+            }
+            Ok(Line::Command(c)) if c.letter() == b'C' => {
+                port.drain();
+                return stats;
+            }
+            Ok(_) => {}
+            Err(RecvError) => stats.rx_errors = stats.rx_errors.wrapping_add(1),
+        }
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let Some(cp) = cortex_m::Peripherals::take() else {
+        exit(debug::EXIT_FAILURE)
+    };
+    let mut clock = SysTickClock::start(cp.SYST);
+    // SAFETY: the boot block is plain RAM of the board's memory map (PSRAM), written by the
+    // loader before reset and only read here.
+    let region: &[u8] = unsafe { core::slice::from_raw_parts(BOOT_BLOCK as *const u8, BOOT_BLOCK_LEN) };
+    let (cfg, cfg_note) = match BootConfig::decode(region) {
+        Ok(c) => (c, None),
+        Err(e) => {
+            let mut c = BootConfig::from_node_config(
+                &ganglion_firmware::node::NodeConfig::new(ganglion_firmware::node::body::BodyConfig::Hexapod(
+                    Default::default(),
+                )),
+                false,
+            );
+            c.mode = Mode::Baseline;
+            (c, Some(e))
+        }
+    };
+    // SAFETY: `main` runs once; these are the only references ever made to the statics.
+    let (a, b, node_slot) = unsafe {
+        let (a, b, n) = (&raw mut BANK_A, &raw mut BANK_B, &raw mut NODE);
+        (&mut *a, &mut *b, &mut *n)
+    };
+    let (bank_a, bank_b) = (init_bank(a), init_bank(b));
+    let load_error = match boot::slot_blob(region, MAX_BLOB_LEN) {
+        Ok(Some(blob)) => bank_a.load_from(blob).err().map(|_| ErrorCode::CrcMismatch),
+        Ok(None) => None,
+        Err(_) => Some(ErrorCode::CrcMismatch),
+    };
+    let node = node_slot.write(Node::new(cfg.node_config(), bank_a, bank_b));
+    if let Some(code) = load_error {
+        node.refuse_boot_bank(code);
+    }
+    hprintln!(
+        "ganglion pil: {} node {} {} {}; policy {}{}",
+        robot_name(cfg.robot),
+        cfg.node,
+        match cfg.tick {
+            TickSource::Timer => "timer ticks",
+            TickSource::Sync => "SYNC ticks",
+        },
+        if cfg.lockstep { "lockstep" } else { "real time" },
+        match (node.live_policy(), node.boot_refusal()) {
+            (Some(_), _) => "live",
+            (None, Some(_)) => "refused (baseline gait)",
+            (None, None) => "none (baseline gait)",
+        },
+        if cfg_note.is_some() { "; no boot block: defaults" } else { "" }
+    );
+    let uart = uart::Uart::uart0();
+    if cfg.lockstep {
+        let mut port = SlcanPort::new(uart, true);
+        let stats = lockstep(node, &mut port, &mut clock);
+        let s = node.stats();
+        hprintln!(
+            "ganglion pil: done: ticks {} overruns {} trips {} swaps {} | rx {} err {} bad lines {} tx {} dropped {}",
+            s.ticks,
+            s.overruns,
+            s.trips,
+            s.swaps,
+            stats.rx_frames,
+            stats.rx_errors,
+            port.bad_lines,
+            stats.tx_frames,
+            stats.tx_dropped
+        );
+        exit(debug::EXIT_SUCCESS)
+    }
+    let mut board = Mps2 {
+        port: SlcanPort::new(uart, false),
+        clock,
+    };
+    embassy_futures::block_on(board::run(node, &mut board))
+}
+
+/// End the run with `status` (QEMU exits through semihosting).
+fn exit(status: debug::ExitStatus) -> ! {
+    debug::exit(status);
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    exit(debug::EXIT_FAILURE)
+}

@@ -1,0 +1,176 @@
+//! The CAN controller of the emulated board: SLCAN lines (`ganglion_protocol::slcan`) on
+//! UART0, with a software transmit queue in front of the UART.
+//!
+//! On a bus (`ganglion pil`'s bridge or Linux's `slcand`) the port behaves like a USB-CAN
+//! adapter's serial side: it acknowledges the adapter commands (`S8`, `O`, `C`, ... with CR;
+//! `V` and `N` with a version and a serial number) and a full transmit queue drops the frame
+//! (counted), as the STM32's FDCAN queue does. In lockstep the queue never drops: the host
+//! waits for every frame of a poll before the simulator goes on, so the port waits for the
+//! UART instead.
+
+use crate::uart::Uart;
+use ganglion_firmware::board::{CanDriver, RecvError, SendError};
+use ganglion_protocol::frame::Frame;
+use ganglion_protocol::slcan::{self, Decoder, Line, CR, MAX_LINE};
+
+/// Transmit queue, bytes: a hexapod tick's commands, telemetry and heartbeat are about
+/// 3 kB of SLCAN text (measured by the bridge), so two ticks fit.
+const TX_BYTES: usize = 8192;
+
+/// SLCAN on UART0.
+pub struct SlcanPort {
+    uart: Uart,
+    decoder: Decoder,
+    tx: heapless::Deque<u8, TX_BYTES>,
+    /// Lockstep: wait for room instead of dropping.
+    blocking: bool,
+    /// Lines that were not frames or commands (garbled, too long).
+    pub bad_lines: u32,
+    /// Lockstep lines the host sent while the image was not in lockstep (ignored).
+    pub stray_lockstep: u32,
+}
+
+impl SlcanPort {
+    /// The port on `uart`; `blocking` for lockstep.
+    pub fn new(uart: Uart, blocking: bool) -> SlcanPort {
+        SlcanPort {
+            uart,
+            decoder: Decoder::new(),
+            tx: heapless::Deque::new(),
+            blocking,
+            bad_lines: 0,
+            stray_lockstep: 0,
+        }
+    }
+
+    /// Move queued bytes into the UART while it takes them.
+    pub fn pump(&mut self) {
+        while let Some(&b) = self.tx.front() {
+            if !self.uart.try_write(b) {
+                break;
+            }
+            self.tx.pop_front();
+        }
+    }
+
+    /// Has the host sent anything not yet read?
+    pub fn has_input(&mut self) -> bool {
+        self.uart.has_input()
+    }
+
+    /// Pump until everything queued is out.
+    pub fn drain(&mut self) {
+        while !self.tx.is_empty() {
+            self.pump();
+        }
+    }
+
+    /// Queue raw line bytes (`false`: no room and not blocking; nothing queued).
+    fn queue(&mut self, bytes: &[u8]) -> bool {
+        if TX_BYTES - self.tx.len() < bytes.len() {
+            if !self.blocking {
+                self.pump();
+                if TX_BYTES - self.tx.len() < bytes.len() {
+                    return false;
+                }
+            }
+            while TX_BYTES - self.tx.len() < bytes.len() {
+                self.pump();
+            }
+        }
+        for &b in bytes {
+            let _ = self.tx.push_back(b);
+        }
+        self.pump();
+        true
+    }
+
+    /// Queue the lockstep poll's answer.
+    pub fn send_polled(&mut self, counts: u32, ticks: u32, deadline_ns: Option<u64>) {
+        let mut b = [0u8; MAX_LINE];
+        if let Ok(n) = slcan::encode_polled(counts, ticks, deadline_ns, &mut b) {
+            self.queue(b.get(..n).unwrap_or(&[]));
+        }
+    }
+
+    /// Answer an adapter command as a Lawicel adapter does.
+    fn answer(&mut self, cmd: &slcan::Command) {
+        match cmd.letter() {
+            // Version (hardware 1.0, software 1.0) and serial number.
+            b'V' => {
+                self.queue(b"V1010\r");
+            }
+            b'N' => {
+                self.queue(b"NGNGL\r");
+            }
+            // Status flags: none set.
+            b'F' => {
+                self.queue(b"F00\r");
+            }
+            // Open, close, bit rate, timestamps, filters, listen-only, auto-poll: accepted
+            // (the emulated bus has no bit rate; frames flow whenever the image runs).
+            b'O' | b'C' | b'S' | b's' | b'Z' | b'M' | b'm' | b'L' | b'X' | b'Q' | b'W' => {
+                self.queue(&[CR]);
+            }
+            _ => {
+                self.queue(&[slcan::BELL]);
+            }
+        }
+    }
+
+    /// The next whole line from the host, if its bytes are in (commands are answered here
+    /// and also returned).
+    pub fn poll_line(&mut self) -> Option<Result<Line, RecvError>> {
+        while let Some(b) = self.uart.try_read() {
+            match self.decoder.push(b) {
+                None => {}
+                Some(Ok(Line::Command(c))) => {
+                    self.answer(&c);
+                    return Some(Ok(Line::Command(c)));
+                }
+                Some(Ok(line)) => return Some(Ok(line)),
+                Some(Err(_)) => {
+                    self.bad_lines = self.bad_lines.wrapping_add(1);
+                    return Some(Err(RecvError));
+                }
+            }
+        }
+        None
+    }
+
+    /// Wait for the next whole line (lockstep).
+    pub fn next_line(&mut self) -> Result<Line, RecvError> {
+        loop {
+            if let Some(l) = self.poll_line() {
+                return l;
+            }
+            self.pump();
+        }
+    }
+}
+
+impl CanDriver for SlcanPort {
+    fn try_send(&mut self, frame: &Frame) -> Result<(), SendError> {
+        let mut b = [0u8; MAX_LINE];
+        let n = slcan::encode(frame, &mut b).map_err(|_| SendError::Unsendable)?;
+        if self.queue(b.get(..n).unwrap_or(&[])) {
+            Ok(())
+        } else {
+            Err(SendError::Full)
+        }
+    }
+
+    fn try_recv(&mut self) -> Option<Result<Frame, RecvError>> {
+        loop {
+            match self.poll_line()? {
+                Ok(Line::Frame { frame, .. }) => return Some(Ok(frame)),
+                // Remote frames, acks and adapter commands are not frames for the node.
+                Ok(Line::Remote { .. } | Line::Ack | Line::Refused | Line::Command(_)) => {}
+                Ok(Line::Time(_) | Line::Poll | Line::Polled { .. }) => {
+                    self.stray_lockstep = self.stray_lockstep.wrapping_add(1);
+                }
+                Err(e) => return Some(Err(e)),
+            }
+        }
+    }
+}
