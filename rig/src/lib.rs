@@ -20,6 +20,7 @@
 
 pub mod controller;
 pub mod hexapod;
+pub mod pil;
 pub mod robots;
 pub mod run;
 pub mod sched;

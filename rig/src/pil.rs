@@ -1,0 +1,473 @@
+//! Processor in the loop: the compiled Cortex-M7 image (`firmware/boards/qemu-mps2`, bin
+//! `pil`) under `qemu-system-arm`, as a [`Party`] of the rig in place of the soft controller.
+//!
+//! ```text
+//!   bus endpoint ── PilController ── unix socket ── QEMU chardev ── UART0 of the image
+//!                   (SLCAN lines)                                   (SLCAN port, node)
+//!   boot block (node settings, policy slot) ── QEMU -device loader ── PSRAM 0x6000_0000
+//! ```
+//!
+//! Lockstep (the only mode this party runs): each [`Party::poll`] at `now` sends `>now`,
+//! the frames the endpoint received, and `!`; the image hands them to its node at `now`,
+//! polls it, and answers with the node's frames and `!counts ticks deadline`. Those are the
+//! soft controller's calls ([`crate::controller::SoftController::step`]) in the same order
+//! at the same times, so a seeded run gives the simulator the same frames at the same
+//! instants: the logs are byte-identical (`tests/tests/pil.rs`). A poll with nothing
+//! received and no deadline passed is a no-op for the node, so it is not sent.
+//!
+//! `-icount shift=1`: the emulated clock advances 2 ns per instruction (500 MIPS, the M7's
+//! 480 MHz at one instruction per cycle). It does not model caches, flash wait states, bus
+//! contention or the M7's dual issue: the counts are instructions, not cycles. The image
+//! reads SysTick (25 MHz, 40 ns per count = 20 instructions) around each poll.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use crate::controller::{LinkStats, Outbox};
+use crate::sched::{Party, RigError};
+use ganglion_firmware::board::boot::{encode_region, BootConfig};
+use ganglion_firmware::node::{NodeConfig, TickSource};
+use ganglion_protocol::frame::{CanBus, Frame};
+use ganglion_protocol::slcan::{self, Decoder, Line, MAX_LINE};
+
+/// Where the boot block goes (the AN500's PSRAM).
+pub const BOOT_BLOCK_ADDR: u32 = 0x6000_0000;
+/// `-icount` shift: 2^1 ns per instruction.
+pub const ICOUNT_SHIFT: u32 = 1;
+/// Emulated instructions per SysTick count at [`ICOUNT_SHIFT`] (40 ns / 2 ns).
+pub const INSNS_PER_COUNT: u64 = 40 >> ICOUNT_SHIFT;
+
+/// The board crate of the image, in this repository.
+pub fn board_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/boards/qemu-mps2")
+}
+
+/// Where `cargo build --release --bin pil` in [`board_dir`] puts the image.
+pub fn default_image() -> PathBuf {
+    board_dir().join("target/thumbv7em-none-eabihf/release/pil")
+}
+
+/// Build (or bring up to date: a no-op in about a second when nothing changed) the image
+/// with cargo, in this repository's board crate; returns its path.
+pub fn build_image() -> Result<PathBuf, RigError> {
+    let dir = board_dir();
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let status = Command::new(cargo)
+        .args([
+            "build",
+            "--release",
+            "--quiet",
+            "--bin",
+            "pil",
+            "--target-dir",
+        ])
+        .arg(dir.join("target"))
+        .current_dir(&dir)
+        // The board crate sets its own target and linker script in .cargo/config.toml.
+        .env_remove("CARGO_BUILD_TARGET")
+        .env_remove("RUSTFLAGS")
+        .env_remove("CARGO_ENCODED_RUSTFLAGS")
+        .status()
+        .map_err(|e| rig_err(format!("running cargo in {}: {e}", dir.display())))?;
+    if !status.success() {
+        return Err(rig_err(format!(
+            "building the pil image in {} failed ({status}); it needs the thumbv7em-none-eabihf target: rustup target add thumbv7em-none-eabihf",
+            dir.display()
+        )));
+    }
+    Ok(default_image())
+}
+
+/// How to start the emulated board.
+#[derive(Clone, Debug)]
+pub struct PilConfig {
+    /// `qemu-system-arm`.
+    pub qemu: PathBuf,
+    /// The `pil` ELF.
+    pub image: PathBuf,
+    /// Longest wait for the image's answer to a poll (it stopped, or QEMU died).
+    pub timeout: Duration,
+}
+
+impl PilConfig {
+    /// `image` run by `qemu-system-arm` from the PATH (or `$GANGLION_QEMU`), 30 s timeout.
+    pub fn new(image: impl Into<PathBuf>) -> PilConfig {
+        PilConfig {
+            qemu: std::env::var_os("GANGLION_QEMU")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| "qemu-system-arm".into()),
+            image: image.into(),
+            timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// The image's cost per control tick: instructions of the poll that ran each tick.
+#[derive(Clone, Debug, Default)]
+pub struct TickCost {
+    /// Instructions per tick, in tick order.
+    pub insns: Vec<u64>,
+}
+
+impl TickCost {
+    /// (p50, p99, max) instructions (nearest rank).
+    pub fn percentiles(&self) -> (u64, u64, u64) {
+        let mut s = self.insns.clone();
+        s.sort_unstable();
+        let pick = |q: f64| {
+            let rank = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len().max(1));
+            s.get(rank - 1).copied().unwrap_or(0)
+        };
+        (pick(0.5), pick(0.99), s.last().copied().unwrap_or(0))
+    }
+}
+
+/// What the SLCAN link carried.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SerialStats {
+    /// Bytes to the image.
+    pub to_image: u64,
+    /// Bytes from the image.
+    pub from_image: u64,
+    /// Polls sent (round trips).
+    pub polls: u64,
+    /// Polls skipped (nothing received, no deadline passed: a no-op for the node).
+    pub skipped: u64,
+}
+
+/// The emulated board in lockstep on a bus endpoint.
+pub struct PilController<B: CanBus> {
+    child: Child,
+    writer: UnixStream,
+    reader: BufReader<UnixStream>,
+    decoder: Decoder,
+    bus: B,
+    outbox: Outbox,
+    link: LinkStats,
+    serial: SerialStats,
+    cost: TickCost,
+    sync: bool,
+    deadline: Option<u64>,
+    ticks: u32,
+    started: bool,
+    dir: PathBuf,
+    failed: Option<String>,
+}
+
+fn rig_err(e: impl std::fmt::Display) -> RigError {
+    RigError::new("pil", e)
+}
+
+/// A fresh private directory for the socket and the boot block.
+fn temp_dir() -> std::io::Result<PathBuf> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    let d = std::env::temp_dir().join(format!(
+        "ganglion-pil-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
+
+impl<B: CanBus> PilController<B> {
+    /// Boot `cfg.image` under QEMU with `node` (its body is the robot's defaults) and, if
+    /// given, `policy` in the flash slot, on `bus`.
+    pub fn start(
+        cfg: &PilConfig,
+        node: &NodeConfig,
+        policy: Option<&[u8]>,
+        bus: B,
+    ) -> Result<Self, RigError> {
+        if !cfg.image.is_file() {
+            return Err(rig_err(format!(
+                "no firmware image at {} (build it: cd firmware/boards/qemu-mps2 && cargo build --release --bin pil)",
+                cfg.image.display()
+            )));
+        }
+        let dir = temp_dir().map_err(|e| rig_err(format!("temporary directory: {e}")))?;
+        let boot = dir.join("boot.bin");
+        let region = encode_region(&BootConfig::from_node_config(node, true), policy);
+        std::fs::write(&boot, region).map_err(|e| rig_err(format!("{}: {e}", boot.display())))?;
+        let sock = dir.join("slcan.sock");
+        let listener =
+            UnixListener::bind(&sock).map_err(|e| rig_err(format!("{}: {e}", sock.display())))?;
+        let mut child = spawn_qemu(cfg, &boot, &sock)?;
+        let writer = match accept(&listener, cfg.timeout) {
+            Ok(w) => w,
+            Err(e) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                let _ = std::fs::remove_dir_all(&dir);
+                return Err(e);
+            }
+        };
+        let read_half = writer.try_clone().map_err(rig_err)?;
+        read_half
+            .set_read_timeout(Some(cfg.timeout))
+            .map_err(rig_err)?;
+        Ok(PilController {
+            child,
+            writer,
+            reader: BufReader::new(read_half),
+            decoder: Decoder::new(),
+            bus,
+            outbox: Outbox::default(),
+            link: LinkStats::default(),
+            serial: SerialStats::default(),
+            cost: TickCost::default(),
+            sync: node.tick == TickSource::Sync,
+            deadline: None,
+            ticks: 0,
+            started: false,
+            dir,
+            failed: None,
+        })
+    }
+
+    /// Bus counters (as the soft controller's).
+    pub fn link(&self) -> LinkStats {
+        self.link
+    }
+    /// What the serial line carried.
+    pub fn serial(&self) -> SerialStats {
+        self.serial
+    }
+    /// Instructions per tick.
+    pub fn cost(&self) -> &TickCost {
+        &self.cost
+    }
+    /// Ticks the image's node has run.
+    pub fn ticks(&self) -> u32 {
+        self.ticks
+    }
+
+    fn send(&mut self, bytes: &[u8]) -> Result<(), RigError> {
+        self.serial.to_image += bytes.len() as u64;
+        self.writer
+            .write_all(bytes)
+            .map_err(|e| rig_err(format!("writing to the emulated board: {e}")))
+    }
+
+    /// The next line from the image.
+    fn line(&mut self) -> Result<Line, RigError> {
+        loop {
+            let buf = match self.reader.fill_buf() {
+                Ok([]) => {
+                    return Err(rig_err(
+                        self.exit_note("the emulated board closed its line"),
+                    ))
+                }
+                Ok(b) => b,
+                Err(e) => {
+                    return Err(rig_err(
+                        self.exit_note(&format!("reading from the emulated board: {e}")),
+                    ))
+                }
+            };
+            let mut used = 0;
+            let mut got = None;
+            for &b in buf {
+                used += 1;
+                if let Some(l) = self.decoder.push(b) {
+                    got = Some(l);
+                    break;
+                }
+            }
+            self.reader.consume(used);
+            self.serial.from_image += used as u64;
+            match got {
+                Some(Ok(l)) => return Ok(l),
+                Some(Err(e)) => {
+                    return Err(rig_err(format!("the emulated board sent a bad line: {e}")))
+                }
+                None => {}
+            }
+        }
+    }
+
+    fn exit_note(&mut self, what: &str) -> String {
+        match self.child.try_wait() {
+            Ok(Some(st)) => format!("{what} (qemu exited: {st})"),
+            _ => what.to_string(),
+        }
+    }
+
+    /// One lockstep exchange at `now_ns` with the frames received.
+    fn exchange(&mut self, now_ns: u64, frames: &[Frame]) -> Result<(), RigError> {
+        let mut out = Vec::with_capacity(24 * (frames.len() + 2));
+        let mut b = [0u8; MAX_LINE];
+        let n = slcan::encode_time(now_ns, &mut b).map_err(rig_err)?;
+        out.extend_from_slice(b.get(..n).unwrap_or(&[]));
+        for f in frames {
+            let n = slcan::encode(f, &mut b).map_err(rig_err)?;
+            out.extend_from_slice(b.get(..n).unwrap_or(&[]));
+        }
+        out.extend_from_slice(b"!\r");
+        self.send(&out)?;
+        self.serial.polls += 1;
+        loop {
+            match self.line()? {
+                Line::Frame { frame, .. } => self.outbox.push(frame),
+                Line::Polled {
+                    counts,
+                    ticks,
+                    deadline_ns,
+                } => {
+                    if ticks != self.ticks {
+                        self.cost.insns.push(u64::from(counts) * INSNS_PER_COUNT);
+                    }
+                    self.ticks = ticks;
+                    self.deadline = deadline_ns;
+                    return Ok(());
+                }
+                other => {
+                    return Err(rig_err(format!(
+                        "unexpected line from the emulated board: {other:?}"
+                    )))
+                }
+            }
+        }
+    }
+
+    /// The same pass as the soft controller's step.
+    fn step(&mut self, now_ns: u64) -> Result<(), RigError> {
+        let mut frames = Vec::new();
+        loop {
+            match self.bus.try_recv(now_ns) {
+                Ok(Some(f)) => {
+                    self.link.rx_frames += 1;
+                    frames.push(f);
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    self.link.rx_errors += 1;
+                    break;
+                }
+            }
+        }
+        // Nothing in and no tick due: the node's poll would do nothing (see the module doc).
+        let idle = frames.is_empty()
+            && self.started
+            && (self.sync || self.deadline.is_some_and(|d| now_ns < d));
+        if idle {
+            self.serial.skipped += 1;
+        } else {
+            self.started = true;
+            self.exchange(now_ns, &frames)?;
+        }
+        self.link.outbox_max = self.link.outbox_max.max(self.outbox.len());
+        let (sent, lost) = self.outbox.flush(now_ns, &mut self.bus);
+        self.link.tx_frames += sent;
+        self.link.tx_lost += lost;
+        Ok(())
+    }
+
+    /// Close the line (the image prints its counters and exits) and wait for QEMU; returns
+    /// what it printed (the boot line and the counters).
+    pub fn finish(mut self) -> Result<String, RigError> {
+        let _ = self.send(b"C\r");
+        let mut text = String::new();
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        loop {
+            match self.child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if std::time::Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(5))
+                }
+                _ => {
+                    let _ = self.child.kill();
+                    let _ = self.child.wait();
+                    break;
+                }
+            }
+        }
+        if let Some(mut out) = self.child.stdout.take() {
+            let _ = out.read_to_string(&mut text);
+        }
+        Ok(text)
+    }
+}
+
+impl<B: CanBus> Drop for PilController<B> {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn spawn_qemu(cfg: &PilConfig, boot: &Path, sock: &Path) -> Result<Child, RigError> {
+    Command::new(&cfg.qemu)
+        .args(["-machine", "mps2-an500", "-nographic", "-monitor", "none"])
+        .args(["-semihosting-config", "enable=on,target=native"])
+        .arg("-icount")
+        .arg(format!("shift={ICOUNT_SHIFT},align=off,sleep=off"))
+        .arg("-chardev")
+        .arg(format!("socket,id=slcan,path={}", sock.display()))
+        .args(["-serial", "chardev:slcan"])
+        .arg("-device")
+        .arg(format!(
+            "loader,file={},addr={BOOT_BLOCK_ADDR:#x},force-raw=on",
+            boot.display()
+        ))
+        .arg("-kernel")
+        .arg(&cfg.image)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .map_err(|e| {
+            rig_err(format!(
+                "starting {}: {e} (install QEMU: apt-get install qemu-system-arm)",
+                cfg.qemu.display()
+            ))
+        })
+}
+
+/// Accept QEMU's connection, or fail after `timeout`.
+fn accept(listener: &UnixListener, timeout: Duration) -> Result<UnixStream, RigError> {
+    listener.set_nonblocking(true).map_err(rig_err)?;
+    let until = std::time::Instant::now() + timeout;
+    loop {
+        match listener.accept() {
+            Ok((s, _)) => {
+                s.set_nonblocking(false).map_err(rig_err)?;
+                return Ok(s);
+            }
+            Err(e)
+                if e.kind() == std::io::ErrorKind::WouldBlock
+                    && std::time::Instant::now() < until =>
+            {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            Err(e) => return Err(rig_err(format!("the emulated board did not connect: {e}"))),
+        }
+    }
+}
+
+impl<B: CanBus> Party for PilController<B> {
+    fn poll(&mut self, now_ns: u64) -> Result<(), RigError> {
+        if let Some(m) = &self.failed {
+            return Err(rig_err(m.clone()));
+        }
+        self.step(now_ns)
+            .inspect_err(|e| self.failed = Some(e.message.clone()))
+    }
+
+    fn next_wakeup(&self, now_ns: u64) -> Option<u64> {
+        if !self.outbox.is_empty() {
+            return Some(now_ns + 50_000);
+        }
+        [self.deadline, self.bus.next_release_ns()]
+            .into_iter()
+            .flatten()
+            .min()
+    }
+}

@@ -1,0 +1,130 @@
+//! Processor in the loop on the in-memory bus: the compiled Cortex-M7 image
+//! (`firmware/boards/qemu-mps2`, bin `pil`, built here if needed) under QEMU drives the
+//! simulated robots in lockstep, and gives the simulator byte-identical logs to the soft
+//! controller (the same core as a Linux library) on the same seeded run: for both robots,
+//! with the baseline gaits and with a policy in the flash slot.
+//!
+//! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`.ci/run` installs both);
+//! without them the tests fail, they do not skip. Run with `--nocapture` for the figures.
+
+use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
+use ganglion_hil_sim::hexapod::{HexapodParams, Terrain};
+use ganglion_hil_sim::node::SimNodeConfig;
+use ganglion_hil_sim::run::{HexapodRun, RunSpec, SnakeRun};
+use ganglion_hil_sim::snake::PegArrayParams;
+use ganglion_protocol::msg::Mode;
+use ganglion_rig::pil::{build_image, PilConfig, PilController};
+use ganglion_rig::run::LockstepRun;
+use ganglion_rig::{node_config, Banks, Party, RobotKind, SoftController};
+use std::sync::OnceLock;
+
+/// The image, built once per test binary.
+fn image() -> PilConfig {
+    static IMAGE: OnceLock<std::path::PathBuf> = OnceLock::new();
+    PilConfig::new(IMAGE.get_or_init(|| build_image().unwrap_or_else(|e| panic!("{e}"))))
+}
+
+/// One lockstep run of `spec` against the controller `make` builds on its endpoint: the log
+/// and the controller.
+fn run<S: RunSpec, C: Party>(spec: &S, make: impl FnOnce(MemEndpoint) -> C) -> (String, C) {
+    let bus = MemBus::new(BusConfig::CLASSIC_1M);
+    let ctl = make(bus.endpoint("controller"));
+    let cfg = SimNodeConfig {
+        seed: spec.seed(),
+        ..SimNodeConfig::default()
+    };
+    let mut log = Vec::new();
+    let (_, ctl) = LockstepRun::new(&bus, bus.endpoint("sim"), ctl, spec.world(), cfg)
+        .run_both(spec.ticks(), &mut log)
+        .unwrap();
+    (String::from_utf8(log).unwrap(), ctl)
+}
+
+/// The soft controller's log and the image's for `robot` in `mode` (with `policy` flashed),
+/// asserted identical; returns the image's instructions per tick (p50, p99, max).
+fn identical<S: RunSpec>(
+    spec: &S,
+    robot: RobotKind,
+    mode: Mode,
+    policy: Option<&[u8]>,
+) -> (u64, u64, u64) {
+    let cfg = node_config(robot, mode, true);
+    let mut banks = match policy {
+        Some(p) => Banks::with_policy(p).unwrap(),
+        None => Banks::new(),
+    };
+    let (soft_log, soft) = run(spec, |ep| SoftController::new(cfg, &mut banks, ep));
+    let soft_ticks = soft.stats().ticks;
+    let pil_cfg = image();
+    let (pil_log, pil) = run(spec, |ep| {
+        PilController::start(&pil_cfg, &cfg, policy, ep).unwrap()
+    });
+    let (ticks, serial, cost) = (pil.ticks(), pil.serial(), pil.cost().percentiles());
+    let printed = pil.finish().unwrap();
+    print!("{printed}");
+    let rows = soft_log.lines().count() - 1;
+    println!(
+        "{robot} {mode:?}: {rows} ticks, soft {soft_ticks} node ticks, image {ticks}; serial {} B to / {} B from the image ({} polls, {} skipped); \
+         instructions per tick p50 {} p99 {} max {}",
+        serial.to_image, serial.from_image, serial.polls, serial.skipped, cost.0, cost.1, cost.2
+    );
+    assert!(rows as u64 == spec.ticks() && rows > 0);
+    assert_eq!(
+        ticks, soft_ticks,
+        "the image ran as many ticks as the soft controller"
+    );
+    assert!(
+        printed.contains("ganglion pil: done"),
+        "the image did not report its end: {printed}"
+    );
+    if let Some(first) = soft_log
+        .lines()
+        .zip(pil_log.lines())
+        .position(|(a, b)| a != b)
+    {
+        panic!(
+            "{robot} {mode:?}: logs differ from row {first}:\nsoft {}\npil  {}",
+            soft_log.lines().nth(first).unwrap_or(""),
+            pil_log.lines().nth(first).unwrap_or("")
+        );
+    }
+    assert_eq!(soft_log, pil_log, "byte-identical simulator logs");
+    cost
+}
+
+#[test]
+fn the_image_and_the_soft_controller_give_identical_hexapod_logs() {
+    let spec = HexapodRun {
+        seconds: 2.0,
+        seed: 5,
+        params: HexapodParams {
+            terrain: Terrain::Slope(10.0),
+            ..HexapodParams::default()
+        },
+        ..HexapodRun::default()
+    };
+    let base = identical(&spec, RobotKind::Hexapod, Mode::Baseline, None);
+    let blob = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/fixtures/hexapod-slope10.gnw"
+    ))
+    .unwrap();
+    let learned = identical(&spec, RobotKind::Hexapod, Mode::Learned, Some(&blob));
+    // The learned tick runs six legs of the 128-wide network: far more work than the CPG.
+    assert!(learned.0 > 2 * base.0, "{learned:?} vs {base:?}");
+    // Within the 20 ms tick at 480 MHz (9.6 M cycles), one instruction per cycle.
+    assert!(learned.2 < 9_600_000, "{learned:?}");
+}
+
+#[test]
+fn the_image_and_the_soft_controller_give_identical_snake_logs() {
+    let spec = SnakeRun {
+        seconds: 2.0,
+        seed: 3,
+        pegs: Some(PegArrayParams::default()),
+        ..SnakeRun::default()
+    };
+    let cost = identical(&spec, RobotKind::Snake, Mode::Baseline, None);
+    // The snake's period is pi/160 s (19.6 ms: 9.4 M cycles at 480 MHz).
+    assert!(cost.2 < 9_400_000, "{cost:?}");
+}
