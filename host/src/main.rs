@@ -13,6 +13,8 @@ enum Cli {
     Sim(cmd::sim::Args),
     /// Run the firmware control core on Linux against a bus (the soft controller).
     Controller(cmd::controller::Args),
+    /// Processor in the loop: the compiled Cortex-M7 image under QEMU drives the simulated robot.
+    Pil(cmd::pil::Args),
     /// Stream a policy blob to a controller over CAN.
     Upload(cmd::upload::Args),
     /// Record a replay database with the compliant controller in the simulator.
@@ -54,6 +56,7 @@ fn main() -> anyhow::Result<()> {
         Cli::Demo(a) => cmd::demo::run(a),
         Cli::Sim(a) => cmd::sim::run(a),
         Cli::Controller(a) => cmd::controller::run(a),
+        Cli::Pil(a) => cmd::pil::run(a),
         Cli::Upload(a) => cmd::upload::run(a),
         Cli::Collect(a) => cmd::collect::run(a),
         Cli::Train(TrainTarget::Hexapod(a)) => cmd::train::run(cmd::train::Args {

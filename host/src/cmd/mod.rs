@@ -7,6 +7,7 @@ pub mod eval_hexapod;
 pub mod eval_snake;
 pub mod export;
 pub mod log;
+pub mod pil;
 pub mod plot;
 pub mod policy;
 pub mod realism;

@@ -25,8 +25,9 @@ use ganglion_hil_sim::hexapod::{HexapodParams, HexapodWorld, Terrain};
 use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig, SimRobot};
 use ganglion_hil_sim::run::{HexapodRun, Logged, RunSpec, SnakeRun};
 use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams, SnakeWorld};
+use ganglion_protocol::msg::Mode;
 use ganglion_rig::run::{DriverNode, LockstepRun};
-use ganglion_rig::{Party, RigError, RobotKind, Scheduler};
+use ganglion_rig::{node_config, Banks, Party, RigError, RobotKind, Scheduler, SoftController};
 
 use crate::bus::BusArgs;
 use ganglion_bus::{BusSpec, Endpoint, OpenBus};
@@ -77,6 +78,34 @@ pub struct Args {
     /// The hexapod's realism (default: the realistic robot; the snake has none of these).
     #[command(flatten)]
     pub realism: super::realism::RealismArgs,
+    /// What commands the robot in lockstep on `--bus mem`: the built-in open-loop driver
+    /// (default), or `soft`, the firmware's controller node as a Linux library (the same
+    /// run `ganglion pil` makes with the compiled image, for the identity check).
+    #[arg(long, value_enum, default_value_t = ControllerKind::OpenLoop)]
+    pub controller: ControllerKind,
+    /// With `--controller soft`: a policy blob (`.gnw`) in its bank as if flashed, run in
+    /// learned mode (a blob that does not fit the robot boots the baseline gait).
+    #[arg(long, requires = "controller")]
+    pub policy: Option<std::path::PathBuf>,
+}
+
+/// `--controller`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ControllerKind {
+    /// The built-in open-loop driver (nominal serpenoid, standing pose).
+    OpenLoop,
+    /// The firmware's controller node on Linux, ticking on the simulator's SYNC.
+    Soft,
+}
+
+/// What commands the robot in a lockstep run on the in-memory bus.
+pub(crate) enum Controller {
+    /// The built-in driver.
+    OpenLoop,
+    /// The soft controller with this blob (if any) as if flashed.
+    Soft(Option<Vec<u8>>),
+    /// The compiled image under QEMU with this blob (if any) in its flash slot.
+    Pil(ganglion_rig::pil::PilConfig, Option<Vec<u8>>),
 }
 
 /// How the run keeps time.
@@ -99,6 +128,25 @@ fn ms_to_ns(name: &str, ms: f64) -> anyhow::Result<u64> {
 
 /// Run `ganglion sim`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let controller = match args.controller {
+        ControllerKind::OpenLoop if args.policy.is_some() => {
+            bail!("--policy needs --controller soft (the open-loop driver runs no policy)")
+        }
+        ControllerKind::OpenLoop => Controller::OpenLoop,
+        ControllerKind::Soft => Controller::Soft(read_policy(args.policy.as_deref())?),
+    };
+    run_with(args, controller)
+}
+
+/// A policy file's bytes, with its name in the error.
+pub(crate) fn read_policy(path: Option<&std::path::Path>) -> anyhow::Result<Option<Vec<u8>>> {
+    path.map(|p| std::fs::read(p).with_context(|| format!("reading the policy {}", p.display())))
+        .transpose()
+}
+
+/// `ganglion sim` with `controller` commanding the robot (`ganglion pil` runs this with the
+/// image).
+pub(crate) fn run_with(args: Args, controller: Controller) -> anyhow::Result<()> {
     if !args.seconds.is_finite() || args.seconds <= 0.0 || args.seconds > 1e6 {
         bail!(
             "--seconds {}: expected a simulated time in seconds, > 0",
@@ -123,7 +171,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Pace::Gated { timeout_ns: 0, .. } = pace {
         bail!("--gate-timeout-ms 0: the gate needs time to wait for the controller");
     }
-    let driver_on = !on_iface || args.open_loop;
+    let driver_on = (!on_iface || args.open_loop) && matches!(controller, Controller::OpenLoop);
+    if !matches!(controller, Controller::OpenLoop) && (pace != Pace::Virtual || args.open_loop) {
+        bail!("a controller in the loop (--controller soft, ganglion pil) runs in lockstep on --bus mem only");
+    }
     let mut open = args.bus.open()?;
     let log_name = args.log.as_ref().map(|p| p.display().to_string());
     let mut log = open_log(&args.log)?;
@@ -150,7 +201,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seconds: args.seconds,
                 ..HexapodRun::default()
             };
-            let (node, stats) = run_on(&mut open, &run, driver_on, pace, &mut *log)?;
+            let (node, stats) = run_on(
+                &mut open,
+                &run,
+                driver_on,
+                pace,
+                &controller,
+                args.robot,
+                &mut *log,
+            )?;
             let w: &HexapodWorld = node.robot();
             let p = w.body_position();
             let (r, pi) = w.roll_pitch();
@@ -197,7 +256,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seconds: args.seconds,
                 ..SnakeRun::default()
             };
-            let (node, stats) = run_on(&mut open, &run, driver_on, pace, &mut *log)?;
+            let (node, stats) = run_on(
+                &mut open,
+                &run,
+                driver_on,
+                pace,
+                &controller,
+                args.robot,
+                &mut *log,
+            )?;
             let w: &SnakeWorld = node.robot();
             let m = w.mocap();
             format!(
@@ -232,7 +299,7 @@ fn open_log(path: &Option<std::path::PathBuf>) -> anyhow::Result<Box<dyn Write>>
 }
 
 /// What a wall-clock run measured.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 struct WallStats {
     /// Wall time, s (0 on virtual time).
     wall_s: f64,
@@ -243,6 +310,8 @@ struct WallStats {
     resyncs: u64,
     /// Clock name.
     clock: &'static str,
+    /// What the controller in the loop reported (soft controller, emulated board).
+    controller: Option<String>,
 }
 
 impl WallStats {
@@ -270,6 +339,10 @@ impl WallStats {
                 self.resyncs
             ));
         }
+        if let Some(c) = &self.controller {
+            s.push_str("\n");
+            s.push_str(c);
+        }
         s
     }
 }
@@ -281,6 +354,8 @@ fn run_on<S: RunSpec>(
     spec: &S,
     driver_on: bool,
     pace: Pace,
+    controller: &Controller,
+    robot: RobotKind,
     out: &mut dyn Write,
 ) -> anyhow::Result<(SimNode<Endpoint, S::World>, WallStats)> {
     let (world, seed, ticks) = (spec.world(), spec.seed(), spec.ticks());
@@ -304,17 +379,55 @@ fn run_on<S: RunSpec>(
         let Some(mem) = open.mem().cloned() else {
             bail!("lockstep on virtual time needs the in-memory bus");
         };
-        let Some(driver) = driver else {
-            bail!("lockstep on the in-memory bus needs the built-in driver");
-        };
-        // The node and the driver are endpoints of the opened bus, so a --candump tap sees
-        // their traffic; the run is the library's, bit for bit.
-        let (sim, drv) = (open.endpoint("sim")?, open.endpoint("driver")?);
-        let node = LockstepRun::with_driver(&mem, sim, drv, world, driver, cfg).run(ticks, out)?;
+        let clock = "lockstep, virtual time";
+        // The node and the controller are endpoints of the opened bus, so a --candump tap
+        // sees their traffic; the run is the library's, bit for bit.
+        let sim = open.endpoint("sim")?;
+        let (node, note) =
+            match controller {
+                Controller::OpenLoop => {
+                    let Some(driver) = driver else {
+                        bail!("lockstep on the in-memory bus needs the built-in driver");
+                    };
+                    let drv = open.endpoint("driver")?;
+                    let node = LockstepRun::with_driver(&mem, sim, drv, world, driver, cfg)
+                        .run(ticks, out)?;
+                    (node, None)
+                }
+                Controller::Soft(policy) => {
+                    let ncfg = soft_config(robot, policy.is_some());
+                    let mut banks = soft_banks(policy.as_deref());
+                    let ctl = SoftController::new(ncfg, &mut banks, open.endpoint("controller")?);
+                    let (node, ctl) =
+                        LockstepRun::new(&mem, sim, ctl, world, cfg).run_both(ticks, out)?;
+                    let st = ctl.stats();
+                    let note =
+                        format!(
+                    "soft controller: {} ticks, {} overruns, {} watchdog trips, live policy {}",
+                    st.ticks,
+                    st.overruns,
+                    st.trips,
+                    if ctl.node().live_policy().is_some() { "yes" } else { "none (baseline gait)" }
+                );
+                    (node, Some(note))
+                }
+                Controller::Pil(pil, policy) => {
+                    let ncfg = soft_config(robot, policy.is_some());
+                    let ep = open.endpoint("controller")?;
+                    let ctl =
+                        ganglion_rig::pil::PilController::start(pil, &ncfg, policy.as_deref(), ep)?;
+                    let (node, ctl) =
+                        LockstepRun::new(&mem, sim, ctl, world, cfg).run_both(ticks, out)?;
+                    let note = pil_note(&ctl, ticks as f64 * dt);
+                    let printed = ctl.finish()?;
+                    (node, Some(format!("{}{note}", printed)))
+                }
+            };
         return Ok((
             node,
             WallStats {
-                clock: "lockstep, virtual time",
+                clock,
+                controller: note,
                 ..WallStats::default()
             },
         ));
@@ -365,8 +478,51 @@ fn run_on<S: RunSpec>(
         wall_s: t0.elapsed().as_secs_f64(),
         max_late_ns: sim.max_late_ns,
         resyncs: sim.resyncs,
+        controller: None,
     };
     Ok((sim.node, stats))
+}
+
+/// The node settings of a controller in the loop: SYNC ticks, learned mode with a policy.
+fn soft_config(robot: RobotKind, policy: bool) -> ganglion_firmware::node::NodeConfig {
+    let mode = if policy {
+        Mode::Learned
+    } else {
+        Mode::Baseline
+    };
+    node_config(robot, mode, true)
+}
+
+/// The soft controller's banks: `policy` in bank A as if flashed, or (a blob that does not
+/// load) empty, which boots the baseline gait as the board does.
+fn soft_banks(policy: Option<&[u8]>) -> Banks {
+    match policy {
+        Some(p) => Banks::with_policy(p).unwrap_or_else(|e| {
+            eprintln!("sim: the policy does not load ({e}); the controller runs the baseline gait");
+            Banks::new()
+        }),
+        None => Banks::new(),
+    }
+}
+
+/// The emulated board's figures: instructions per tick against the budget at 480 MHz, and
+/// what the SLCAN line carried per second of simulated time.
+fn pil_note<B: ganglion_protocol::frame::CanBus>(
+    ctl: &ganglion_rig::pil::PilController<B>,
+    sim_s: f64,
+) -> String {
+    let (p50, p99, max) = ctl.cost().percentiles();
+    let s = ctl.serial();
+    let per_s = |b: u64| b as f64 / sim_s.max(1e-9);
+    format!(
+        "image: {} ticks; instructions per tick p50 {p50} p99 {p99} max {max}; \
+         SLCAN {:.1} kB/s to the image, {:.1} kB/s from it ({:.2} Mbit/s at 10 bits a byte), {} round trips",
+        ctl.ticks(),
+        per_s(s.to_image) / 1e3,
+        per_s(s.from_image) / 1e3,
+        per_s(s.from_image) * 10.0 / 1e6,
+        s.polls
+    )
 }
 
 /// The simulated robot as a party that logs a row per tick and records, on its own
