@@ -27,15 +27,21 @@
 //!   emulated clock counts (8 hex), the ticks the node has run (8 hex), and its next
 //!   deadline in ns (16 hex, or `-` for none).
 //!
-//! Lines starting with `>` or `!` are not Lawicel commands, so a standard tool on the same
+//! - `?\r`: the image's counters. It answers `=` and up to 12 counters (8 hex each, a space
+//!   before each): the node's statistics, in the order the image documents.
+//!
+//! Lines starting with `>`, `!`, `?` or `=` are not Lawicel commands, so a standard tool on the same
 //! line (`slcand`) never sends them; the image acts on them only when it was booted for
 //! lockstep.
 
 use crate::frame::{Frame, Id};
 
-/// Longest line this module writes or accepts, CR included: the lockstep poll's answer (a
-/// frame is at most 31: `T`, 8 id digits, the length, 16 data digits, a timestamp, CR).
-pub const MAX_LINE: usize = 1 + 8 + 1 + 8 + 1 + 16 + 1;
+/// Longest line this module writes or accepts, CR included: the lockstep counters answer
+/// (a frame is at most 31: `T`, 8 id digits, the length, 16 data digits, a timestamp, CR).
+pub const MAX_LINE: usize = 1 + MAX_COUNTERS * 9 + 1;
+
+/// Most counters one `=` answer carries.
+pub const MAX_COUNTERS: usize = 12;
 
 /// Carriage return: ends every line.
 pub const CR: u8 = b'\r';
@@ -151,6 +157,21 @@ pub fn encode_time(now_ns: u64, out: &mut [u8]) -> Result<usize, SlcanError> {
     Ok(w.n)
 }
 
+/// Write the counters answer `= C1 C2 ...\r` (at most [`MAX_COUNTERS`]); returns its length.
+pub fn encode_counters(values: &[u32], out: &mut [u8]) -> Result<usize, SlcanError> {
+    if values.len() > MAX_COUNTERS {
+        return Err(SlcanError::TooLong);
+    }
+    let mut w = Out { buf: out, n: 0 };
+    w.byte(b'=')?;
+    for &v in values {
+        w.byte(b' ')?;
+        w.hex(u64::from(v), 8)?;
+    }
+    w.byte(CR)?;
+    Ok(w.n)
+}
+
 /// Write the lockstep poll's answer `!C K D\r` (see the module docs); returns its length.
 pub fn encode_polled(
     counts: u32,
@@ -206,6 +227,15 @@ pub enum Line {
         /// The node's next deadline, ns.
         deadline_ns: Option<u64>,
     },
+    /// Lockstep: the counters, please (host to image).
+    CountersPlease,
+    /// Lockstep: the counters (image to host).
+    Counters {
+        /// The values (the first `len`).
+        values: [u32; MAX_COUNTERS],
+        /// How many.
+        len: u8,
+    },
     /// Any other command, its letter first (e.g. `S8`, `O`, `C`, `V`, `Z1`, `z`).
     Command(Command),
 }
@@ -254,6 +284,26 @@ pub fn decode_line(line: &[u8], refusal: bool) -> Result<Line, SlcanError> {
         b'T' | b'R' => 8,
         b'>' => return parse_hex(rest).map(Line::Time),
         b'!' if rest.is_empty() => return Ok(Line::Poll),
+        b'?' if rest.is_empty() => return Ok(Line::CountersPlease),
+        b'=' => {
+            let mut values = [0u32; MAX_COUNTERS];
+            let mut len = 0;
+            for field in rest.split(|&c| c == b' ').skip(1) {
+                let slot = values.get_mut(len).ok_or(SlcanError::TooLong)?;
+                if field.len() != 8 {
+                    return Err(SlcanError::BadLength);
+                }
+                *slot = parse_hex(field)? as u32;
+                len += 1;
+            }
+            if rest.first() != Some(&b' ') && !rest.is_empty() {
+                return Err(SlcanError::BadLength);
+            }
+            return Ok(Line::Counters {
+                values,
+                len: len as u8,
+            });
+        }
         b'!' => {
             let (Some(c), Some(b' '), Some(k), Some(b' '), Some(d)) = (
                 rest.get(..8),
@@ -456,6 +506,14 @@ mod tests {
         let mut b = [0u8; MAX_LINE];
         let n = encode_time(1_000_000, &mut b).unwrap();
         assert_eq!(&b[..n], b">00000000000F4240\r");
+        let n = encode_counters(&[1, 0xABCD_EF01], &mut b).unwrap();
+        assert_eq!(&b[..n], b"= 00000001 ABCDEF01\r");
+        let got = decode_all(&b[..n]);
+        let mut values = [0; MAX_COUNTERS];
+        values[..2].copy_from_slice(&[1, 0xABCD_EF01]);
+        assert_eq!(got, [Ok(Line::Counters { values, len: 2 })]);
+        assert_eq!(decode_all(b"?\r"), [Ok(Line::CountersPlease)]);
+        assert_eq!(decode_all(b"= 1\r"), [Err(SlcanError::BadLength)]);
         let n = encode_polled(0xFFFF, 16, Some(20_000_000), &mut b).unwrap();
         assert_eq!(&b[..n], b"!0000FFFF 00000010 0000000001312D00\r");
     }
@@ -475,7 +533,7 @@ mod tests {
                 Err(SlcanError::BadHex),
             ]
         );
-        let mut long = std::vec![b't'; 100];
+        let mut long = std::vec![b't'; 300];
         long.extend_from_slice(b"\rt1230\r");
         let got = decode_all(&long);
         assert_eq!(got[0], Err(SlcanError::TooLong));

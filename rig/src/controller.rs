@@ -383,6 +383,24 @@ impl<'a, B: CanBus> SoftController<'a, B> {
     }
 }
 
+/// A controller in the loop: the soft controller, or the emulated board
+/// ([`crate::pil::PilController`]). Runs that report the controller's counters take either.
+pub trait ControllerParty: Party {
+    /// The node's counters (the emulated board is asked over its line).
+    fn node_stats(&mut self) -> Result<NodeStats, RigError>;
+    /// The bus-side counters.
+    fn link_stats(&self) -> LinkStats;
+}
+
+impl<B: CanBus> ControllerParty for SoftController<'_, B> {
+    fn node_stats(&mut self) -> Result<NodeStats, RigError> {
+        Ok(self.stats())
+    }
+    fn link_stats(&self) -> LinkStats {
+        self.link()
+    }
+}
+
 impl<B: CanBus> Party for SoftController<'_, B> {
     fn poll(&mut self, now_ns: u64) -> Result<(), RigError> {
         self.step(now_ns);

@@ -17,6 +17,8 @@
 //! - [`controller`]: the soft controller (the firmware's node on Linux), its banks, jitter.
 //! - [`robots`]: the robot parties; lockstep is hil-sim's one [`ganglion_hil_sim::gate`].
 //! - [`hexapod`]: the simulated hexapod with the operator that places it per episode.
+//! - [`pil`]: processor in the loop, the compiled Cortex-M7 image under QEMU as the
+//!   controller party (SLCAN over its UART), byte-identical to the soft controller.
 
 pub mod controller;
 pub mod hexapod;
@@ -25,7 +27,7 @@ pub mod robots;
 pub mod run;
 pub mod sched;
 
-pub use controller::{node_config, Banks, RobotKind, SoftController};
+pub use controller::{node_config, Banks, ControllerParty, RobotKind, SoftController};
 pub use robots::RobotParty;
 pub use sched::{Party, RigError, Scheduler};
 

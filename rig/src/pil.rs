@@ -12,8 +12,14 @@
 //! polls it, and answers with the node's frames and `!counts ticks deadline`. Those are the
 //! soft controller's calls ([`crate::controller::SoftController::step`]) in the same order
 //! at the same times, so a seeded run gives the simulator the same frames at the same
-//! instants: the logs are byte-identical (`tests/tests/pil.rs`). A poll with nothing
-//! received and no deadline passed is a no-op for the node, so it is not sent.
+//! instants: the logs are byte-identical (`tests/tests/pil.rs`).
+//!
+//! Each exchange costs a few milliseconds of QEMU's serial path, so the party sends only the
+//! exchanges that can change what the node sends: a poll with no tick due gives nothing, and
+//! actuator feedback and IMU/mocap frames only update the node's tables (its `on_frame`
+//! does not read the time, and its tick counter moves only in `poll`), so those frames wait
+//! and go, in order, with the next exchange. SYNC, link, bulk and other frames, and a passed
+//! deadline, exchange at once. The identity test checks that this changes nothing.
 //!
 //! `-icount shift=1`: the emulated clock advances 2 ns per instruction (500 MIPS, the M7's
 //! 480 MHz at one instruction per cycle). It does not model caches, flash wait states, bus
@@ -26,11 +32,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use crate::controller::{LinkStats, Outbox};
+use crate::controller::{ControllerParty, LinkStats, Outbox};
 use crate::sched::{Party, RigError};
 use ganglion_firmware::board::boot::{encode_region, BootConfig};
-use ganglion_firmware::node::{NodeConfig, TickSource};
+use ganglion_firmware::node::{NodeConfig, NodeStats, TickSource};
 use ganglion_protocol::frame::{CanBus, Frame};
+use ganglion_protocol::ids::Class;
 use ganglion_protocol::slcan::{self, Decoder, Line, MAX_LINE};
 
 /// Where the boot block goes (the AN500's PSRAM).
@@ -153,6 +160,8 @@ pub struct PilController<B: CanBus> {
     deadline: Option<u64>,
     ticks: u32,
     started: bool,
+    /// Passive frames waiting for the next exchange.
+    pending: Vec<Frame>,
     dir: PathBuf,
     failed: Option<String>,
 }
@@ -224,6 +233,7 @@ impl<B: CanBus> PilController<B> {
             deadline: None,
             ticks: 0,
             started: false,
+            pending: Vec::new(),
             dir,
             failed: None,
         })
@@ -336,12 +346,13 @@ impl<B: CanBus> PilController<B> {
 
     /// The same pass as the soft controller's step.
     fn step(&mut self, now_ns: u64) -> Result<(), RigError> {
-        let mut frames = Vec::new();
+        let mut active = false;
         loop {
             match self.bus.try_recv(now_ns) {
                 Ok(Some(f)) => {
                     self.link.rx_frames += 1;
-                    frames.push(f);
+                    active |= !matches!(Class::of(f.id()), Class::ActuatorFeedback | Class::Sensor);
+                    self.pending.push(f);
                 }
                 Ok(None) => break,
                 Err(_) => {
@@ -350,14 +361,14 @@ impl<B: CanBus> PilController<B> {
                 }
             }
         }
-        // Nothing in and no tick due: the node's poll would do nothing (see the module doc).
-        let idle = frames.is_empty()
-            && self.started
-            && (self.sync || self.deadline.is_some_and(|d| now_ns < d));
+        // Nothing that makes the node send, and no tick due (see the module doc).
+        let idle =
+            !active && self.started && (self.sync || self.deadline.is_some_and(|d| now_ns < d));
         if idle {
             self.serial.skipped += 1;
         } else {
             self.started = true;
+            let frames = std::mem::take(&mut self.pending);
             self.exchange(now_ns, &frames)?;
         }
         self.link.outbox_max = self.link.outbox_max.max(self.outbox.len());
@@ -365,6 +376,27 @@ impl<B: CanBus> PilController<B> {
         self.link.tx_frames += sent;
         self.link.tx_lost += lost;
         Ok(())
+    }
+
+    /// The node's counters and whether its boot bank was refused, asked over the line.
+    pub fn counters(&mut self) -> Result<(NodeStats, bool), RigError> {
+        self.send(b"?\r")?;
+        loop {
+            match self.line()? {
+                Line::Counters { values, len } => {
+                    let v = values.get(..usize::from(len)).unwrap_or(&[]);
+                    let refused = v.get(NodeStats::COUNTERS).is_some_and(|&r| r != 0);
+                    return Ok((NodeStats::from_counters(v), refused));
+                }
+                // A frame the image had queued before the question (none in lockstep).
+                Line::Frame { frame, .. } => self.outbox.push(frame),
+                other => {
+                    return Err(rig_err(format!(
+                        "unexpected line from the emulated board: {other:?}"
+                    )))
+                }
+            }
+        }
     }
 
     /// Close the line (the image prints its counters and exits) and wait for QEMU; returns
@@ -449,6 +481,15 @@ fn accept(listener: &UnixListener, timeout: Duration) -> Result<UnixStream, RigE
             }
             Err(e) => return Err(rig_err(format!("the emulated board did not connect: {e}"))),
         }
+    }
+}
+
+impl<B: CanBus> ControllerParty for PilController<B> {
+    fn node_stats(&mut self) -> Result<NodeStats, RigError> {
+        Ok(self.counters()?.0)
+    }
+    fn link_stats(&self) -> LinkStats {
+        self.link
     }
 }
 

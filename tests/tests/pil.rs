@@ -8,11 +8,19 @@
 //! without them the tests fail, they do not skip. Run with `--nocapture` for the figures.
 
 use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
+use ganglion_bus::{BusSpec, OpenBus};
 use ganglion_hil_sim::hexapod::{HexapodParams, Terrain};
 use ganglion_hil_sim::node::SimNodeConfig;
+use ganglion_hil_sim::realism::HexapodRealism;
 use ganglion_hil_sim::run::{HexapodRun, RunSpec, SnakeRun};
 use ganglion_hil_sim::snake::PegArrayParams;
+use ganglion_host::bustrain::{
+    run_with_controller, BusEvaluator, BusOutcome, ControllerChoice, RigReport,
+};
+use ganglion_host::uploader::UploadOptions;
 use ganglion_protocol::msg::Mode;
+use ganglion_protocol::transfer::FrameKind;
+use ganglion_rig::hexapod::HexapodSimConfig;
 use ganglion_rig::pil::{build_image, PilConfig, PilController};
 use ganglion_rig::run::LockstepRun;
 use ganglion_rig::{node_config, Banks, Party, RobotKind, SoftController};
@@ -127,4 +135,88 @@ fn the_image_and_the_soft_controller_give_identical_snake_logs() {
     let cost = identical(&spec, RobotKind::Snake, Mode::Baseline, None);
     // The snake's period is pi/160 s (19.6 ms: 9.4 M cycles at 480 MHz).
     assert!(cost.2 < 9_400_000, "{cost:?}");
+}
+
+/// Upload `blob` over the in-memory bus into the controller `choice` and score `episodes`
+/// greedy episodes at the deployed action range on the 10° slope, the realistic robot.
+fn slope_episodes(
+    blob: &[u8],
+    episodes: usize,
+    choice: &ControllerChoice,
+) -> (
+    ganglion_host::uploader::UploadReport,
+    Vec<BusOutcome>,
+    RigReport,
+) {
+    let mut open = OpenBus::open(&BusSpec::Mem { fd: false }, None).unwrap();
+    let mut ev =
+        BusEvaluator::new(blob, UploadOptions::classic(0), episodes, 250, 25, false).unwrap();
+    let sim = HexapodSimConfig {
+        terrain: Terrain::Slope(10.0),
+        seed: 11,
+        realism: HexapodRealism::REALISTIC,
+        ..HexapodSimConfig::default()
+    };
+    let limit = (episodes as u64 + 6) * 275 * 20_000_000;
+    let rig = run_with_controller(
+        &mut open,
+        0,
+        FrameKind::Classic,
+        sim,
+        &mut ev,
+        limit,
+        |_| {},
+        choice,
+    )
+    .unwrap();
+    (ev.upload.expect("upload report"), ev.outcomes, rig)
+}
+
+#[test]
+fn a_policy_uploaded_over_the_bus_into_the_image_stabilises_the_hexapod_on_a_slope() {
+    let blob = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/fixtures/hexapod-slope10.gnw"
+    ))
+    .unwrap();
+    let episodes = 3;
+    let t0 = std::time::Instant::now();
+    let (soft_up, soft, soft_rig) = slope_episodes(&blob, episodes, &ControllerChoice::Soft);
+    let soft_s = t0.elapsed().as_secs_f64();
+    let t0 = std::time::Instant::now();
+    let (up, pil, rig) = slope_episodes(&blob, episodes, &ControllerChoice::Pil(image()));
+    let pil_s = t0.elapsed().as_secs_f64();
+    println!("upload into the image: {up}");
+    for (s, p) in soft.iter().zip(&pil) {
+        println!("soft {s:?}\npil  {p:?}");
+    }
+    let rate =
+        |o: &[BusOutcome]| o.iter().filter(|o| o.success).count() as f64 / o.len().max(1) as f64;
+    println!(
+        "stabilised on the 10° slope (realism on, seed 11): image {:.0} %, soft controller {:.0} % of {episodes}; \
+         bus time {:.1} s; wall {pil_s:.1} s with the image, {soft_s:.1} s soft; image counters {:?}",
+        100.0 * rate(&pil),
+        100.0 * rate(&soft),
+        rig.bus_seconds,
+        rig.controller
+    );
+    assert_eq!(
+        up.live.crc32,
+        ganglion_protocol::crc::transfer_crc(&blob),
+        "the image runs the uploaded blob"
+    );
+    assert_eq!(up.live, soft_up.live);
+    assert_eq!(rig.controller.swaps, 1, "one swap, at a tick boundary");
+    assert_eq!((rig.controller.overruns, rig.controller.trips), (0, 0));
+    assert_eq!(pil, soft, "the same episodes, start for start");
+    assert_eq!(
+        rig.controller, soft_rig.controller,
+        "the same node counters"
+    );
+    assert_eq!(rig.bus_seconds, soft_rig.bus_seconds);
+    assert!(
+        rate(&pil) >= 2.0 / 3.0,
+        "the image stabilised {:.0} %",
+        100.0 * rate(&pil)
+    );
 }

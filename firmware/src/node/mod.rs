@@ -136,6 +136,48 @@ pub struct NodeStats {
     pub episodes: u32,
 }
 
+impl NodeStats {
+    /// Counters in [`NodeStats::COUNTERS`]: the order the emulated board reports them in
+    /// (SLCAN lockstep `=` line) and [`NodeStats::from_counters`] reads.
+    pub const COUNTERS: usize = 11;
+
+    /// The counters as a list: ticks, last_tick, overruns, trips, swaps, last_swap_tick,
+    /// swaps_refused, tx_dropped, link_errors, policy_errors, episodes.
+    pub fn to_counters(&self) -> [u32; NodeStats::COUNTERS] {
+        [
+            self.ticks,
+            self.last_tick,
+            self.overruns,
+            self.trips,
+            self.swaps,
+            self.last_swap_tick,
+            self.swaps_refused,
+            self.tx_dropped,
+            self.link_errors,
+            self.policy_errors,
+            self.episodes,
+        ]
+    }
+
+    /// Back from [`NodeStats::to_counters`]'s order (missing values read 0).
+    pub fn from_counters(v: &[u32]) -> NodeStats {
+        let at = |k: usize| v.get(k).copied().unwrap_or(0);
+        NodeStats {
+            ticks: at(0),
+            last_tick: at(1),
+            overruns: at(2),
+            trips: at(3),
+            swaps: at(4),
+            last_swap_tick: at(5),
+            swaps_refused: at(6),
+            tx_dropped: at(7),
+            link_errors: at(8),
+            policy_errors: at(9),
+            episodes: at(10),
+        }
+    }
+}
+
 /// The controller node.
 pub struct Node<'a> {
     cfg: NodeConfig,

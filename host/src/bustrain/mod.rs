@@ -55,7 +55,8 @@ mod run;
 pub use evaluate::{BusEvaluator, BusOutcome};
 pub(crate) use run::train_alone;
 pub use run::{
-    run_with_simulated_robot, train_with_simulated_robot, HostParty, RigReport, SimRunResult,
+    run_with_controller, run_with_simulated_robot, train_with_simulated_robot, ControllerChoice,
+    HostParty, RigReport, SimRunResult,
 };
 
 /// Why a run on the bus (training, evaluation, the demo's upload) failed.

@@ -92,9 +92,43 @@ pub fn run_with_simulated_robot(
     sim: ganglion_rig::hexapod::HexapodSimConfig,
     host: &mut dyn HostParty,
     limit_ns: u64,
-    mut each: impl FnMut(&dyn HostParty),
+    each: impl FnMut(&dyn HostParty),
 ) -> Result<RigReport> {
-    use ganglion_rig::{node_config, Banks, RobotKind, Scheduler, SoftController};
+    run_with_controller(
+        open,
+        node,
+        link,
+        sim,
+        host,
+        limit_ns,
+        each,
+        &ControllerChoice::Soft,
+    )
+}
+
+/// Which controller runs in the loop.
+#[derive(Clone, Debug)]
+pub enum ControllerChoice {
+    /// The firmware core on Linux (the soft controller).
+    Soft,
+    /// The compiled Cortex-M7 image under QEMU, on the in-memory bus (processor in the loop).
+    Pil(ganglion_rig::pil::PilConfig),
+}
+
+/// [`run_with_simulated_robot`] with the controller `choice`: the emulated board (lockstep
+/// on the in-memory bus) in place of the soft controller runs the same parties.
+#[allow(clippy::too_many_arguments)]
+pub fn run_with_controller(
+    open: &mut ganglion_bus::OpenBus,
+    node: u8,
+    link: ganglion_protocol::transfer::FrameKind,
+    sim: ganglion_rig::hexapod::HexapodSimConfig,
+    host: &mut dyn HostParty,
+    limit_ns: u64,
+    mut each: impl FnMut(&dyn HostParty),
+    choice: &ControllerChoice,
+) -> Result<RigReport> {
+    use ganglion_rig::{node_config, Banks, ControllerParty, RobotKind, Scheduler, SoftController};
     // Receivers first: vcan drops frames nobody is bound to.
     let mut robot_bus = open.endpoint("robot")?;
     // The robot takes only its commands and the episode announcements, as module firmware
@@ -108,7 +142,17 @@ pub fn run_with_simulated_robot(
     let mut cfg = node_config(RobotKind::Hexapod, Mode::Baseline, true);
     cfg.node = node;
     cfg.link = link;
-    let mut ctl = SoftController::new(cfg, &mut banks, ctl_bus);
+    let mut ctl: Box<dyn ControllerParty + '_> = match choice {
+        ControllerChoice::Soft => Box::new(SoftController::new(cfg, &mut banks, ctl_bus)),
+        ControllerChoice::Pil(p) => {
+            if !matches!(open.spec(), ganglion_bus::BusSpec::Mem { .. }) {
+                return Err(BusRunError::NotInMemory);
+            }
+            Box::new(ganglion_rig::pil::PilController::start(
+                p, &cfg, None, ctl_bus,
+            )?)
+        }
+    };
     let mut robot = Some(ganglion_rig::hexapod::HexapodSim::new(
         robot_bus,
         ganglion_rig::hexapod::HexapodSimConfig { node, ..sim },
@@ -152,10 +196,14 @@ pub fn run_with_simulated_robot(
         }
         let r = match robot.as_mut() {
             Some(r) => sched.step(
-                &mut [r as &mut dyn Party, &mut ctl, &mut host_side],
+                &mut [
+                    r as &mut dyn Party,
+                    &mut *ctl as &mut dyn Party,
+                    &mut host_side,
+                ],
                 u64::MAX,
             ),
-            None => sched.step(&mut [&mut ctl as &mut dyn Party, &mut host_side], u64::MAX),
+            None => sched.step(&mut [&mut *ctl as &mut dyn Party, &mut host_side], u64::MAX),
         };
         if let Some(e) = host_side.error.take() {
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -167,7 +215,7 @@ pub fn run_with_simulated_robot(
             };
             return Err(BusRunError::Host {
                 seconds: sched.now() as f64 / 1e9,
-                controller: ctl.stats(),
+                controller: ctl.node_stats().unwrap_or_default(),
                 robot: sim,
                 source: Box::new(e),
             });
@@ -184,8 +232,8 @@ pub fn run_with_simulated_robot(
         return Err(BusRunError::SimulatorStopped);
     }
     Ok(RigReport {
-        controller: ctl.stats(),
-        link: ctl.link(),
+        controller: ctl.node_stats()?,
+        link: ctl.link_stats(),
         sim: sim_stats,
         bus_seconds: sched.now() as f64 / 1e9,
     })

@@ -340,7 +340,7 @@ impl WallStats {
             ));
         }
         if let Some(c) = &self.controller {
-            s.push_str("\n");
+            s.push('\n');
             s.push_str(c);
         }
         s

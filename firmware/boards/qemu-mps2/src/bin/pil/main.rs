@@ -29,7 +29,7 @@ use cortex_m_semihosting::{debug, hprintln};
 use ganglion_firmware::board::boot::{self, BootConfig};
 use ganglion_firmware::board::{self, Board, BoardStats, CanDriver, Clock, RecvError};
 use ganglion_firmware::nn::{PolicyBank, MAX_BLOB_LEN};
-use ganglion_firmware::node::{Node, TickSource};
+use ganglion_firmware::node::{Node, NodeStats, TickSource};
 use ganglion_protocol::msg::{ErrorCode, Mode};
 use ganglion_protocol::robot::RobotKind;
 use ganglion_protocol::slcan::Line;
@@ -95,7 +95,8 @@ fn robot_name(r: RobotKind) -> &'static str {
 }
 
 /// The host's lockstep: `>T` sets the time, frames go to the node at that time, `!` polls
-/// and answers with the node's frames and `!counts ticks deadline`; `C` ends the run.
+/// and answers with the node's frames and `!counts ticks deadline`; `?` answers the node's
+/// counters; `C` ends the run.
 fn lockstep(node: &mut Node<'_>, port: &mut SlcanPort, clock: &mut SysTickClock) -> BoardStats {
     let mut stats = BoardStats::default();
     let mut now = 0u64;
@@ -113,6 +114,19 @@ fn lockstep(node: &mut Node<'_>, port: &mut SlcanPort, clock: &mut SysTickClock)
                 board::flush(node, port, &mut stats);
                 let counts = u32::try_from(c1 - c0).unwrap_or(u32::MAX);
                 port.send_polled(counts, node.stats().ticks, node.next_deadline());
+                port.drain();
+            }
+            Ok(Line::CountersPlease) => {
+                // The node's statistics in NodeStats::to_counters' order, then whether the
+                // boot bank was refused.
+                let mut v = [0u32; NodeStats::COUNTERS + 1];
+                for (d, s) in v.iter_mut().zip(node.stats().to_counters()) {
+                    *d = s;
+                }
+                if let Some(last) = v.last_mut() {
+                    *last = u32::from(node.boot_refusal().is_some());
+                }
+                port.send_counters(&v);
                 port.drain();
             }
             Ok(Line::Command(c)) if c.letter() == b'C' => {

@@ -93,6 +93,14 @@ impl SlcanPort {
         }
     }
 
+    /// Queue the lockstep counters answer.
+    pub fn send_counters(&mut self, values: &[u32]) {
+        let mut b = [0u8; MAX_LINE];
+        if let Ok(n) = slcan::encode_counters(values, &mut b) {
+            self.queue(b.get(..n).unwrap_or(&[]));
+        }
+    }
+
     /// Answer an adapter command as a Lawicel adapter does.
     fn answer(&mut self, cmd: &slcan::Command) {
         match cmd.letter() {
@@ -145,6 +153,9 @@ impl SlcanPort {
                 return l;
             }
             self.pump();
+            // QEMU runs WFE as a yield of the emulated CPU: its I/O thread then delivers the
+            // next byte at once instead of after the CPU's time slice.
+            cortex_m::asm::wfe();
         }
     }
 }
@@ -166,7 +177,13 @@ impl CanDriver for SlcanPort {
                 Ok(Line::Frame { frame, .. }) => return Some(Ok(frame)),
                 // Remote frames, acks and adapter commands are not frames for the node.
                 Ok(Line::Remote { .. } | Line::Ack | Line::Refused | Line::Command(_)) => {}
-                Ok(Line::Time(_) | Line::Poll | Line::Polled { .. }) => {
+                Ok(
+                    Line::Time(_)
+                    | Line::Poll
+                    | Line::Polled { .. }
+                    | Line::CountersPlease
+                    | Line::Counters { .. },
+                ) => {
                     self.stray_lockstep = self.stray_lockstep.wrapping_add(1);
                 }
                 Err(e) => return Some(Err(e)),
