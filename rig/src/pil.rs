@@ -192,6 +192,18 @@ impl<B: CanBus> PilController<B> {
         policy: Option<&[u8]>,
         bus: B,
     ) -> Result<Self, RigError> {
+        let region = encode_region(&BootConfig::from_node_config(node, true), policy);
+        PilController::start_with_boot_block(cfg, node.tick == TickSource::Sync, &region, bus)
+    }
+
+    /// Boot with `region` as the boot block, as it is (a test can damage it); `sync`: its
+    /// node ticks on SYNC.
+    pub fn start_with_boot_block(
+        cfg: &PilConfig,
+        sync: bool,
+        region: &[u8],
+        bus: B,
+    ) -> Result<Self, RigError> {
         if !cfg.image.is_file() {
             return Err(rig_err(format!(
                 "no firmware image at {} (build it: cd firmware/boards/qemu-mps2 && cargo build --release --bin pil)",
@@ -200,7 +212,6 @@ impl<B: CanBus> PilController<B> {
         }
         let dir = temp_dir().map_err(|e| rig_err(format!("temporary directory: {e}")))?;
         let boot = dir.join("boot.bin");
-        let region = encode_region(&BootConfig::from_node_config(node, true), policy);
         std::fs::write(&boot, region).map_err(|e| rig_err(format!("{}: {e}", boot.display())))?;
         let sock = dir.join("slcan.sock");
         let listener =
@@ -229,7 +240,7 @@ impl<B: CanBus> PilController<B> {
             link: LinkStats::default(),
             serial: SerialStats::default(),
             cost: TickCost::default(),
-            sync: node.tick == TickSource::Sync,
+            sync,
             deadline: None,
             ticks: 0,
             started: false,

@@ -9,6 +9,7 @@
 
 use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
 use ganglion_bus::{BusSpec, OpenBus};
+use ganglion_firmware::board::boot::{self, encode_region, BootConfig};
 use ganglion_hil_sim::hexapod::{HexapodParams, Terrain};
 use ganglion_hil_sim::node::SimNodeConfig;
 use ganglion_hil_sim::realism::HexapodRealism;
@@ -49,13 +50,13 @@ fn run<S: RunSpec, C: Party>(spec: &S, make: impl FnOnce(MemEndpoint) -> C) -> (
 }
 
 /// The soft controller's log and the image's for `robot` in `mode` (with `policy` flashed),
-/// asserted identical; returns the image's instructions per tick (p50, p99, max).
+/// asserted identical; returns the image's instructions per tick (p50, p99, max) and the log.
 fn identical<S: RunSpec>(
     spec: &S,
     robot: RobotKind,
     mode: Mode,
     policy: Option<&[u8]>,
-) -> (u64, u64, u64) {
+) -> ((u64, u64, u64), String) {
     let cfg = node_config(robot, mode, true);
     let mut banks = match policy {
         Some(p) => Banks::with_policy(p).unwrap(),
@@ -97,7 +98,7 @@ fn identical<S: RunSpec>(
         );
     }
     assert_eq!(soft_log, pil_log, "byte-identical simulator logs");
-    cost
+    (cost, pil_log)
 }
 
 #[test]
@@ -111,30 +112,133 @@ fn the_image_and_the_soft_controller_give_identical_hexapod_logs() {
         },
         ..HexapodRun::default()
     };
-    let base = identical(&spec, RobotKind::Hexapod, Mode::Baseline, None);
+    let (base, _) = identical(&spec, RobotKind::Hexapod, Mode::Baseline, None);
     let blob = std::fs::read(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/fixtures/hexapod-slope10.gnw"
     ))
     .unwrap();
-    let learned = identical(&spec, RobotKind::Hexapod, Mode::Learned, Some(&blob));
+    let (learned, _) = identical(&spec, RobotKind::Hexapod, Mode::Learned, Some(&blob));
     // The learned tick runs six legs of the 128-wide network: far more work than the CPG.
     assert!(learned.0 > 2 * base.0, "{learned:?} vs {base:?}");
     // Within the 20 ms tick at 480 MHz (9.6 M cycles), one instruction per cycle.
     assert!(learned.2 < 9_600_000, "{learned:?}");
 }
 
+/// The authors' trained snake actor (data/deep-sea-snake), quantised as `policy
+/// import-paper` does.
+fn authors_actor() -> Vec<u8> {
+    let path = ganglion_data::path("deep-sea-snake/converted/model-50000.weights.json").unwrap();
+    let json = ganglion_data::read_text(&path).unwrap();
+    ganglion_firmware::nn::quant::reference_blobs(&json)
+        .unwrap()
+        .1
+}
+
+/// The centroid's forward progress of a snake run's log (first and last row's position,
+/// along the body's start heading as the simulator reports it: columns 2 and 3 are x, y).
+fn progress(log: &str, spec: &SnakeRun) -> f64 {
+    let row = |l: &str| -> (f64, f64) {
+        let v: Vec<f64> = l
+            .split(',')
+            .map(|x| x.parse().unwrap_or(f64::NAN))
+            .collect();
+        (v[2], v[3])
+    };
+    let (a, b) = (
+        row(log.lines().nth(1).unwrap()),
+        row(log.lines().last().unwrap()),
+    );
+    let dir = ganglion_hil_sim::snake::travel_direction(&spec.world());
+    ganglion_hil_sim::snake::forward_progress(dir, [a.0, a.1, 0.0], [b.0, b.1, 0.0])
+}
+
 #[test]
 fn the_image_and_the_soft_controller_give_identical_snake_logs() {
     let spec = SnakeRun {
-        seconds: 2.0,
+        seconds: 4.0,
         seed: 3,
         pegs: Some(PegArrayParams::default()),
         ..SnakeRun::default()
     };
-    let cost = identical(&spec, RobotKind::Snake, Mode::Baseline, None);
+    // The compliant controller, then the authors' actor in the image's flash slot.
+    let (compliant, log) = identical(&spec, RobotKind::Snake, Mode::Baseline, None);
+    let actor = authors_actor();
+    let (learned, alog) = identical(&spec, RobotKind::Snake, Mode::Learned, Some(&actor));
+    let (p, q) = (progress(&log, &spec), progress(&alog, &spec));
+    println!(
+        "through the pegs in {} s: compliant {p:.3} m, the authors' actor {q:.3} m forward",
+        spec.seconds
+    );
+    // Both drive the snake forward between the pegs (0.26 m per 4.9 s on open ground).
+    assert!(p > 0.1 && q > 0.1, "compliant {p:.3} m, actor {q:.3} m");
+    assert!(
+        learned.0 > compliant.0,
+        "the actor adds inference: {learned:?} vs {compliant:?}"
+    );
     // The snake's period is pi/160 s (19.6 ms: 9.4 M cycles at 480 MHz).
-    assert!(cost.2 < 9_400_000, "{cost:?}");
+    assert!(learned.2 < 9_400_000, "{learned:?}");
+}
+
+#[test]
+fn a_wrong_robot_or_damaged_flash_slot_boots_the_baseline_and_says_so() {
+    let spec = HexapodRun {
+        seconds: 1.0,
+        seed: 2,
+        ..HexapodRun::default()
+    };
+    let cfg = node_config(RobotKind::Hexapod, Mode::Learned, true);
+    // What the baseline gait gives (the soft controller with no policy, learned mode).
+    let mut banks = Banks::new();
+    let (baseline, _) = run(&spec, |ep| SoftController::new(cfg, &mut banks, ep));
+    let snake = authors_actor();
+    let hexapod = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/fixtures/hexapod-slope10.gnw"
+    ))
+    .unwrap();
+    let good = encode_region(&BootConfig::from_node_config(&cfg, true), Some(&hexapod));
+    // A flipped weight byte after the slot was written: the slot's CRC-32C fails.
+    let mut flipped = good.clone();
+    let at = boot::SLOT_OFFSET + boot::SLOT_HEADER_LEN + hexapod.len() / 2;
+    flipped[at] ^= 0x20;
+    // The same flip written with a fresh slot CRC: the blob's own CRC-32 fails at load.
+    let mut bad_blob = hexapod.clone();
+    bad_blob[hexapod.len() / 2] ^= 0x20;
+    let cases: [(&str, Vec<u8>); 3] = [
+        (
+            "a snake blob",
+            encode_region(&BootConfig::from_node_config(&cfg, true), Some(&snake)),
+        ),
+        ("a flipped byte under the slot CRC", flipped),
+        (
+            "a flipped byte under the blob CRC",
+            encode_region(&BootConfig::from_node_config(&cfg, true), Some(&bad_blob)),
+        ),
+    ];
+    let pil_cfg = image();
+    for (what, region) in cases {
+        let (log, mut pil) = run(&spec, |ep| {
+            PilController::start_with_boot_block(&pil_cfg, true, &region, ep).unwrap()
+        });
+        let (stats, refused) = pil.counters().unwrap();
+        let printed = pil.finish().unwrap();
+        println!("{what}: {}", printed.lines().next().unwrap_or(""));
+        assert!(refused, "{what}: the image did not report the refusal");
+        assert!(
+            printed.contains("policy refused (baseline gait)"),
+            "{what}: {printed}"
+        );
+        assert_eq!(stats.policy_errors, 0, "{what}: no policy ran");
+        assert_eq!(log, baseline, "{what}: the image ran the baseline gait");
+    }
+    // The good block boots the policy (and moves the robot differently).
+    let (log, mut pil) = run(&spec, |ep| {
+        PilController::start_with_boot_block(&pil_cfg, true, &good, ep).unwrap()
+    });
+    let (_, refused) = pil.counters().unwrap();
+    assert!(!refused && pil.finish().unwrap().contains("policy live"));
+    assert_ne!(log, baseline);
 }
 
 /// Upload `blob` over the in-memory bus into the controller `choice` and score `episodes`
