@@ -147,7 +147,7 @@ pub struct SerialStats {
 
 /// The emulated board in lockstep on a bus endpoint.
 pub struct PilController<B: CanBus> {
-    child: Child,
+    emu: Emulator,
     writer: UnixStream,
     reader: BufReader<UnixStream>,
     decoder: Decoder,
@@ -162,7 +162,6 @@ pub struct PilController<B: CanBus> {
     started: bool,
     /// Passive frames waiting for the next exchange.
     pending: Vec<Frame>,
-    dir: PathBuf,
     failed: Option<String>,
 }
 
@@ -204,34 +203,13 @@ impl<B: CanBus> PilController<B> {
         region: &[u8],
         bus: B,
     ) -> Result<Self, RigError> {
-        if !cfg.image.is_file() {
-            return Err(rig_err(format!(
-                "no firmware image at {} (build it: cd firmware/boards/qemu-mps2 && cargo build --release --bin pil)",
-                cfg.image.display()
-            )));
-        }
-        let dir = temp_dir().map_err(|e| rig_err(format!("temporary directory: {e}")))?;
-        let boot = dir.join("boot.bin");
-        std::fs::write(&boot, region).map_err(|e| rig_err(format!("{}: {e}", boot.display())))?;
-        let sock = dir.join("slcan.sock");
-        let listener =
-            UnixListener::bind(&sock).map_err(|e| rig_err(format!("{}: {e}", sock.display())))?;
-        let mut child = spawn_qemu(cfg, &boot, &sock)?;
-        let writer = match accept(&listener, cfg.timeout) {
-            Ok(w) => w,
-            Err(e) => {
-                let _ = child.kill();
-                let _ = child.wait();
-                let _ = std::fs::remove_dir_all(&dir);
-                return Err(e);
-            }
-        };
+        let (emu, writer) = Emulator::boot_socket(cfg, region)?;
         let read_half = writer.try_clone().map_err(rig_err)?;
         read_half
             .set_read_timeout(Some(cfg.timeout))
             .map_err(rig_err)?;
         Ok(PilController {
-            child,
+            emu,
             writer,
             reader: BufReader::new(read_half),
             decoder: Decoder::new(),
@@ -245,7 +223,6 @@ impl<B: CanBus> PilController<B> {
             ticks: 0,
             started: false,
             pending: Vec::new(),
-            dir,
             failed: None,
         })
     }
@@ -312,10 +289,7 @@ impl<B: CanBus> PilController<B> {
     }
 
     fn exit_note(&mut self, what: &str) -> String {
-        match self.child.try_wait() {
-            Ok(Some(st)) => format!("{what} (qemu exited: {st})"),
-            _ => what.to_string(),
-        }
+        self.emu.exit_note(what)
     }
 
     /// One lockstep exchange at `now_ns` with the frames received.
@@ -414,8 +388,145 @@ impl<B: CanBus> PilController<B> {
     /// what it printed (the boot line and the counters).
     pub fn finish(mut self) -> Result<String, RigError> {
         let _ = self.send(b"C\r");
-        let mut text = String::new();
-        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        Ok(self.emu.finish(Duration::from_secs(10)))
+    }
+}
+
+/// The emulated board's process: QEMU running the image with its boot block, and the
+/// private directory of its files. Dropping it stops QEMU and removes the directory.
+pub struct Emulator {
+    child: Child,
+    dir: PathBuf,
+    /// What the image prints, collected by a thread (pseudo-terminal mode, where QEMU's own
+    /// stdout line naming the terminal had to be read first).
+    printed: Option<std::sync::Arc<std::sync::Mutex<String>>>,
+}
+
+/// Where the image's UART goes.
+enum SerialTo<'a> {
+    /// A unix socket this process listens on.
+    Socket(&'a Path),
+    /// A pseudo-terminal QEMU opens (`slcand` attaches to it).
+    Pty,
+}
+
+impl Emulator {
+    fn spawn(
+        cfg: &PilConfig,
+        region: &[u8],
+        serial: SerialTo<'_>,
+        dir: PathBuf,
+    ) -> Result<Emulator, RigError> {
+        if !cfg.image.is_file() {
+            let _ = std::fs::remove_dir_all(&dir);
+            return Err(rig_err(format!(
+                "no firmware image at {} (build it: cd firmware/boards/qemu-mps2 && cargo build --release --bin pil)",
+                cfg.image.display()
+            )));
+        }
+        let boot = dir.join("boot.bin");
+        std::fs::write(&boot, region).map_err(|e| rig_err(format!("{}: {e}", boot.display())))?;
+        let mut cmd = Command::new(&cfg.qemu);
+        cmd.args(["-machine", "mps2-an500", "-nographic", "-monitor", "none"])
+            .args(["-semihosting-config", "enable=on,target=native"])
+            .arg("-icount")
+            .arg(format!("shift={ICOUNT_SHIFT},align=off,sleep=off"));
+        match serial {
+            SerialTo::Socket(sock) => {
+                cmd.arg("-chardev")
+                    .arg(format!("socket,id=slcan,path={}", sock.display()))
+                    .args(["-serial", "chardev:slcan"]);
+            }
+            SerialTo::Pty => {
+                cmd.args(["-serial", "pty"]);
+            }
+        }
+        let child = cmd
+            .arg("-device")
+            .arg(format!(
+                "loader,file={},addr={BOOT_BLOCK_ADDR:#x},force-raw=on",
+                boot.display()
+            ))
+            .arg("-kernel")
+            .arg(&cfg.image)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .map_err(|e| {
+                rig_err(format!(
+                    "starting {}: {e} (install QEMU: apt-get install qemu-system-arm)",
+                    cfg.qemu.display()
+                ))
+            })?;
+        Ok(Emulator {
+            child,
+            dir,
+            printed: None,
+        })
+    }
+
+    /// Boot with the UART on a unix socket; returns the connected line.
+    pub fn boot_socket(cfg: &PilConfig, region: &[u8]) -> Result<(Emulator, UnixStream), RigError> {
+        let dir = temp_dir().map_err(|e| rig_err(format!("temporary directory: {e}")))?;
+        let sock = dir.join("slcan.sock");
+        let listener =
+            UnixListener::bind(&sock).map_err(|e| rig_err(format!("{}: {e}", sock.display())))?;
+        let emu = Emulator::spawn(cfg, region, SerialTo::Socket(&sock), dir)?;
+        let line = accept(&listener, cfg.timeout)?;
+        Ok((emu, line))
+    }
+
+    /// Boot with the UART on a pseudo-terminal; returns its path (`/dev/pts/N`), what Linux's
+    /// `slcand` attaches to.
+    pub fn boot_pty(cfg: &PilConfig, region: &[u8]) -> Result<(Emulator, PathBuf), RigError> {
+        let dir = temp_dir().map_err(|e| rig_err(format!("temporary directory: {e}")))?;
+        let mut emu = Emulator::spawn(cfg, region, SerialTo::Pty, dir)?;
+        // QEMU says on its stdout: "char device redirected to /dev/pts/N (label serial0)".
+        let Some(out) = emu.child.stdout.take() else {
+            return Err(rig_err("no stdout from qemu"));
+        };
+        let mut lines = BufReader::new(out).lines();
+        let pty = loop {
+            match lines.next() {
+                Some(Ok(l)) => {
+                    if let Some(p) = l.split_whitespace().find(|w| w.starts_with("/dev/pts/")) {
+                        break PathBuf::from(p);
+                    }
+                }
+                _ => {
+                    return Err(rig_err(
+                        emu.exit_note("qemu did not report its pseudo-terminal"),
+                    ))
+                }
+            }
+        };
+        // The rest is the image's semihosting output: collect it (and never let the pipe fill).
+        let printed = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+        let sink = printed.clone();
+        std::thread::spawn(move || {
+            for l in lines.map_while(Result::ok) {
+                if let Ok(mut p) = sink.lock() {
+                    p.push_str(&l);
+                    p.push('\n');
+                }
+            }
+        });
+        emu.printed = Some(printed);
+        Ok((emu, pty))
+    }
+
+    fn exit_note(&mut self, what: &str) -> String {
+        match self.child.try_wait() {
+            Ok(Some(st)) => format!("{what} (qemu exited: {st})"),
+            _ => what.to_string(),
+        }
+    }
+
+    /// Wait up to `grace` for QEMU to exit (the image exits when told to), else stop it;
+    /// returns what the image printed (semihosting).
+    pub fn finish(&mut self, grace: Duration) -> String {
+        let deadline = std::time::Instant::now() + grace;
         loop {
             match self.child.try_wait() {
                 Ok(Some(_)) => break,
@@ -429,14 +540,20 @@ impl<B: CanBus> PilController<B> {
                 }
             }
         }
+        let mut text = String::new();
         if let Some(mut out) = self.child.stdout.take() {
             let _ = out.read_to_string(&mut text);
         }
-        Ok(text)
+        if let Some(p) = &self.printed {
+            if let Ok(p) = p.lock() {
+                text.push_str(&p);
+            }
+        }
+        text
     }
 }
 
-impl<B: CanBus> Drop for PilController<B> {
+impl Drop for Emulator {
     fn drop(&mut self) {
         if let Ok(None) = self.child.try_wait() {
             let _ = self.child.kill();
@@ -444,34 +561,6 @@ impl<B: CanBus> Drop for PilController<B> {
         }
         let _ = std::fs::remove_dir_all(&self.dir);
     }
-}
-
-fn spawn_qemu(cfg: &PilConfig, boot: &Path, sock: &Path) -> Result<Child, RigError> {
-    Command::new(&cfg.qemu)
-        .args(["-machine", "mps2-an500", "-nographic", "-monitor", "none"])
-        .args(["-semihosting-config", "enable=on,target=native"])
-        .arg("-icount")
-        .arg(format!("shift={ICOUNT_SHIFT},align=off,sleep=off"))
-        .arg("-chardev")
-        .arg(format!("socket,id=slcan,path={}", sock.display()))
-        .args(["-serial", "chardev:slcan"])
-        .arg("-device")
-        .arg(format!(
-            "loader,file={},addr={BOOT_BLOCK_ADDR:#x},force-raw=on",
-            boot.display()
-        ))
-        .arg("-kernel")
-        .arg(&cfg.image)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .map_err(|e| {
-            rig_err(format!(
-                "starting {}: {e} (install QEMU: apt-get install qemu-system-arm)",
-                cfg.qemu.display()
-            ))
-        })
 }
 
 /// Accept QEMU's connection, or fail after `timeout`.
@@ -492,6 +581,136 @@ fn accept(listener: &UnixListener, timeout: Duration) -> Result<UnixStream, RigE
             }
             Err(e) => return Err(rig_err(format!("the emulated board did not connect: {e}"))),
         }
+    }
+}
+
+/// The emulated board on its own loop in real time (`board::run`: its frames as they come,
+/// no lockstep lines), bridged to a bus endpoint: what `ganglion pil --bus IFACE` runs,
+/// and the in-memory counterpart of Linux's `slcand`. Frames from the bus go to the image
+/// as SLCAN lines at once; the line is read without waiting on every poll (every 0.5 ms).
+pub struct PilBridge<B: CanBus> {
+    emu: Emulator,
+    line: UnixStream,
+    decoder: Decoder,
+    bus: B,
+    outbox: Outbox,
+    link: LinkStats,
+    serial: SerialStats,
+    /// Lines from the image that were not frames (acks) or did not decode.
+    pub other_lines: u64,
+}
+
+impl<B: CanBus> PilBridge<B> {
+    /// Boot the image with `node` (not in lockstep: it runs `board::run`) and `policy` in
+    /// its slot, bridged to `bus`.
+    pub fn start(
+        cfg: &PilConfig,
+        node: &NodeConfig,
+        policy: Option<&[u8]>,
+        bus: B,
+    ) -> Result<Self, RigError> {
+        let region = encode_region(&BootConfig::from_node_config(node, false), policy);
+        let (emu, line) = Emulator::boot_socket(cfg, &region)?;
+        line.set_nonblocking(true).map_err(rig_err)?;
+        Ok(PilBridge {
+            emu,
+            line,
+            decoder: Decoder::new(),
+            bus,
+            outbox: Outbox::default(),
+            link: LinkStats::default(),
+            serial: SerialStats::default(),
+            other_lines: 0,
+        })
+    }
+
+    /// Bus counters.
+    pub fn link(&self) -> LinkStats {
+        self.link
+    }
+    /// What the serial line carried.
+    pub fn serial(&self) -> SerialStats {
+        self.serial
+    }
+
+    /// Stop the image; what it printed.
+    pub fn finish(mut self) -> String {
+        self.emu.finish(Duration::ZERO)
+    }
+
+    fn step(&mut self, now_ns: u64) -> Result<(), RigError> {
+        let mut out = Vec::new();
+        let mut b = [0u8; MAX_LINE];
+        loop {
+            match self.bus.try_recv(now_ns) {
+                Ok(Some(f)) => {
+                    self.link.rx_frames += 1;
+                    let n = slcan::encode(&f, &mut b).map_err(rig_err)?;
+                    out.extend_from_slice(b.get(..n).unwrap_or(&[]));
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    self.link.rx_errors += 1;
+                    break;
+                }
+            }
+        }
+        if !out.is_empty() {
+            // The socket is non-blocking; a short write waits for the rest (QEMU drains it
+            // one byte per UART read).
+            let mut at = 0;
+            while at < out.len() {
+                match self.line.write(out.get(at..).unwrap_or(&[])) {
+                    Ok(n) => at += n,
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        std::thread::sleep(Duration::from_micros(50))
+                    }
+                    Err(e) => {
+                        return Err(rig_err(
+                            self.emu
+                                .exit_note(&format!("writing to the emulated board: {e}")),
+                        ))
+                    }
+                }
+            }
+            self.serial.to_image += out.len() as u64;
+        }
+        let mut buf = [0u8; 4096];
+        loop {
+            match self.line.read(&mut buf) {
+                Ok(0) => {
+                    return Err(rig_err(
+                        self.emu.exit_note("the emulated board closed its line"),
+                    ))
+                }
+                Ok(n) => {
+                    self.serial.from_image += n as u64;
+                    for &c in buf.get(..n).unwrap_or(&[]) {
+                        match self.decoder.push(c) {
+                            Some(Ok(Line::Frame { frame, .. })) => self.outbox.push(frame),
+                            Some(_) => self.other_lines += 1,
+                            None => {}
+                        }
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(e) => return Err(rig_err(format!("reading from the emulated board: {e}"))),
+            }
+        }
+        let (sent, lost) = self.outbox.flush(now_ns, &mut self.bus);
+        self.link.tx_frames += sent;
+        self.link.tx_lost += lost;
+        Ok(())
+    }
+}
+
+impl<B: CanBus> Party for PilBridge<B> {
+    fn poll(&mut self, now_ns: u64) -> Result<(), RigError> {
+        self.step(now_ns)
+    }
+    fn next_wakeup(&self, now_ns: u64) -> Option<u64> {
+        // The line is not on the bus: look at it every 0.5 ms.
+        Some(now_ns + 500_000)
     }
 }
 

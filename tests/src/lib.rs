@@ -183,3 +183,14 @@ impl<'a> Hil<'a> {
             .collect()
     }
 }
+
+/// The processor-in-the-loop image: `$GANGLION_PIL_IMAGE` when set (the vcan VM has no
+/// cargo: `.ci/vcan` builds the image on the host first), else built (or brought up to
+/// date) in this repository.
+pub fn pil_image() -> ganglion_rig::pil::PilConfig {
+    let path = match std::env::var_os("GANGLION_PIL_IMAGE") {
+        Some(p) if !p.is_empty() => std::path::PathBuf::from(p),
+        _ => ganglion_rig::pil::build_image().unwrap_or_else(|e| panic!("{e}")),
+    };
+    ganglion_rig::pil::PilConfig::new(path)
+}

@@ -22,15 +22,15 @@ use ganglion_host::uploader::UploadOptions;
 use ganglion_protocol::msg::Mode;
 use ganglion_protocol::transfer::FrameKind;
 use ganglion_rig::hexapod::HexapodSimConfig;
-use ganglion_rig::pil::{build_image, PilConfig, PilController};
+use ganglion_rig::pil::{PilConfig, PilController};
 use ganglion_rig::run::LockstepRun;
 use ganglion_rig::{node_config, Banks, Party, RobotKind, SoftController};
 use std::sync::OnceLock;
 
 /// The image, built once per test binary.
 fn image() -> PilConfig {
-    static IMAGE: OnceLock<std::path::PathBuf> = OnceLock::new();
-    PilConfig::new(IMAGE.get_or_init(|| build_image().unwrap_or_else(|e| panic!("{e}"))))
+    static IMAGE: OnceLock<PilConfig> = OnceLock::new();
+    IMAGE.get_or_init(ganglion_tests::pil_image).clone()
 }
 
 /// One lockstep run of `spec` against the controller `make` builds on its endpoint: the log

@@ -76,13 +76,15 @@ impl Clock for Mps2 {
 impl Board for Mps2 {
     async fn wait(&mut self, deadline_ns: u64) {
         // Polled: return at the deadline or as soon as a byte is in (the loop decodes it).
-        // QEMU's idle WFI needs an interrupt vector per source; polling keeps the image
-        // free of them, at the cost of a host core while it runs.
+        // An idle WFI would need the UART's and a timer's interrupt vectors; polling keeps
+        // the image free of them, at the cost of a host core while it runs.
         while self.clock.now_ns() < deadline_ns {
             self.port.pump();
             if self.port.has_input() {
                 return;
             }
+            // A yield of the emulated CPU under QEMU (see port::SlcanPort::next_line).
+            cortex_m::asm::wfe();
         }
     }
 }
