@@ -15,17 +15,29 @@
 //! loaded by QEMU into PSRAM before reset; a policy that does not fit the robot boots the
 //! baseline gait, reported on the bus.
 //!
-//! Lockstep on `--bus mem` is what runs today: the bus's virtual time, the simulator as the
-//! SYNC master, the image answering each poll before time moves on. The image on its own
-//! timer in real time against `--bus IFACE` (through `ganglion pil` or Linux's `slcand`) is
-//! not built yet.
+//! Two ways to run:
+//! - `--bus mem` (lockstep): the bus's virtual time, the simulator in this process as the
+//!   SYNC master, the image answering each poll before time moves on (`sim`'s `--seed`,
+//!   `--terrain`, `--log`).
+//! - `--bus IFACE` (real time): the image runs its own main loop (the STM32 image's
+//!   `board::run`), ticking on the SYNC of whatever simulator or robot is on the interface,
+//!   and this process bridges its SLCAN line to the interface for `--seconds` of wall time:
+//!
+//! ```text
+//! ganglion sim hexapod --bus vcan0 --seconds 20 &        # the gated simulator (SYNC master)
+//! ganglion pil --robot hexapod --bus vcan0 --seconds 30  # the image, bridged by us
+//! ```
+//!
+//!   Linux's own `slcand` can be the bridge instead: boot the image with its UART on a
+//!   pseudo-terminal and attach it (README.md, "The emulated board on a Linux CAN bus").
 
 use std::path::PathBuf;
 
 use anyhow::bail;
 use ganglion_bus::BusSpec;
-use ganglion_rig::pil::{build_image, PilConfig};
-use ganglion_rig::RobotKind;
+use ganglion_protocol::msg::Mode;
+use ganglion_rig::pil::{build_image, PilBridge, PilConfig};
+use ganglion_rig::{node_config, Party, RobotKind, Scheduler};
 
 use super::sim::{self, Controller, ControllerKind};
 use crate::bus::BusArgs;
@@ -42,11 +54,11 @@ pub struct Args {
     /// A policy blob (`.gnw`) in the image's flash slot; it then runs in learned mode.
     #[arg(long)]
     pub policy: Option<PathBuf>,
-    /// Lockstep with the simulator on the bus's virtual time (the default on `--bus mem`,
-    /// and the only mode built so far).
+    /// Lockstep with the simulator on the bus's virtual time (what `--bus mem` runs; on an
+    /// interface the image runs in real time).
     #[arg(long)]
     pub lockstep: bool,
-    /// Simulated time, s.
+    /// Simulated time, s (on an interface: wall time the bridge runs).
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
     /// Seed of terrain, pegs and noise.
@@ -72,12 +84,6 @@ pub struct Args {
 
 /// Run `ganglion pil`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if !matches!(BusSpec::parse(&args.bus.bus), BusSpec::Mem { .. }) {
-        bail!(
-            "--bus {}: the image runs in lockstep on --bus mem only so far (real time on an interface is not built yet)",
-            args.bus.bus
-        );
-    }
     let image = match &args.image {
         Some(p) => p.clone(),
         None => {
@@ -86,6 +92,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     };
     let policy = sim::read_policy(args.policy.as_deref())?;
+    if !matches!(BusSpec::parse(&args.bus.bus), BusSpec::Mem { .. }) {
+        return bridge(&args, image, policy);
+    }
     let sim_args = sim::Args {
         robot: args.robot,
         bus: args.bus,
@@ -104,4 +113,51 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         policy: None,
     };
     sim::run_with(sim_args, Controller::Pil(PilConfig::new(image), policy))
+}
+
+/// Real time on an interface: the image on its own loop, ticking on the bus's SYNC, bridged
+/// to the interface for `--seconds` of wall time.
+fn bridge(args: &Args, image: PathBuf, policy: Option<Vec<u8>>) -> anyhow::Result<()> {
+    if args.lockstep {
+        bail!("--lockstep: on an interface the image runs in real time, ticking on the bus's SYNC (the simulator's gated lockstep keeps the tick rate)");
+    }
+    if args.log.is_some() || args.terrain != "flat" || args.no_pegs || args.seed != 0 {
+        bail!("--log, --terrain, --no-pegs and --seed belong to the simulator; on an interface run it as its own process (ganglion sim ROBOT --bus IFACE)");
+    }
+    if !args.seconds.is_finite() || args.seconds <= 0.0 {
+        bail!(
+            "--seconds {}: expected a wall time in seconds, > 0",
+            args.seconds
+        );
+    }
+    let mut open = args.bus.open()?;
+    let mode = if policy.is_some() {
+        Mode::Learned
+    } else {
+        Mode::Baseline
+    };
+    let cfg = node_config(args.robot, mode, true);
+    let mut bridge = PilBridge::start(
+        &PilConfig::new(image),
+        &cfg,
+        policy.as_deref(),
+        open.endpoint("pil")?,
+    )?;
+    println!(
+        "pil: the {} image on {} (SYNC ticks), bridged for {} s",
+        args.robot, args.bus.bus, args.seconds
+    );
+    let mut sched = Scheduler::real_time();
+    let until = (args.seconds * 1e9) as u64;
+    while sched.now() < until {
+        sched.step(&mut [&mut bridge as &mut dyn Party], until)?;
+    }
+    let (link, serial) = (bridge.link(), bridge.serial());
+    print!("{}", bridge.finish());
+    println!(
+        "pil: {} frames from the bus to the image, {} from the image to the bus ({} lost); SLCAN {} B in, {} B out",
+        link.rx_frames, link.tx_frames, link.tx_lost, serial.to_image, serial.from_image
+    );
+    open.flush()?;
+    Ok(())
 }
