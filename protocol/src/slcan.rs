@@ -27,7 +27,7 @@
 //!   emulated clock counts (8 hex), the ticks the node has run (8 hex), and its next
 //!   deadline in ns (16 hex, or `-` for none).
 //!
-//! - `?\r`: the image's counters. It answers `=` and up to 12 counters (8 hex each, a space
+//! - `?\r`: the image's counters. It answers `=` and up to 20 counters (8 hex each, a space
 //!   before each): the node's statistics, in the order the image documents.
 //!
 //! Lines starting with `>`, `!`, `?` or `=` are not Lawicel commands, so a standard tool on the same
@@ -41,7 +41,7 @@ use crate::frame::{Frame, Id};
 pub const MAX_LINE: usize = 1 + MAX_COUNTERS * 9 + 1;
 
 /// Most counters one `=` answer carries.
-pub const MAX_COUNTERS: usize = 12;
+pub const MAX_COUNTERS: usize = 20;
 
 /// Carriage return: ends every line.
 pub const CR: u8 = b'\r';

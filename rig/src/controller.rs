@@ -10,6 +10,7 @@
 use std::collections::VecDeque;
 
 use crate::sched::{Party, RigError};
+use ganglion_firmware::board::NodeState;
 use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::node::body::{BodyConfig, HexapodConfig, SnakeConfig};
 use ganglion_firmware::node::{Node, NodeConfig, NodeStats, TickSource};
@@ -48,6 +49,12 @@ impl Banks {
             a: Box::new(PolicyBank::new()),
             b: Box::new(PolicyBank::new()),
         }
+    }
+
+    /// The policy pre-loaded in bank A, if any (what an emulated board gets in its flash
+    /// slot instead).
+    pub fn policy_bytes(&self) -> Option<&[u8]> {
+        self.a.plan().is_some().then(|| self.a.blob_bytes())
     }
 
     /// Bank A pre-loaded with `blob` (as if flashed), bank B empty.
@@ -384,17 +391,26 @@ impl<'a, B: CanBus> SoftController<'a, B> {
 }
 
 /// A controller in the loop: the soft controller, or the emulated board
-/// ([`crate::pil::PilController`]). Runs that report the controller's counters take either.
+/// ([`crate::pil::PilController`]). Runs and tests that read the controller take either.
 pub trait ControllerParty: Party {
-    /// The node's counters (the emulated board is asked over its line).
-    fn node_stats(&mut self) -> Result<NodeStats, RigError>;
+    /// Ticks the node has run (cheap: the emulated board reports it with every poll).
+    fn ticks(&self) -> u32;
+    /// The node's state (the emulated board is asked over its line).
+    fn state(&mut self) -> Result<NodeState, RigError>;
+    /// The node's counters.
+    fn node_stats(&mut self) -> Result<NodeStats, RigError> {
+        Ok(self.state()?.stats)
+    }
     /// The bus-side counters.
     fn link_stats(&self) -> LinkStats;
 }
 
 impl<B: CanBus> ControllerParty for SoftController<'_, B> {
-    fn node_stats(&mut self) -> Result<NodeStats, RigError> {
-        Ok(self.stats())
+    fn ticks(&self) -> u32 {
+        self.node.stats().ticks
+    }
+    fn state(&mut self) -> Result<NodeState, RigError> {
+        Ok(NodeState::of(&self.node))
     }
     fn link_stats(&self) -> LinkStats {
         self.link()

@@ -28,6 +28,7 @@ pub mod run;
 pub mod sched;
 
 pub use controller::{node_config, Banks, ControllerParty, RobotKind, SoftController};
+pub use ganglion_firmware::board::NodeState;
 pub use robots::RobotParty;
 pub use sched::{Party, RigError, Scheduler};
 

@@ -35,7 +35,8 @@ use std::time::Duration;
 use crate::controller::{ControllerParty, LinkStats, Outbox};
 use crate::sched::{Party, RigError};
 use ganglion_firmware::board::boot::{encode_region, BootConfig};
-use ganglion_firmware::node::{NodeConfig, NodeStats, TickSource};
+use ganglion_firmware::board::NodeState;
+use ganglion_firmware::node::{NodeConfig, TickSource};
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids::Class;
 use ganglion_protocol::slcan::{self, Decoder, Line, MAX_LINE};
@@ -363,18 +364,15 @@ impl<B: CanBus> PilController<B> {
         Ok(())
     }
 
-    /// The node's counters and whether its boot bank was refused, asked over the line.
-    pub fn counters(&mut self) -> Result<(NodeStats, bool), RigError> {
+    /// The node's state, asked over the line.
+    pub fn counters(&mut self) -> Result<NodeState, RigError> {
         self.send(b"?\r")?;
         loop {
             match self.line()? {
                 Line::Counters { values, len } => {
                     let v = values.get(..usize::from(len)).unwrap_or(&[]);
-                    let refused = v.get(NodeStats::COUNTERS).is_some_and(|&r| r != 0);
-                    return Ok((NodeStats::from_counters(v), refused));
+                    return Ok(NodeState::from_counters(v));
                 }
-                // A frame the image had queued before the question (none in lockstep).
-                Line::Frame { frame, .. } => self.outbox.push(frame),
                 other => {
                     return Err(rig_err(format!(
                         "unexpected line from the emulated board: {other:?}"
@@ -715,8 +713,11 @@ impl<B: CanBus> Party for PilBridge<B> {
 }
 
 impl<B: CanBus> ControllerParty for PilController<B> {
-    fn node_stats(&mut self) -> Result<NodeStats, RigError> {
-        Ok(self.counters()?.0)
+    fn ticks(&self) -> u32 {
+        self.ticks
+    }
+    fn state(&mut self) -> Result<NodeState, RigError> {
+        self.counters()
     }
     fn link_stats(&self) -> LinkStats {
         self.link

@@ -1,14 +1,19 @@
 //! Shared helpers for Ganglion's end-to-end tests (the tests live in `tests/tests/`): the
-//! simulator (or scripted modules), the soft controller and the host as three parties of the
+//! simulator (or scripted modules), the controller (the soft controller, or the compiled image
+//! under QEMU with `GANGLION_HIL_CONTROLLER=pil`) and the host as three parties of the
 //! rig on one bus — the in-memory bus on virtual time, or a real SocketCAN interface named by
 //! `GANGLION_VCAN` on the wall clock — with ganglion-bus's fault injector on every endpoint,
 //! switched on and off while the parties run.
 
 use ganglion_bus::{BusSpec, Endpoint, FaultControl, OpenBus};
 use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
+use ganglion_firmware::node::NodeStats;
 use ganglion_host::uploader::{UploadParty, UploadReport, Uploader};
 use ganglion_protocol::msg::Mode;
-use ganglion_rig::{node_config, Banks, Party, RobotKind, RobotParty, Scheduler, SoftController};
+use ganglion_rig::{
+    node_config, Banks, ControllerParty, NodeState, Party, RobotKind, RobotParty, Scheduler,
+    SoftController,
+};
 
 /// A hexapod policy blob with seeded weights (the shape the trainer exports), quantized with
 /// a seeded calibration set.
@@ -70,13 +75,20 @@ pub struct ControllerTick {
     pub safe: bool,
 }
 
-/// Simulator (or scripted modules), soft controller and host on one bus, on the rig's
-/// scheduler.
+/// Which controller a HIL run puts in the loop: the soft controller (the core on Linux), or
+/// with `GANGLION_HIL_CONTROLLER=pil` the compiled image under QEMU (`pil_image`), in
+/// lockstep on the in-memory bus and through our SLCAN bridge in real time on an interface.
+pub fn hil_controller_is_pil() -> bool {
+    std::env::var("GANGLION_HIL_CONTROLLER").is_ok_and(|v| v == "pil")
+}
+
+/// Simulator (or scripted modules), a controller (soft, or the image: see
+/// [`hil_controller_is_pil`]) and host on one bus, on the rig's scheduler.
 pub struct Hil<'a> {
     /// The opened bus (in-memory or an interface).
     pub open: OpenBus,
     /// The controller.
-    pub ctl: SoftController<'a, Endpoint>,
+    pub ctl: Box<dyn ControllerParty + 'a>,
     /// The robot.
     pub robot: RobotParty<Endpoint>,
     /// The host's endpoint.
@@ -113,7 +125,24 @@ impl<'a> Hil<'a> {
         let lockstep = matches!(spec, BusSpec::Iface(_));
         let mut cfg = node_config(robot, mode, lockstep);
         cfg.greedy = true;
-        let ctl = SoftController::new(cfg, banks, ctl_bus);
+        let ctl: Box<dyn ControllerParty + 'a> = if hil_controller_is_pil() {
+            // The banks' policy goes into the image's flash slot.
+            let policy = banks.policy_bytes().map(<[u8]>::to_vec);
+            let image = pil_image();
+            if lockstep {
+                anyhow::bail!(
+                    "GANGLION_HIL_CONTROLLER=pil runs on the in-memory bus (the image in lockstep); over an interface hil_pil covers the image"
+                );
+            }
+            Box::new(ganglion_rig::pil::PilController::start(
+                &image,
+                &cfg,
+                policy.as_deref(),
+                ctl_bus,
+            )?)
+        } else {
+            Box::new(SoftController::new(cfg, banks, ctl_bus))
+        };
         let robot = match (lockstep, robot) {
             // The snake simulator is the SYNC master in gated lockstep over an interface.
             (true, RobotKind::Snake) => RobotParty::snake_gated(robot_bus, 1, 500_000_000),
@@ -152,9 +181,13 @@ impl<'a> Hil<'a> {
         let mut host = UploadParty::new(&mut self.host, up);
         let mut report = None;
         while self.sched.now() < until {
-            let before = self.ctl.stats().ticks;
+            let before = self.ctl.ticks();
             self.sched.step(
-                &mut [&mut self.robot as &mut dyn Party, &mut self.ctl, &mut host],
+                &mut [
+                    &mut self.robot as &mut dyn Party,
+                    &mut *self.ctl as &mut dyn Party,
+                    &mut host,
+                ],
                 until,
             )?;
             match host.take_outcome() {
@@ -162,16 +195,26 @@ impl<'a> Hil<'a> {
                 Some(Err(e)) => return Err(e.into()),
                 None => {}
             }
-            if self.ctl.stats().ticks != before {
-                let n = self.ctl.node();
+            if self.ctl.ticks() != before {
+                let n = self.ctl.state()?;
                 self.ticks.push(ControllerTick {
-                    tick: n.stats().last_tick,
-                    live_version: n.live_policy().map(|p| p.version),
-                    safe: n.is_safe_state(),
+                    tick: n.stats.last_tick,
+                    live_version: n.live.map(|p| p.version),
+                    safe: n.safe,
                 });
             }
         }
         Ok(report)
+    }
+
+    /// The controller's node state (counters, safe, live policy).
+    pub fn state(&mut self) -> NodeState {
+        self.ctl.state().unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// The controller's counters.
+    pub fn stats(&mut self) -> NodeStats {
+        self.state().stats
     }
 
     /// Ticks at which the live policy version changed, with the new version.

@@ -53,10 +53,10 @@ fn upload_completes_through_five_percent_frame_loss() {
     let lost = hil.faults.controller.report().rx;
     println!(
         "controller rx faults: {lost:?}; controller {:?}",
-        hil.ctl.stats()
+        hil.stats()
     );
-    assert_eq!(hil.ctl.stats().overruns, 0);
-    assert_eq!(hil.ctl.stats().swaps, 1);
+    assert_eq!(hil.stats().overruns, 0);
+    assert_eq!(hil.stats().swaps, 1);
 }
 
 #[test]
@@ -97,7 +97,7 @@ fn upload_completes_when_the_status_after_the_bank_swap_is_lost() {
         during.is_none(),
         "the swap was reported through a dead transmitter"
     );
-    assert_eq!(hil.ctl.stats().swaps, 1, "the swap happened meanwhile");
+    assert_eq!(hil.stats().swaps, 1, "the swap happened meanwhile");
     hil.faults.controller.clear();
     let r = upload_until_done(&mut hil, &mut up, budget(5));
     println!("after a lost swap report: {r}");
@@ -109,17 +109,17 @@ fn silent_module_trips_the_watchdog_and_recovery_follows() {
     let mut banks = Banks::new();
     let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Baseline).unwrap();
     hil.run_for(400_000_000, None).unwrap();
-    assert!(!hil.ctl.node().is_safe_state());
-    assert_eq!(hil.ctl.stats().trips, 0);
+    assert!(!hil.state().safe);
+    assert_eq!(hil.stats().trips, 0);
     // Module id 5 stops answering (ganglion-bus's fault injector on the robot's endpoint).
     hil.faults.robot.set_silent(1 << 5);
     hil.run_for(300_000_000, None).unwrap();
-    assert!(hil.ctl.node().is_safe_state(), "watchdog did not trip");
-    assert_eq!(hil.ctl.stats().trips, 1);
+    assert!(hil.state().safe, "watchdog did not trip");
+    assert_eq!(hil.stats().trips, 1);
     hil.faults.robot.set_silent(0);
     hil.run_for(300_000_000, None).unwrap();
-    assert!(!hil.ctl.node().is_safe_state(), "no recovery");
-    assert_eq!(hil.ctl.stats().trips, 1);
+    assert!(!hil.state().safe, "no recovery");
+    assert_eq!(hil.stats().trips, 1);
     assert!(hil.ticks.iter().any(|t| t.safe));
     assert!(!hil.ticks.last().unwrap().safe);
 }
@@ -135,10 +135,7 @@ fn bus_off_for_100_ms_trips_then_recovers() {
     // Nothing in or out for 100 ms: no feedback, so the watchdog holds the robot (in
     // lockstep over vcan the SYNCs are lost too: it trips at the first tick after).
     if !on_vcan() {
-        assert!(
-            hil.ctl.node().is_safe_state(),
-            "no safe state during bus-off"
-        );
+        assert!(hil.state().safe, "no safe state during bus-off");
     }
     let r = hil.faults.controller.report();
     let lost = (r.window_lost_rx, r.window_lost_tx);
@@ -150,8 +147,8 @@ fn bus_off_for_100_ms_trips_then_recovers() {
         assert!(lost.1 > 0, "{lost:?}");
     }
     hil.run_for(300_000_000, None).unwrap();
-    assert!(!hil.ctl.node().is_safe_state(), "no recovery after bus-off");
-    let st = hil.ctl.stats();
+    assert!(!hil.state().safe, "no recovery after bus-off");
+    let st = hil.stats();
     println!("bus-off: lost {lost:?}; {st:?}");
     assert!(
         hil.ticks.iter().any(|t| t.safe),
@@ -186,11 +183,11 @@ fn host_killed_mid_upload_old_policy_runs_and_retry_completes() {
             "{p:?}"
         );
     }
-    let before = hil.ctl.stats().ticks;
+    let before = hil.stats().ticks;
     hil.run_for(500_000_000, None).unwrap();
-    assert!(hil.ctl.stats().ticks >= before + 20);
-    assert_eq!(hil.ctl.node().live_policy().map(|p| p.version), Some(1));
-    assert_eq!(hil.ctl.stats().swaps, 0);
+    assert!(hil.stats().ticks >= before + 20);
+    assert_eq!(hil.state().live.map(|p| p.version), Some(1));
+    assert_eq!(hil.stats().swaps, 0);
     // The restarted host's BEGIN resumes: fewer chunks than the whole blob are sent.
     let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
     let r = upload_until_done(&mut hil, &mut up, budget(20));
@@ -201,7 +198,7 @@ fn host_killed_mid_upload_old_policy_runs_and_retry_completes() {
         "resume resent everything: {:?}",
         up.progress()
     );
-    let st = hil.ctl.stats();
+    let st = hil.stats();
     assert_eq!((st.swaps, st.overruns, st.trips), (1, 0, 0));
     assert_eq!(hil.version_changes(), vec![(st.last_swap_tick, Some(2))]);
 }

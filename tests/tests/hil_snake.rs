@@ -24,7 +24,7 @@ fn controller_drives_the_simulated_snake() {
     // In gated lockstep on a slow machine (the emulated VM) time runs slower than the wall
     // clock: give it up to a minute for the same number of ticks.
     let mut spent = secs;
-    while hil.ctl.stats().ticks < target && spent < 60 {
+    while hil.stats().ticks < target && spent < 60 {
         hil.run_for(1_000_000_000, None).unwrap();
         spent += 1;
     }
@@ -32,7 +32,7 @@ fn controller_drives_the_simulated_snake() {
         RobotParty::Snake(sim) => (sim.robot().mocap(), sim.stats()),
         _ => unreachable!(),
     };
-    let st = hil.ctl.stats();
+    let st = hil.stats();
     let forward = forward_progress(dir, start, end);
     println!("snake: moved {forward:.3} m forward; controller {st:?}; sim {sim_stats:?}");
     assert!(st.ticks >= target, "{st:?}");

@@ -16,12 +16,8 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     let mut banks = Banks::with_policy(&v1).unwrap();
     let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Learned).unwrap();
     hil.run_for(300_000_000, None).unwrap();
-    let walked = hil.ctl.stats().ticks;
-    assert!(
-        walked >= 10,
-        "controller not ticking: {:?}",
-        hil.ctl.stats()
-    );
+    let walked = hil.stats().ticks;
+    assert!(walked >= 10, "controller not ticking: {:?}", hil.stats());
     let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
     let budget: u64 = if on_vcan() {
         60_000_000_000
@@ -37,8 +33,8 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     let report = report.unwrap_or_else(|| panic!("upload did not finish: {:?}", up.progress()));
     hil.run_for(200_000_000, None).unwrap();
     println!("upload: {report}");
-    let st = hil.ctl.stats();
-    println!("controller: {st:?}, link {:?}", hil.ctl.link());
+    let st = hil.stats();
+    println!("controller: {st:?}, link {:?}", hil.ctl.link_stats());
     assert_eq!(report.live.crc32, crc32(&v2));
     assert_eq!(report.live.version, 2);
     assert_eq!(st.overruns, 0, "control deadlines missed");
@@ -50,7 +46,7 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     assert!(hil.ticks.windows(2).all(|w| w[1].tick == w[0].tick + 1));
     assert!(hil.ticks.iter().all(|t| !t.safe));
     assert_eq!(
-        hil.ctl.node().live_policy().map(|p| (p.version, p.crc32)),
+        hil.state().live.map(|p| (p.version, p.crc32)),
         Some((2, crc32(&v2)))
     );
 }

@@ -221,7 +221,8 @@ fn a_wrong_robot_or_damaged_flash_slot_boots_the_baseline_and_says_so() {
         let (log, mut pil) = run(&spec, |ep| {
             PilController::start_with_boot_block(&pil_cfg, true, &region, ep).unwrap()
         });
-        let (stats, refused) = pil.counters().unwrap();
+        let st = pil.counters().unwrap();
+        let (stats, refused) = (st.stats, st.boot_refused);
         let printed = pil.finish().unwrap();
         println!("{what}: {}", printed.lines().next().unwrap_or(""));
         assert!(refused, "{what}: the image did not report the refusal");
@@ -236,8 +237,9 @@ fn a_wrong_robot_or_damaged_flash_slot_boots_the_baseline_and_says_so() {
     let (log, mut pil) = run(&spec, |ep| {
         PilController::start_with_boot_block(&pil_cfg, true, &good, ep).unwrap()
     });
-    let (_, refused) = pil.counters().unwrap();
-    assert!(!refused && pil.finish().unwrap().contains("policy live"));
+    let st = pil.counters().unwrap();
+    assert!(!st.boot_refused && st.live.is_some());
+    assert!(pil.finish().unwrap().contains("policy live"));
     assert_ne!(log, baseline);
 }
 

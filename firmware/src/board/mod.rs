@@ -19,8 +19,9 @@
 
 pub mod boot;
 
-use crate::node::Node;
+use crate::node::{Node, NodeStats};
 use ganglion_protocol::frame::Frame;
+use ganglion_protocol::msg::PolicyInfo;
 
 /// Why a frame was not queued for transmission.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,6 +118,77 @@ pub fn service<D: CanDriver + ?Sized>(
     node.poll(now_ns);
     flush(node, can, stats);
     node.next_deadline()
+}
+
+/// What a report or a test reads of a node: its counters, safe state, live policy, boot
+/// refusal. The emulated board sends it over its line in [`NodeState::to_counters`]' order.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NodeState {
+    /// The node's counters.
+    pub stats: NodeStats,
+    /// Held in the safe state by the watchdog.
+    pub safe: bool,
+    /// The live policy.
+    pub live: Option<PolicyInfo>,
+    /// The bank found at boot was refused.
+    pub boot_refused: bool,
+}
+
+impl NodeState {
+    /// Values in the order of [`NodeState::from_counters`] (the emulated board's `=`
+    /// answer): the node's counters, then boot refused, safe, live present, its policy id,
+    /// version, length and CRC-32C.
+    pub fn to_counters(&self) -> [u32; NodeStats::COUNTERS + 7] {
+        let mut v = [0u32; NodeStats::COUNTERS + 7];
+        for (d, s) in v.iter_mut().zip(self.stats.to_counters()) {
+            *d = s;
+        }
+        let live = self.live.unwrap_or(PolicyInfo {
+            policy_id: 0,
+            version: 0,
+            length: 0,
+            crc32: 0,
+        });
+        let tail = [
+            u32::from(self.boot_refused),
+            u32::from(self.safe),
+            u32::from(self.live.is_some()),
+            live.policy_id,
+            live.version,
+            live.length,
+            live.crc32,
+        ];
+        for (d, s) in v.iter_mut().skip(NodeStats::COUNTERS).zip(tail) {
+            *d = s;
+        }
+        v
+    }
+
+    /// Back from [`NodeState::to_counters`]' order (missing values read 0).
+    pub fn from_counters(v: &[u32]) -> NodeState {
+        let at = |k: usize| v.get(NodeStats::COUNTERS + k).copied().unwrap_or(0);
+        NodeState {
+            stats: NodeStats::from_counters(v),
+            boot_refused: at(0) != 0,
+            safe: at(1) != 0,
+            live: (at(2) != 0).then(|| PolicyInfo {
+                policy_id: at(3),
+                version: at(4),
+                length: at(5),
+                crc32: at(6),
+            }),
+        }
+    }
+
+    /// The state of `node`.
+    pub fn of(node: &Node<'_>) -> NodeState {
+        NodeState {
+            stats: node.stats(),
+            safe: node.is_safe_state(),
+            live: node.live_policy(),
+            boot_refused: node.boot_refusal().is_some(),
+        }
+    }
 }
 
 /// How often [`run`] calls [`Board::report`], ns.

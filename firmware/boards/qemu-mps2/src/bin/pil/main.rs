@@ -27,9 +27,9 @@ use core::mem::MaybeUninit;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use ganglion_firmware::board::boot::{self, BootConfig};
-use ganglion_firmware::board::{self, Board, BoardStats, CanDriver, Clock, RecvError};
+use ganglion_firmware::board::{self, Board, BoardStats, CanDriver, Clock, NodeState, RecvError};
 use ganglion_firmware::nn::{PolicyBank, MAX_BLOB_LEN};
-use ganglion_firmware::node::{Node, NodeStats, TickSource};
+use ganglion_firmware::node::{Node, TickSource};
 use ganglion_protocol::msg::{ErrorCode, Mode};
 use ganglion_protocol::robot::RobotKind;
 use ganglion_protocol::slcan::Line;
@@ -119,16 +119,7 @@ fn lockstep(node: &mut Node<'_>, port: &mut SlcanPort, clock: &mut SysTickClock)
                 port.drain();
             }
             Ok(Line::CountersPlease) => {
-                // The node's statistics in NodeStats::to_counters' order, then whether the
-                // boot bank was refused.
-                let mut v = [0u32; NodeStats::COUNTERS + 1];
-                for (d, s) in v.iter_mut().zip(node.stats().to_counters()) {
-                    *d = s;
-                }
-                if let Some(last) = v.last_mut() {
-                    *last = u32::from(node.boot_refusal().is_some());
-                }
-                port.send_counters(&v);
+                port.send_counters(&NodeState::of(node).to_counters());
                 port.drain();
             }
             Ok(Line::Command(c)) if c.letter() == b'C' => {
