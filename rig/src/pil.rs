@@ -367,18 +367,14 @@ impl<B: CanBus> PilController<B> {
     /// The node's state, asked over the line.
     pub fn counters(&mut self) -> Result<NodeState, RigError> {
         self.send(b"?\r")?;
-        loop {
-            match self.line()? {
-                Line::Counters { values, len } => {
-                    let v = values.get(..usize::from(len)).unwrap_or(&[]);
-                    return Ok(NodeState::from_counters(v));
-                }
-                other => {
-                    return Err(rig_err(format!(
-                        "unexpected line from the emulated board: {other:?}"
-                    )))
-                }
+        match self.line()? {
+            Line::Counters { values, len } => {
+                let v = values.get(..usize::from(len)).unwrap_or(&[]);
+                Ok(NodeState::from_counters(v))
             }
+            other => Err(rig_err(format!(
+                "unexpected line from the emulated board: {other:?}"
+            ))),
         }
     }
 
