@@ -237,3 +237,50 @@ pub fn pil_image() -> ganglion_rig::pil::PilConfig {
     };
     ganglion_rig::pil::PilConfig::new(path)
 }
+
+/// Upload `blob` into the controller `choice` and score `episodes` greedy episodes at the
+/// deployed action range on the 10° slope, the realistic robot (sensor noise and
+/// quantisation, a tick of sensing latency, a randomised body, pushes), on the bus
+/// [`bus_spec`] names; the simulator's seed fixes the start stances, so two blobs (or two
+/// controllers) see the same ones.
+pub fn slope_episodes(
+    blob: &[u8],
+    episodes: usize,
+    choice: &ganglion_host::bustrain::ControllerChoice,
+) -> (
+    UploadReport,
+    Vec<ganglion_host::bustrain::BusOutcome>,
+    ganglion_host::bustrain::RigReport,
+) {
+    use ganglion_host::bustrain::{run_with_controller, BusEvaluator};
+    let mut open = OpenBus::open(&bus_spec(), None).unwrap();
+    let mut ev = BusEvaluator::new(
+        blob,
+        ganglion_host::uploader::UploadOptions::classic(0),
+        episodes,
+        250,
+        25,
+        false,
+    )
+    .expect("evaluator");
+    let sim = ganglion_rig::hexapod::HexapodSimConfig {
+        terrain: ganglion_hil_sim::hexapod::Terrain::Slope(10.0),
+        seed: 11,
+        realism: ganglion_hil_sim::realism::HexapodRealism::REALISTIC,
+        ..ganglion_rig::hexapod::HexapodSimConfig::default()
+    };
+    // Bus time; over vcan the wall clock, which gated lockstep stretches on a slow machine.
+    let limit = (episodes as u64 + 6) * 275 * 20_000_000 * if on_vcan() { 10 } else { 1 };
+    let rig = run_with_controller(
+        &mut open,
+        0,
+        ganglion_protocol::transfer::FrameKind::Classic,
+        sim,
+        &mut ev,
+        limit,
+        |_| {},
+        choice,
+    )
+    .expect("run");
+    (ev.upload.expect("upload report"), ev.outcomes, rig)
+}

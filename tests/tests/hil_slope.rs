@@ -14,15 +14,10 @@
 //! --seed 1 --deterministic` then `ganglion export` (int8). Training it here would take
 //! minutes in the emulated vcan VM.
 
-use ganglion_bus::OpenBus;
 use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
-use ganglion_hil_sim::hexapod::Terrain;
-use ganglion_hil_sim::realism::HexapodRealism;
-use ganglion_host::bustrain::{run_with_simulated_robot, BusEvaluator, BusOutcome, RigReport};
-use ganglion_host::uploader::{UploadOptions, UploadReport};
-use ganglion_protocol::transfer::FrameKind;
-use ganglion_rig::hexapod::HexapodSimConfig;
-use ganglion_tests::{bus_spec, on_vcan};
+use ganglion_host::bustrain::{BusOutcome, ControllerChoice, RigReport};
+use ganglion_host::uploader::UploadReport;
+use ganglion_tests::{on_vcan, slope_episodes};
 
 fn fixture() -> Vec<u8> {
     let p = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/hexapod-slope10.gnw");
@@ -47,33 +42,10 @@ fn hold_blob() -> Vec<u8> {
     quantize(&net, &calib, &opts).expect("quantize").0
 }
 
-/// Uploads `blob` and scores `episodes` greedy episodes at the deployed action range on the
-/// 10° slope; the simulator's seed fixes the start stances, so two blobs see the same ones.
+/// Uploads `blob` into the soft controller and scores `episodes` greedy episodes on the
+/// 10° slope (`ganglion_tests::slope_episodes`).
 fn evaluate(blob: &[u8], episodes: usize) -> (UploadReport, Vec<BusOutcome>, RigReport) {
-    let mut open = OpenBus::open(&bus_spec(), None).unwrap();
-    let mut ev = BusEvaluator::new(blob, UploadOptions::classic(0), episodes, 250, 25, false)
-        .expect("evaluator");
-    // The realistic robot (sensor noise and quantisation, a tick of sensing latency, a
-    // randomised body, pushes), as `ganglion sim hexapod` and the trainer run it by default.
-    let sim = HexapodSimConfig {
-        terrain: Terrain::Slope(10.0),
-        seed: 11,
-        realism: HexapodRealism::REALISTIC,
-        ..HexapodSimConfig::default()
-    };
-    // Bus time; over vcan the wall clock, which gated lockstep stretches on a slow machine.
-    let limit = (episodes as u64 + 6) * 275 * 20_000_000 * if on_vcan() { 10 } else { 1 };
-    let rig = run_with_simulated_robot(
-        &mut open,
-        0,
-        FrameKind::Classic,
-        sim,
-        &mut ev,
-        limit,
-        |_| {},
-    )
-    .expect("run");
-    (ev.upload.expect("upload report"), ev.outcomes, rig)
+    slope_episodes(blob, episodes, &ControllerChoice::Soft)
 }
 
 fn rate(outcomes: &[BusOutcome]) -> f64 {

@@ -8,20 +8,13 @@
 //! without them the tests fail, they do not skip. Run with `--nocapture` for the figures.
 
 use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
-use ganglion_bus::{BusSpec, OpenBus};
 use ganglion_firmware::board::boot::{self, encode_region, BootConfig};
 use ganglion_hil_sim::hexapod::{HexapodParams, Terrain};
 use ganglion_hil_sim::node::SimNodeConfig;
-use ganglion_hil_sim::realism::HexapodRealism;
 use ganglion_hil_sim::run::{HexapodRun, RunSpec, SnakeRun};
 use ganglion_hil_sim::snake::PegArrayParams;
-use ganglion_host::bustrain::{
-    run_with_controller, BusEvaluator, BusOutcome, ControllerChoice, RigReport,
-};
-use ganglion_host::uploader::UploadOptions;
+use ganglion_host::bustrain::{BusOutcome, ControllerChoice};
 use ganglion_protocol::msg::Mode;
-use ganglion_protocol::transfer::FrameKind;
-use ganglion_rig::hexapod::HexapodSimConfig;
 use ganglion_rig::pil::{PilConfig, PilController};
 use ganglion_rig::run::LockstepRun;
 use ganglion_rig::{node_config, Banks, Party, RobotKind, SoftController};
@@ -243,41 +236,6 @@ fn a_wrong_robot_or_damaged_flash_slot_boots_the_baseline_and_says_so() {
     assert_ne!(log, baseline);
 }
 
-/// Upload `blob` over the in-memory bus into the controller `choice` and score `episodes`
-/// greedy episodes at the deployed action range on the 10° slope, the realistic robot.
-fn slope_episodes(
-    blob: &[u8],
-    episodes: usize,
-    choice: &ControllerChoice,
-) -> (
-    ganglion_host::uploader::UploadReport,
-    Vec<BusOutcome>,
-    RigReport,
-) {
-    let mut open = OpenBus::open(&BusSpec::Mem { fd: false }, None).unwrap();
-    let mut ev =
-        BusEvaluator::new(blob, UploadOptions::classic(0), episodes, 250, 25, false).unwrap();
-    let sim = HexapodSimConfig {
-        terrain: Terrain::Slope(10.0),
-        seed: 11,
-        realism: HexapodRealism::REALISTIC,
-        ..HexapodSimConfig::default()
-    };
-    let limit = (episodes as u64 + 6) * 275 * 20_000_000;
-    let rig = run_with_controller(
-        &mut open,
-        0,
-        FrameKind::Classic,
-        sim,
-        &mut ev,
-        limit,
-        |_| {},
-        choice,
-    )
-    .unwrap();
-    (ev.upload.expect("upload report"), ev.outcomes, rig)
-}
-
 #[test]
 fn a_policy_uploaded_over_the_bus_into_the_image_stabilises_the_hexapod_on_a_slope() {
     let blob = std::fs::read(concat!(
@@ -287,10 +245,12 @@ fn a_policy_uploaded_over_the_bus_into_the_image_stabilises_the_hexapod_on_a_slo
     .unwrap();
     let episodes = 3;
     let t0 = std::time::Instant::now();
-    let (soft_up, soft, soft_rig) = slope_episodes(&blob, episodes, &ControllerChoice::Soft);
+    let (soft_up, soft, soft_rig) =
+        ganglion_tests::slope_episodes(&blob, episodes, &ControllerChoice::Soft);
     let soft_s = t0.elapsed().as_secs_f64();
     let t0 = std::time::Instant::now();
-    let (up, pil, rig) = slope_episodes(&blob, episodes, &ControllerChoice::Pil(image()));
+    let (up, pil, rig) =
+        ganglion_tests::slope_episodes(&blob, episodes, &ControllerChoice::Pil(image()));
     let pil_s = t0.elapsed().as_secs_f64();
     println!("upload into the image: {up}");
     for (s, p) in soft.iter().zip(&pil) {
