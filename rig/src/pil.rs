@@ -43,6 +43,8 @@ use ganglion_protocol::slcan::{self, Decoder, Line, MAX_LINE};
 
 /// Where the boot block goes (the AN500's PSRAM).
 pub const BOOT_BLOCK_ADDR: u32 = 0x6000_0000;
+/// The AN500's PSRAM, bytes (QEMU's machine RAM for mps2).
+pub const PSRAM_LEN: usize = 16 << 20;
 /// `-icount` shift: 2^1 ns per instruction.
 pub const ICOUNT_SHIFT: u32 = 1;
 /// Emulated instructions per SysTick count at [`ICOUNT_SHIFT`] (40 ns / 2 ns).
@@ -98,6 +100,10 @@ pub struct PilConfig {
     pub image: PathBuf,
     /// Longest wait for the image's answer to a poll (it stopped, or QEMU died).
     pub timeout: Duration,
+    /// Back the board's PSRAM (its flash: the boot block and the policy slots) with this
+    /// file, so what the image writes survives QEMU being killed (a power cut) and the next
+    /// boot of the same file. `None`: a fresh boot block each boot, loaded by QEMU.
+    pub flash: Option<PathBuf>,
 }
 
 impl PilConfig {
@@ -109,6 +115,7 @@ impl PilConfig {
                 .unwrap_or_else(|| "qemu-system-arm".into()),
             image: image.into(),
             timeout: Duration::from_secs(30),
+            flash: None,
         }
     }
 }
@@ -204,6 +211,21 @@ impl<B: CanBus> PilController<B> {
         region: &[u8],
         bus: B,
     ) -> Result<Self, RigError> {
+        PilController::boot(cfg, sync, Some(region), bus)
+    }
+
+    /// Boot again from `cfg.flash` as the last run left it (after [`Self::power_cut`]).
+    pub fn reboot(cfg: &PilConfig, sync: bool, bus: B) -> Result<Self, RigError> {
+        PilController::boot(cfg, sync, None, bus)
+    }
+
+    /// Cut the power: QEMU is killed at once, wherever the image was.
+    pub fn power_cut(mut self) {
+        let _ = self.emu.child.kill();
+        let _ = self.emu.child.wait();
+    }
+
+    fn boot(cfg: &PilConfig, sync: bool, region: Option<&[u8]>, bus: B) -> Result<Self, RigError> {
         let (emu, writer) = Emulator::boot_socket(cfg, region)?;
         let read_half = writer.try_clone().map_err(rig_err)?;
         read_half
@@ -407,7 +429,7 @@ enum SerialTo<'a> {
 impl Emulator {
     fn spawn(
         cfg: &PilConfig,
-        region: &[u8],
+        region: Option<&[u8]>,
         serial: SerialTo<'_>,
         dir: PathBuf,
     ) -> Result<Emulator, RigError> {
@@ -418,8 +440,6 @@ impl Emulator {
                 cfg.image.display()
             )));
         }
-        let boot = dir.join("boot.bin");
-        std::fs::write(&boot, region).map_err(|e| rig_err(format!("{}: {e}", boot.display())))?;
         let mut cmd = Command::new(&cfg.qemu);
         cmd.args(["-machine", "mps2-an500", "-nographic", "-monitor", "none"])
             .args(["-semihosting-config", "enable=on,target=native"])
@@ -435,12 +455,42 @@ impl Emulator {
                 cmd.args(["-serial", "pty"]);
             }
         }
+        match (&cfg.flash, region) {
+            (Some(file), region) => {
+                // The PSRAM is the machine's RAM (16 MiB): back it with the file, shared, so
+                // the image's writes land in it.
+                if let Some(region) = region {
+                    let mut mem = vec![0xFFu8; PSRAM_LEN];
+                    if let Some(d) = mem.get_mut(..region.len()) {
+                        d.copy_from_slice(region);
+                    }
+                    std::fs::write(file, mem)
+                        .map_err(|e| rig_err(format!("{}: {e}", file.display())))?;
+                } else if !file.is_file() {
+                    return Err(rig_err(format!(
+                        "no flash file {} to reboot from",
+                        file.display()
+                    )));
+                }
+                cmd.arg("-object")
+                    .arg(format!(
+                        "memory-backend-file,id=psram,size={PSRAM_LEN},mem-path={},share=on",
+                        file.display()
+                    ))
+                    .args(["-machine", "memory-backend=psram"]);
+            }
+            (None, Some(region)) => {
+                let boot = dir.join("boot.bin");
+                std::fs::write(&boot, region)
+                    .map_err(|e| rig_err(format!("{}: {e}", boot.display())))?;
+                cmd.arg("-device").arg(format!(
+                    "loader,file={},addr={BOOT_BLOCK_ADDR:#x},force-raw=on",
+                    boot.display()
+                ));
+            }
+            (None, None) => {}
+        }
         let child = cmd
-            .arg("-device")
-            .arg(format!(
-                "loader,file={},addr={BOOT_BLOCK_ADDR:#x},force-raw=on",
-                boot.display()
-            ))
             .arg("-kernel")
             .arg(&cfg.image)
             .stdin(Stdio::null())
@@ -460,8 +510,12 @@ impl Emulator {
         })
     }
 
-    /// Boot with the UART on a unix socket; returns the connected line.
-    pub fn boot_socket(cfg: &PilConfig, region: &[u8]) -> Result<(Emulator, UnixStream), RigError> {
+    /// Boot with the UART on a unix socket; returns the connected line. `region`: the boot
+    /// block to write first (`None`: reboot from `cfg.flash` as it is).
+    pub fn boot_socket(
+        cfg: &PilConfig,
+        region: Option<&[u8]>,
+    ) -> Result<(Emulator, UnixStream), RigError> {
         let dir = temp_dir().map_err(|e| rig_err(format!("temporary directory: {e}")))?;
         let sock = dir.join("slcan.sock");
         let listener =
@@ -475,7 +529,7 @@ impl Emulator {
     /// `slcand` attaches to.
     pub fn boot_pty(cfg: &PilConfig, region: &[u8]) -> Result<(Emulator, PathBuf), RigError> {
         let dir = temp_dir().map_err(|e| rig_err(format!("temporary directory: {e}")))?;
-        let mut emu = Emulator::spawn(cfg, region, SerialTo::Pty, dir)?;
+        let mut emu = Emulator::spawn(cfg, Some(region), SerialTo::Pty, dir)?;
         // QEMU says on its stdout: "char device redirected to /dev/pts/N (label serial0)".
         let Some(out) = emu.child.stdout.take() else {
             return Err(rig_err("no stdout from qemu"));
@@ -604,7 +658,7 @@ impl<B: CanBus> PilBridge<B> {
         bus: B,
     ) -> Result<Self, RigError> {
         let region = encode_region(&BootConfig::from_node_config(node, false), policy);
-        let (emu, line) = Emulator::boot_socket(cfg, &region)?;
+        let (emu, line) = Emulator::boot_socket(cfg, Some(&region))?;
         line.set_nonblocking(true).map_err(rig_err)?;
         Ok(PilBridge {
             emu,

@@ -8,7 +8,8 @@
 //! without them the tests fail, they do not skip. Run with `--nocapture` for the figures.
 
 use ganglion_bus::mem::{BusConfig, MemBus, MemEndpoint};
-use ganglion_firmware::board::boot::{self, encode_region, BootConfig};
+use ganglion_firmware::board::boot::{encode_region, BootConfig};
+use ganglion_firmware::board::slots;
 use ganglion_hil_sim::hexapod::{HexapodParams, Terrain};
 use ganglion_hil_sim::node::SimNodeConfig;
 use ganglion_hil_sim::run::{HexapodRun, RunSpec, SnakeRun};
@@ -193,7 +194,7 @@ fn a_wrong_robot_or_damaged_flash_slot_boots_the_baseline_and_says_so() {
     let good = encode_region(&BootConfig::from_node_config(&cfg, true), Some(&hexapod));
     // A flipped weight byte after the slot was written: the slot's CRC-32C fails.
     let mut flipped = good.clone();
-    let at = boot::SLOT_OFFSET + boot::SLOT_HEADER_LEN + hexapod.len() / 2;
+    let at = slots::SLOTS_OFFSET + slots::SECTOR + hexapod.len() / 2;
     flipped[at] ^= 0x20;
     // The same flip written with a fresh slot CRC: the blob's own CRC-32 fails at load.
     let mut bad_blob = hexapod.clone();
@@ -285,4 +286,168 @@ fn a_policy_uploaded_over_the_bus_into_the_image_stabilises_the_hexapod_on_a_slo
         "the image stabilised {:.0} %",
         100.0 * rate(&pil)
     );
+}
+
+/// `blob` with another policy version (the header's version field, the CRC-32 trailer
+/// recomputed): a different policy to the receiver, byte for byte.
+fn with_version(blob: &[u8], version: u32) -> Vec<u8> {
+    let mut b = blob.to_vec();
+    b[12..16].copy_from_slice(&version.to_le_bytes());
+    let n = b.len() - 4;
+    let c = ganglion_protocol::crc::crc32(&b[..n]);
+    b[n..].copy_from_slice(&c.to_le_bytes());
+    b
+}
+
+/// A policy that goes live is written to the other flash slot, booted on trial after a
+/// reset, and confirmed; a power cut (QEMU killed) at every pass of that write, then a
+/// reboot from the same flash file, always boots a whole policy: the old one or the new,
+/// never a mix. The snake and the authors' actor (988 bytes): the upload is short.
+#[test]
+fn a_policy_survives_a_reset_and_a_power_cut_mid_write_never_mixes() {
+    use ganglion_host::uploader::{UploadOptions, UploadParty, Uploader};
+    use ganglion_protocol::crc::transfer_crc;
+    let v1 = authors_actor();
+    let v2 = with_version(&v1, 2);
+    let (c1, c2) = (transfer_crc(&v1), transfer_crc(&v2));
+    let dir = std::env::temp_dir().join(format!("ganglion-pil-flash-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut image = image();
+    image.flash = Some(dir.join("psram.bin"));
+    let cfg = node_config(RobotKind::Snake, Mode::Learned, false);
+    let region = encode_region(&BootConfig::from_node_config(&cfg, true), Some(&v1));
+
+    // Boot v1 from slot A, upload v2 over the bus, then run `extra` more ms and cut the power.
+    let cut_after = |extra_ms: u64| -> (u32, String) {
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let (robot_ep, ctl_ep, mut host_ep) = (
+            bus.endpoint("robot"),
+            bus.endpoint("ctl"),
+            bus.endpoint("host"),
+        );
+        let mut robot = ganglion_rig::RobotParty::new(RobotKind::Snake, robot_ep, 1);
+        let mut pil = PilController::start_with_boot_block(&image, false, &region, ctl_ep).unwrap();
+        let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
+        let mut sched = ganglion_rig::Scheduler::virtual_time(bus.clone());
+        let mut swapped_at = None;
+        let mut host = UploadParty::new(&mut host_ep, Some(&mut up));
+        let mut ticks = 0;
+        while sched.now() < 20_000_000_000 {
+            sched
+                .step(
+                    &mut [&mut robot as &mut dyn Party, &mut pil, &mut host],
+                    u64::MAX,
+                )
+                .unwrap();
+            if let Some(Err(e)) = host.take_outcome() {
+                panic!("upload: {e}");
+            }
+            let now = sched.now();
+            // The node's counters once per tick (each question is a round trip).
+            if pil.ticks() != ticks {
+                ticks = pil.ticks();
+                if swapped_at.is_none() && pil.counters().unwrap().stats.swaps == 1 {
+                    swapped_at = Some(now);
+                }
+            }
+            if swapped_at.is_some_and(|t| now >= t + extra_ms * 1_000_000) {
+                break;
+            }
+        }
+        assert!(swapped_at.is_some(), "v2 never went live");
+        pil.power_cut();
+        let flash = image.flash.as_ref().unwrap();
+        std::fs::copy(flash, flash.with_extension("cut")).unwrap();
+        // Reboot from the flash file as the cut left it.
+        let bus = MemBus::new(BusConfig::CLASSIC_1M);
+        let mut pil = PilController::reboot(&image, false, bus.endpoint("ctl")).unwrap();
+        let st = pil.counters().unwrap();
+        let live = st.live.map(|p| p.crc32).unwrap_or(0);
+        let printed = pil.finish().unwrap();
+        (live, printed.lines().next().unwrap_or("").to_string())
+    };
+    let mut seen = Vec::new();
+    // The write takes a pass per sector step (6 for this blob; the passes come with the
+    // ticks and the active frames, about 50 ms of them here): cut 0-140 ms after the swap,
+    // every 20 ms. (The byte-by-byte cuts are firmware/src/board/slots.rs's unit test.)
+    for extra in (0..=140).step_by(20) {
+        let (live, line) = cut_after(extra);
+        println!(
+            "cut {extra:3} ms after the swap: boots {} ({line})",
+            if live == c1 {
+                "v1"
+            } else if live == c2 {
+                "v2"
+            } else {
+                "?"
+            }
+        );
+        assert!(
+            live == c1 || live == c2,
+            "cut at {extra} ms: booted crc {live:#x}, neither policy"
+        );
+        seen.push(live);
+    }
+    assert_eq!(
+        seen.first(),
+        Some(&c1),
+        "a cut at the swap keeps the old policy"
+    );
+    assert_eq!(
+        seen.last(),
+        Some(&c2),
+        "a finished write boots the new one (on trial)"
+    );
+    println!(
+        "{} cuts: v1 {} times, v2 {} times, nothing else",
+        seen.len(),
+        seen.iter().filter(|&&c| c == c1).count(),
+        seen.iter().filter(|&&c| c == c2).count()
+    );
+    // As the last cut left the flash: v2 written, not yet booted.
+    let saved = std::fs::read(image.flash.as_ref().unwrap().with_extension("cut")).unwrap();
+    // (a) A trial boot that dies before confirming: the next boot reverts to v1.
+    std::fs::write(image.flash.as_ref().unwrap(), &saved).unwrap();
+    let boot_line = |pil: PilController<MemEndpoint>| {
+        let printed = pil.finish().unwrap();
+        printed.lines().next().unwrap_or("").to_string()
+    };
+    let bus = MemBus::new(BusConfig::CLASSIC_1M);
+    let mut trial = PilController::reboot(&image, false, bus.endpoint("ctl")).unwrap();
+    // Once it answers it has booted (and written its trial marker); then the power goes.
+    assert!(trial
+        .counters()
+        .unwrap()
+        .live
+        .is_some_and(|p| p.crc32 == c2));
+    trial.power_cut();
+    let mut pil = PilController::reboot(&image, false, bus.endpoint("ctl2")).unwrap();
+    let st = pil.counters().unwrap();
+    let line = boot_line(pil);
+    println!("a trial that never confirmed, then a reboot: {line}");
+    assert_eq!(st.live.map(|p| p.crc32), Some(c1), "reverted to v1");
+    assert!(line.contains("slot A"), "{line}");
+    // (b) A trial boot that runs its good ticks confirms, and boots without trial after.
+    std::fs::write(image.flash.as_ref().unwrap(), &saved).unwrap();
+    let spec = SnakeRun {
+        seconds: 5.5,
+        seed: 1,
+        ..SnakeRun::default()
+    };
+    let (_, pil) = run(&spec, |ep| {
+        PilController::reboot(&image, false, ep).unwrap()
+    });
+    let printed = pil.finish().unwrap();
+    println!("{}", printed.trim_end());
+    assert!(
+        printed.contains("slot B, on trial") && printed.contains("confirms 1"),
+        "{printed}"
+    );
+    let mut pil = PilController::reboot(&image, false, bus.endpoint("ctl3")).unwrap();
+    let st = pil.counters().unwrap();
+    let line = boot_line(pil);
+    println!("after confirming: {line}");
+    assert_eq!(st.live.map(|p| p.crc32), Some(c2));
+    assert!(line.contains("slot B") && !line.contains("trial"), "{line}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -4,33 +4,27 @@
 //!   offset 0x0000  BootConfig (48 bytes): magic "GNGLBOOT", version, robot, mode, tick
 //!                  source, node, flags, seed, telemetry/heartbeat/watchdog/episode settings,
 //!                  CRC-32 of the 44 bytes before it
-//!   offset 0x1000  policy slot: magic "GNGLSLOT", blob length, CRC-32C of the blob, then
-//!                  the blob (its own CRC-32 trailer checked again when it loads)
+//!   offset 0x1000  policy slots A and B (`super::slots`: header, markers, blob; the blob's
+//!                  own CRC-32 trailer is checked again when it loads)
 //! ```
 //!
 //! The emulated board (`boards/qemu-mps2`, `pil` image) reads it from PSRAM, where
 //! `ganglion pil` puts it with QEMU's `-device loader`: the same bytes a flash sector would
-//! hold. A block that is absent or fails its CRC boots the defaults of the image; a slot
-//! that is empty boots the baseline gait; a slot that fails its checks boots the baseline
-//! gait and the node reports it (see [`crate::node::Node::refuse_boot_bank`]).
+//! hold. A block that is absent or fails its CRC boots the defaults of the image; no valid
+//! slot boots the baseline gait; a slot that fails its checks boots the baseline gait and
+//! the node reports it (see [`crate::node::Node::refuse_boot_bank`]).
 //!
 //! Little-endian throughout; every decoder returns an error, none panics.
 
 use crate::node::body::{BodyConfig, HexapodConfig, SnakeConfig};
 use crate::node::{NodeConfig, TickSource};
-use ganglion_protocol::crc::{crc32, transfer_crc};
+use ganglion_protocol::crc::crc32;
 use ganglion_protocol::msg::Mode;
 use ganglion_protocol::robot::RobotKind;
 
 /// Bytes of an encoded [`BootConfig`].
 pub const CONFIG_LEN: usize = 48;
-/// Offset of the policy slot in the boot block.
-pub const SLOT_OFFSET: usize = 0x1000;
-/// Bytes of a slot's header.
-pub const SLOT_HEADER_LEN: usize = 16;
-
 const CONFIG_MAGIC: &[u8; 8] = b"GNGLBOOT";
-const SLOT_MAGIC: &[u8; 8] = b"GNGLSLOT";
 const VERSION: u16 = 1;
 
 /// What is wrong with a boot block.
@@ -44,8 +38,6 @@ pub enum BootError {
     Version(u16),
     /// A field out of range (robot, mode, tick source, node).
     Field(&'static str),
-    /// A slot's length is over the bank or past the end of the region.
-    Length(u32),
 }
 
 impl core::fmt::Display for BootError {
@@ -57,7 +49,6 @@ impl core::fmt::Display for BootError {
                 write!(f, "boot block version {v} (this image reads {VERSION})")
             }
             BootError::Field(name) => write!(f, "boot block field {name} out of range"),
-            BootError::Length(n) => write!(f, "policy slot length {n} out of range"),
         }
     }
 }
@@ -251,43 +242,13 @@ impl BootConfig {
     }
 }
 
-/// The blob in the policy slot of `region` (the whole boot block): `Ok(None)` for an empty
-/// (erased) slot, an error for a header that is not one or a blob whose CRC-32C does not
-/// match (the blob's own parse and CRC-32 are checked again when a bank loads it).
-pub fn slot_blob(region: &[u8], capacity: usize) -> Result<Option<&[u8]>, BootError> {
-    let Some(h) = region.get(SLOT_OFFSET..SLOT_OFFSET + SLOT_HEADER_LEN) else {
-        return Ok(None);
-    };
-    if h.get(..8) != Some(SLOT_MAGIC.as_slice()) {
-        return Ok(None);
-    }
-    let len = le_u32(h, 8);
-    let start = SLOT_OFFSET + SLOT_HEADER_LEN;
-    if len as usize > capacity {
-        return Err(BootError::Length(len));
-    }
-    let blob = region
-        .get(start..start + len as usize)
-        .ok_or(BootError::Length(len))?;
-    if transfer_crc(blob) != le_u32(h, 12) {
-        return Err(BootError::Crc);
-    }
-    Ok(Some(blob))
-}
-
-/// A boot block with `config` and, if given, `blob` in the policy slot (what a flasher
-/// writes; the host builds it for the emulated board).
+/// A boot block with `config` and, if given, `blob` flashed into slot A and confirmed
+/// (what a flasher writes; the host builds it for the emulated board).
 #[cfg(feature = "std")]
 pub fn encode_region(config: &BootConfig, blob: Option<&[u8]>) -> Vec<u8> {
-    let mut out = vec![0u8; SLOT_OFFSET];
+    let mut out = super::slots::flashed_slots(blob);
     if let Some(dst) = out.get_mut(..CONFIG_LEN) {
         dst.copy_from_slice(&config.encode());
-    }
-    if let Some(blob) = blob {
-        out.extend_from_slice(SLOT_MAGIC);
-        out.extend_from_slice(&(blob.len() as u32).to_le_bytes());
-        out.extend_from_slice(&transfer_crc(blob).to_le_bytes());
-        out.extend_from_slice(blob);
     }
     out
 }
@@ -312,21 +273,27 @@ mod tests {
         let c = config();
         let region = encode_region(&c, Some(b"blob bytes"));
         assert_eq!(BootConfig::decode(&region), Ok(c));
+        let mut r = region.clone();
+        let mut flash = super::super::slots::RamFlash::new(&mut r);
+        let slot = super::super::slots::read_slot(&flash, 0).unwrap();
+        assert!(slot.confirmed);
+        assert_eq!(super::super::slots::blob(&flash, &slot), b"blob bytes");
+        assert!(matches!(
+            super::super::slots::choose(&mut flash),
+            Ok(super::super::slots::BootChoice::Slot(_))
+        ));
         let n = c.node_config();
         assert_eq!(
             (n.mode, n.tick, n.node, n.greedy, n.seed),
             (Mode::Learned, TickSource::Sync, 3, true, 0xDEAD_BEEF_0123)
         );
         assert_eq!(n.body, BodyConfig::Snake(SnakeConfig::default()));
-        assert_eq!(slot_blob(&region, 1 << 20), Ok(Some(&b"blob bytes"[..])));
-        assert_eq!(slot_blob(&region, 4), Err(BootError::Length(10)));
-        assert_eq!(slot_blob(&encode_region(&c, None), 1 << 20), Ok(None));
     }
 
     #[test]
     fn damaged_blocks_are_errors() {
         let c = config();
-        let region = encode_region(&c, Some(b"blob bytes"));
+        let region = encode_region(&c, None);
         assert_eq!(BootConfig::decode(&[0xFF; 64]), Err(BootError::Absent));
         assert_eq!(BootConfig::decode(&region[..20]), Err(BootError::Absent));
         for at in 8..CONFIG_LEN {
@@ -334,12 +301,5 @@ mod tests {
             r[at] ^= 0x04;
             assert_eq!(BootConfig::decode(&r), Err(BootError::Crc), "byte {at}");
         }
-        // A flipped blob byte, a length past the end.
-        let mut r = region.clone();
-        *r.last_mut().unwrap() ^= 1;
-        assert_eq!(slot_blob(&r, 1 << 20), Err(BootError::Crc));
-        let mut r = region.clone();
-        r[SLOT_OFFSET + 8] = 200;
-        assert_eq!(slot_blob(&r, 1 << 20), Err(BootError::Length(200)));
     }
 }

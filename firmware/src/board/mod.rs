@@ -15,9 +15,11 @@
 //! UART). [`service`] is one pass of the loop, so a board with its own outer loop (the
 //! emulated board in lockstep, where the host says when to poll) runs the same code.
 //!
-//! [`boot`] is the boot block the emulated board reads its settings and policy slot from.
+//! [`boot`] is the boot block the emulated board reads its settings from, [`slots`] the two
+//! power-fail-safe policy slots in it (trial and confirm).
 
 pub mod boot;
+pub mod slots;
 
 use crate::node::{Node, NodeStats};
 use ganglion_protocol::frame::Frame;
@@ -60,6 +62,9 @@ pub trait Board: CanDriver + Clock {
     async fn wait(&mut self, deadline_ns: u64);
     /// The once-a-second status line (defmt, semihosting, nothing).
     fn report(&mut self, _node: &Node<'_>, _stats: &BoardStats) {}
+    /// After every pass of the loop: board housekeeping that must not stall a tick (a step
+    /// of a flash slot write, confirming a trial slot; see [`slots::Keeper`]).
+    fn after_service(&mut self, _node: &Node<'_>) {}
 }
 
 /// Board-level counters (the node keeps its own in [`crate::node::NodeStats`]).
@@ -202,6 +207,7 @@ pub async fn run<B: Board>(node: &mut Node<'_>, board: &mut B) -> ! {
     loop {
         let now = board.now_ns();
         let deadline = service(node, board, now, &mut stats);
+        board.after_service(node);
         if now >= next_report {
             next_report = next_report.saturating_add(REPORT_EVERY_NS);
             board.report(node, &stats);

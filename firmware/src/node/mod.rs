@@ -397,6 +397,13 @@ impl<'a> Node<'a> {
         }
     }
 
+    /// The bytes of the live policy, if one is loaded (what a board persists to its flash
+    /// slot after a swap).
+    pub fn live_blob(&self) -> Option<&[u8]> {
+        let bank = self.banks.get(self.live)?;
+        bank.plan().is_some().then(|| bank.blob_bytes())
+    }
+
     /// The robot-specific state (gaits, estimator).
     pub fn body(&self) -> &Body {
         &self.body

@@ -245,7 +245,12 @@ impl Board for Fdcan<'_> {
         if self.pending.is_some() {
             return;
         }
-        match select(embassy_time::Timer::at(instant_at(deadline_ns)), self.rx.receive()).await {
+        match select(
+            embassy_time::Timer::at(instant_at(deadline_ns)),
+            self.rx.receive(),
+        )
+        .await
+        {
             Either::First(()) => {}
             Either::Second(r) => self.pending = Some(r),
         }

@@ -12,8 +12,11 @@
 //!
 //! The boot block is what `ganglion pil` writes with QEMU's `-device loader` (the bytes a
 //! flash sector would hold). Without one the image boots the hexapod in baseline mode on its
-//! own timer. A policy in the slot goes live only if it loads (parse, CRC) and fits the
-//! robot; otherwise the node runs the baseline gait and reports it on the bus.
+//! own timer. The policy slots (A/B, trial and confirm: `firmware::board::slots`) pick what
+//! boots; a policy goes live only if it loads (parse, CRC) and fits the robot, otherwise the
+//! node runs the baseline gait and reports it on the bus. Each policy that goes live is
+//! written to the other slot, a sector per pass, and a trial slot is confirmed after
+//! `slots::CONFIRM_TICKS` good ticks.
 //! Semihosting prints the boot line and, when the host closes the line (`C`), the counters.
 #![no_std]
 #![no_main]
@@ -26,9 +29,10 @@ use core::mem::MaybeUninit;
 
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use ganglion_firmware::board::boot::{self, BootConfig};
+use ganglion_firmware::board::boot::BootConfig;
+use ganglion_firmware::board::slots::{self, BootChoice, Keeper, RamFlash};
 use ganglion_firmware::board::{self, Board, BoardStats, CanDriver, Clock, NodeState, RecvError};
-use ganglion_firmware::nn::{PolicyBank, MAX_BLOB_LEN};
+use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::node::{Node, TickSource};
 use ganglion_protocol::msg::{ErrorCode, Mode};
 use ganglion_protocol::robot::RobotKind;
@@ -39,8 +43,10 @@ use port::SlcanPort;
 
 /// The boot block: the start of the AN500's 16 MiB PSRAM.
 const BOOT_BLOCK: usize = 0x6000_0000;
-/// Bytes of the boot block the image reads (config, slot header, the largest blob).
-const BOOT_BLOCK_LEN: usize = boot::SLOT_OFFSET + boot::SLOT_HEADER_LEN + MAX_BLOB_LEN;
+/// Bytes of the boot block: the config sector and the two policy slots. The PSRAM is the
+/// board's flash (NOR rules kept by `RamFlash`); `ganglion pil` can back it with a file, so
+/// what the image writes survives a power cut and a reboot.
+const BOOT_BLOCK_LEN: usize = slots::REGION_LEN;
 
 static mut BANK_A: MaybeUninit<PolicyBank> = MaybeUninit::uninit();
 static mut BANK_B: MaybeUninit<PolicyBank> = MaybeUninit::uninit();
@@ -52,10 +58,12 @@ fn init_bank(slot: &'static mut MaybeUninit<PolicyBank>) -> &'static mut PolicyB
     slot.write(PolicyBank::new())
 }
 
-/// The board for [`board::run`]: the SLCAN port and SysTick.
+/// The board for [`board::run`]: the SLCAN port, SysTick, the flash slots.
 struct Mps2 {
     port: SlcanPort,
     clock: SysTickClock,
+    flash: RamFlash<'static>,
+    keeper: Keeper,
 }
 
 impl CanDriver for Mps2 {
@@ -74,6 +82,10 @@ impl Clock for Mps2 {
 }
 
 impl Board for Mps2 {
+    fn after_service(&mut self, node: &Node<'_>) {
+        self.keeper.after_pass(&mut self.flash, node);
+    }
+
     async fn wait(&mut self, deadline_ns: u64) {
         // Polled: return at the deadline or as soon as a byte is in (the loop decodes it).
         // An idle WFI would need the UART's and a timer's interrupt vectors; polling keeps
@@ -99,7 +111,13 @@ fn robot_name(r: RobotKind) -> &'static str {
 /// The host's lockstep: `>T` sets the time, frames go to the node at that time, `!` polls
 /// and answers with the node's frames and `!counts ticks deadline`; `?` answers the node's
 /// counters; `C` ends the run.
-fn lockstep(node: &mut Node<'_>, port: &mut SlcanPort, clock: &mut SysTickClock) -> BoardStats {
+fn lockstep(
+    node: &mut Node<'_>,
+    port: &mut SlcanPort,
+    clock: &mut SysTickClock,
+    flash: &mut RamFlash<'_>,
+    keeper: &mut Keeper,
+) -> BoardStats {
     let mut stats = BoardStats::default();
     let mut now = 0u64;
     loop {
@@ -115,6 +133,9 @@ fn lockstep(node: &mut Node<'_>, port: &mut SlcanPort, clock: &mut SysTickClock)
                 let c1 = clock.counts();
                 board::flush(node, port, &mut stats);
                 let counts = u32::try_from(c1 - c0).unwrap_or(u32::MAX);
+                // The flash housekeeping after the poll, as board::run does after a pass (one
+                // sector of a slot write at most), outside the measured counts.
+                keeper.after_pass(flash, node);
                 port.send_polled(counts, node.stats().ticks, node.next_deadline());
                 port.drain();
             }
@@ -139,15 +160,16 @@ fn main() -> ! {
     };
     let mut clock = SysTickClock::start(cp.SYST);
     // SAFETY: the boot block is plain RAM of the board's memory map (PSRAM), written by the
-    // loader before reset and only read here.
-    let region: &[u8] = unsafe { core::slice::from_raw_parts(BOOT_BLOCK as *const u8, BOOT_BLOCK_LEN) };
+    // loader before reset; this is the only reference ever made to it.
+    let region: &'static mut [u8] =
+        unsafe { core::slice::from_raw_parts_mut(BOOT_BLOCK as *mut u8, BOOT_BLOCK_LEN) };
     let (cfg, cfg_note) = match BootConfig::decode(region) {
         Ok(c) => (c, None),
         Err(e) => {
             let mut c = BootConfig::from_node_config(
-                &ganglion_firmware::node::NodeConfig::new(ganglion_firmware::node::body::BodyConfig::Hexapod(
-                    Default::default(),
-                )),
+                &ganglion_firmware::node::NodeConfig::new(
+                    ganglion_firmware::node::body::BodyConfig::Hexapod(Default::default()),
+                ),
                 false,
             );
             c.mode = Mode::Baseline;
@@ -160,15 +182,33 @@ fn main() -> ! {
         (&mut *a, &mut *b, &mut *n)
     };
     let (bank_a, bank_b) = (init_bank(a), init_bank(b));
-    let load_error = match boot::slot_blob(region, MAX_BLOB_LEN) {
-        Ok(Some(blob)) => bank_a.load_from(blob).err().map(|_| ErrorCode::CrcMismatch),
-        Ok(None) => None,
-        Err(_) => Some(ErrorCode::CrcMismatch),
+    let cfg_ok = cfg_note.is_none();
+    let mut flash = RamFlash::new(region);
+    // No boot block: nothing in the slots is this board's; boot the defaults.
+    let choice = if cfg_ok {
+        slots::choose(&mut flash)
+    } else {
+        Ok(BootChoice::Baseline {
+            rejected: false,
+            damaged: false,
+        })
+    };
+    let (booted, load_error) = match choice {
+        Ok(BootChoice::Slot(s)) => match bank_a.load_from(slots::blob(&flash, &s)) {
+            Ok(_) => (Some(s), None),
+            Err(_) => (None, Some(ErrorCode::CrcMismatch)),
+        },
+        Ok(BootChoice::Baseline { damaged: true, .. }) => (None, Some(ErrorCode::CrcMismatch)),
+        // A trial that never confirmed was given up, and nothing older is left.
+        Ok(BootChoice::Baseline { rejected: true, .. }) => (None, Some(ErrorCode::Other(2))),
+        Ok(BootChoice::Baseline { .. }) => (None, None),
+        Err(_) => (None, Some(ErrorCode::Other(3))),
     };
     let node = node_slot.write(Node::new(cfg.node_config(), bank_a, bank_b));
     if let Some(code) = load_error {
         node.refuse_boot_bank(code);
     }
+    let mut keeper = Keeper::new(booted.filter(|_| node.live_policy().is_some()));
     hprintln!(
         "ganglion pil: {} node {} {} {}; policy {}{}",
         robot_name(cfg.robot),
@@ -177,25 +217,48 @@ fn main() -> ! {
             TickSource::Timer => "timer ticks",
             TickSource::Sync => "SYNC ticks",
         },
-        if cfg.lockstep { "lockstep" } else { "real time" },
-        match (node.live_policy(), node.boot_refusal()) {
-            (Some(_), _) => "live",
-            (None, Some(_)) => "refused (baseline gait)",
-            (None, None) => "none (baseline gait)",
+        if cfg.lockstep {
+            "lockstep"
+        } else {
+            "real time"
         },
-        if cfg_note.is_some() { "; no boot block: defaults" } else { "" }
+        match (node.live_policy(), node.boot_refusal(), booted) {
+            (Some(_), _, Some(s)) if s.on_trial() =>
+                if s.index == 0 {
+                    "live (slot A, on trial)"
+                } else {
+                    "live (slot B, on trial)"
+                },
+            (Some(_), _, Some(s)) =>
+                if s.index == 0 {
+                    "live (slot A)"
+                } else {
+                    "live (slot B)"
+                },
+            (Some(_), _, None) => "live",
+            (None, Some(_), _) => "refused (baseline gait)",
+            (None, None, _) => "none (baseline gait)",
+        },
+        if cfg_note.is_some() {
+            "; no boot block: defaults"
+        } else {
+            ""
+        }
     );
     let uart = uart::Uart::uart0();
     if cfg.lockstep {
         let mut port = SlcanPort::new(uart, true);
-        let stats = lockstep(node, &mut port, &mut clock);
+        let stats = lockstep(node, &mut port, &mut clock, &mut flash, &mut keeper);
         let s = node.stats();
         hprintln!(
-            "ganglion pil: done: ticks {} overruns {} trips {} swaps {} | rx {} err {} bad lines {} tx {} dropped {}",
+            "ganglion pil: done: ticks {} overruns {} trips {} swaps {} | slot writes {} confirms {} flash errors {} | rx {} err {} bad lines {} tx {} dropped {}",
             s.ticks,
             s.overruns,
             s.trips,
             s.swaps,
+            keeper.writes,
+            keeper.confirms,
+            keeper.errors,
             stats.rx_frames,
             stats.rx_errors,
             port.bad_lines,
@@ -207,6 +270,8 @@ fn main() -> ! {
     let mut board = Mps2 {
         port: SlcanPort::new(uart, false),
         clock,
+        flash,
+        keeper,
     };
     embassy_futures::block_on(board::run(node, &mut board))
 }
