@@ -183,9 +183,15 @@ fn host_killed_mid_upload_old_policy_runs_and_retry_completes() {
             "{p:?}"
         );
     }
+    // The old policy keeps running: 20 more ticks (0.4 s of the robot; over an interface the
+    // wall clock of a possibly loaded, emulated VM decides how long they take).
     let before = hil.stats().ticks;
-    hil.run_for(500_000_000, None).unwrap();
-    assert!(hil.stats().ticks >= before + 20);
+    let mut spent = 0;
+    while hil.stats().ticks < before + 20 && spent < budget(2) {
+        hil.run_for(100_000_000, None).unwrap();
+        spent += 100_000_000;
+    }
+    assert!(hil.stats().ticks >= before + 20, "{:?}", hil.stats());
     assert_eq!(hil.state().live.map(|p| p.version), Some(1));
     assert_eq!(hil.stats().swaps, 0);
     // The restarted host's BEGIN resumes: fewer chunks than the whole blob are sent.
