@@ -15,7 +15,20 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     let v2 = hexapod_blob(2, 7, 2);
     let mut banks = Banks::with_policy(&v1).unwrap();
     let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Learned).unwrap();
-    hil.run_for(300_000_000, None).unwrap();
+    // Walk 10 ticks first (0.2 s of the robot; over an interface the wall clock of a possibly
+    // loaded, emulated VM decides how long they take).
+    let mut spent: u64 = 0;
+    while hil.stats().ticks < 10
+        && spent
+            < if on_vcan() {
+                4_000_000_000
+            } else {
+                300_000_000
+            }
+    {
+        hil.run_for(100_000_000, None).unwrap();
+        spent += 100_000_000;
+    }
     let walked = hil.stats().ticks;
     assert!(walked >= 10, "controller not ticking: {:?}", hil.stats());
     let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
