@@ -202,13 +202,7 @@ impl Jitter {
     pub fn summary(&self) -> JitterSummary {
         let mut s = self.samples.clone();
         s.sort_unstable();
-        let pick = |q: f64| -> u64 {
-            if s.is_empty() {
-                return 0;
-            }
-            let rank = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len());
-            s.get(rank - 1).copied().unwrap_or(0)
-        };
+        let pick = |q: f64| nearest_rank(&s, q);
         JitterSummary {
             ticks: s.len() as u64,
             p50_ns: pick(0.50),
@@ -217,6 +211,12 @@ impl Jitter {
             missed: self.missed,
         }
     }
+}
+
+/// The `q` quantile of `sorted` (ascending) by nearest rank; 0 for no samples.
+pub fn nearest_rank(sorted: &[u64], q: f64) -> u64 {
+    let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len().max(1));
+    sorted.get(rank - 1).copied().unwrap_or(0)
 }
 
 /// Bus-side counters of the soft controller.

@@ -132,10 +132,7 @@ impl TickCost {
     pub fn percentiles(&self) -> (u64, u64, u64) {
         let mut s = self.insns.clone();
         s.sort_unstable();
-        let pick = |q: f64| {
-            let rank = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len().max(1));
-            s.get(rank - 1).copied().unwrap_or(0)
-        };
+        let pick = |q: f64| crate::controller::nearest_rank(&s, q);
         (pick(0.5), pick(0.99), s.last().copied().unwrap_or(0))
     }
 }
