@@ -196,7 +196,9 @@ fn host_killed_mid_upload_old_policy_runs_and_retry_completes() {
     assert_eq!(hil.stats().swaps, 0);
     // The restarted host's BEGIN resumes: fewer chunks than the whole blob are sent.
     let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
-    let r = upload_until_done(&mut hil, &mut up, budget(20));
+    // The whole blob's budget, as in the lossy test: in CI's loaded VM a resumed upload of
+    // 309 chunks once took more than 80 s of wall clock.
+    let r = upload_until_done(&mut hil, &mut up, budget(120));
     println!("retry: {r}; {:?}", up.progress());
     assert_eq!((r.live.version, r.live.crc32), (2, crc32(&v2)));
     assert!(
