@@ -15,6 +15,9 @@ enum Cli {
     Controller(cmd::controller::Args),
     /// Processor in the loop: the compiled Cortex-M7 image under QEMU drives the simulated robot.
     Pil(cmd::pil::Args),
+    /// Build the image for a real board (STM32H743) and flash it, and a policy into its
+    /// slot, through probe-rs (`--dry-run`: print the plan).
+    Flash(cmd::flash::Args),
     /// Stream a policy blob to a controller over CAN.
     Upload(cmd::upload::Args),
     /// Record a replay database with the compliant controller in the simulator.
@@ -57,6 +60,7 @@ fn main() -> anyhow::Result<()> {
         Cli::Sim(a) => cmd::sim::run(a),
         Cli::Controller(a) => cmd::controller::run(a),
         Cli::Pil(a) => cmd::pil::run(a),
+        Cli::Flash(a) => cmd::flash::run(a),
         Cli::Upload(a) => cmd::upload::run(a),
         Cli::Collect(a) => cmd::collect::run(a),
         Cli::Train(TrainTarget::Hexapod(a)) => cmd::train::run(cmd::train::Args {

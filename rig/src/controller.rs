@@ -65,6 +65,23 @@ impl Banks {
     }
 }
 
+/// What a board's boot makes of `blob` as its flashed policy for `robot`: `Ok` if it would
+/// go live, else why it would boot the baseline gait instead (the node's own checks: the
+/// blob parses and matches its CRC, its inputs and actions are this robot's).
+pub fn boot_check(robot: RobotKind, blob: &[u8]) -> Result<(), String> {
+    let mut banks = Banks::with_policy(blob).map_err(|e| format!("it does not load: {e}"))?;
+    let cfg = node_config(robot, Mode::Learned, false);
+    let Banks { a, b } = &mut banks;
+    let node = Node::new(cfg, a, b);
+    match node.boot_refusal() {
+        None if node.live_policy().is_some() => Ok(()),
+        None => Err("it did not go live".into()),
+        Some(_) => Err(format!(
+            "it does not fit the {robot} (its inputs or actions are another robot's)"
+        )),
+    }
+}
+
 /// Which robot.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RobotKind {

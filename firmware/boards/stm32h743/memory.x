@@ -15,8 +15,9 @@
  */
 MEMORY
 {
-  /* Two 1 MiB banks, contiguous. */
-  FLASH   : ORIGIN = 0x08000000, LENGTH = 2048K
+  /* Bank 1 only: bank 2 (0x0810_0000, 1 MiB) holds the policy slots (src/slot_flash.rs), so
+   * the linker fails an image that would grow into them. */
+  FLASH   : ORIGIN = 0x08000000, LENGTH = 1024K
   /* DTCM 128K = STACK 96K + RAM 32K */
   STACK   : ORIGIN = 0x20000000, LENGTH = 96K
   RAM     : ORIGIN = 0x20018000, LENGTH = 32K

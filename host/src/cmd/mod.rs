@@ -6,6 +6,7 @@ pub mod demo;
 pub mod eval_hexapod;
 pub mod eval_snake;
 pub mod export;
+pub mod flash;
 pub mod log;
 pub mod pil;
 pub mod plot;

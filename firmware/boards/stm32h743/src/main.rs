@@ -23,6 +23,8 @@
     clippy::panic
 )]
 
+mod slot_flash;
+
 use core::mem::MaybeUninit;
 use core::num::{NonZeroU16, NonZeroU8};
 use core::sync::atomic::{AtomicBool, Ordering};
@@ -39,6 +41,7 @@ use embassy_stm32::time::Hertz;
 use embassy_stm32::{bind_interrupts, pac};
 use embassy_time::Instant;
 
+use ganglion_firmware::board::slots::{self, Keeper};
 use ganglion_firmware::board::{self, Board, BoardStats, CanDriver, Clock, RecvError, SendError};
 use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::node::body::BodyConfig;
@@ -48,6 +51,9 @@ use ganglion_firmware::node::body::HexapodConfig;
 use ganglion_firmware::node::body::SnakeConfig;
 use ganglion_firmware::node::{Node, NodeConfig, TickSource};
 use ganglion_protocol::frame::{Frame, Id};
+use ganglion_protocol::msg::Mode;
+
+use slot_flash::Bank2;
 
 #[cfg(not(any(feature = "snake", feature = "hexapod")))]
 compile_error!("choose a robot: feature `hexapod` (default) or `snake`");
@@ -214,6 +220,10 @@ struct Fdcan<'a> {
     props: &'a can::Properties,
     /// A frame (or error) the wait took off the receive queue, handed out first.
     pending: Option<Result<can::frame::Envelope, can::enums::BusError>>,
+    /// The policy slots (flash bank 2), when the core peripherals were there to own.
+    flash: Option<Bank2>,
+    /// Writes each policy that goes live to a slot; confirms a trial slot.
+    keeper: Keeper,
 }
 
 impl CanDriver for Fdcan<'_> {
@@ -241,6 +251,12 @@ impl Clock for Fdcan<'_> {
 }
 
 impl Board for Fdcan<'_> {
+    fn after_service(&mut self, node: &Node<'_>) {
+        if let Some(flash) = self.flash.as_mut() {
+            self.keeper.after_pass(flash, node);
+        }
+    }
+
     async fn wait(&mut self, deadline_ns: u64) {
         if self.pending.is_some() {
             return;
@@ -259,7 +275,7 @@ impl Board for Fdcan<'_> {
     fn report(&mut self, node: &Node<'_>, b: &BoardStats) {
         let s = node.stats();
         defmt::info!(
-            "ticks {=u32} overruns {=u32} trips {=u32} safe {=bool} swaps {=u32} boot-refused {=bool} | rx {=u32} err {=u32} tx {=u32} drop {=u32}+{=u32} unsendable {=u32} | tec {=u8} rec {=u8}",
+            "ticks {=u32} overruns {=u32} trips {=u32} safe {=bool} swaps {=u32} boot-refused {=bool} | rx {=u32} err {=u32} tx {=u32} drop {=u32}+{=u32} unsendable {=u32} | tec {=u8} rec {=u8} | slot writes {=u32} confirms {=u32} flash errors {=u32}",
             s.ticks,
             s.overruns,
             s.trips,
@@ -273,7 +289,10 @@ impl Board for Fdcan<'_> {
             s.tx_dropped,
             b.tx_unsendable,
             self.props.tx_error_count(),
-            self.props.rx_error_count()
+            self.props.rx_error_count(),
+            self.keeper.writes,
+            self.keeper.confirms,
+            self.keeper.errors
         );
     }
 }
@@ -329,25 +348,63 @@ fn clocks() -> embassy_stm32::Config {
 async fn main(_spawner: Spawner) {
     let p = embassy_stm32::init(clocks());
 
-    // No DMA in this image, so the caches need no maintenance; the D-cache matters for the
-    // weight banks, which live outside the TCM.
-    if let Some(mut cp) = cortex_m::Peripherals::take() {
-        cp.SCB.enable_icache();
-        cp.SCB.enable_dcache(&mut cp.CPUID);
-    } else {
-        defmt::warn!("core peripherals already taken: running without caches");
-    }
+    // No DMA in this image; the D-cache matters for the weight banks, which live outside the
+    // TCM. The only cache maintenance is the slot flash's (it invalidates what it erased or
+    // programmed), so the flash driver owns the SCB.
+    let mut flash = match cortex_m::Peripherals::take() {
+        Some(mut cp) => {
+            cp.SCB.enable_icache();
+            cp.SCB.enable_dcache(&mut cp.CPUID);
+            Some(Bank2::new(cp.SCB))
+        }
+        None => {
+            defmt::warn!("core peripherals already taken: no caches, no policy slots");
+            None
+        }
+    };
 
     let Some((bank_a, bank_b)) = take_banks() else {
         defmt::error!("weight banks already taken");
         return;
     };
 
+    // Boot from the policy slots (A/B in flash bank 2, written by `ganglion flash --policy`
+    // or by this image when an uploaded policy goes live). A slot's policy boots in learned
+    // mode; none (or one refused) boots the baseline gait.
+    let boot = match flash.as_mut() {
+        Some(f) => slots::boot_into(f, bank_a),
+        None => slots::Boot {
+            booted: None,
+            refusal: None,
+        },
+    };
     let (body, name) = robot();
     let mut cfg = NodeConfig::new(body);
     cfg.node = 0;
     cfg.tick = TickSource::Timer;
+    if boot.booted.is_some() {
+        cfg.mode = Mode::Learned;
+    }
     let node = init_node(cfg, bank_a, bank_b);
+    if let Some(code) = boot.refusal {
+        node.refuse_boot_bank(code);
+    }
+    // The node clears a slot's policy that does not fit the robot: then nothing is running
+    // from the slot, and nothing is kept for it.
+    let booted = boot.booted.filter(|_| node.live_policy().is_some());
+    match booted {
+        Some(s) => defmt::info!(
+            "policy from slot {=str}{=str}: {=usize} bytes, crc32 {=u32:08x}",
+            if s.index == 0 { "A" } else { "B" },
+            if s.on_trial() { " (on trial)" } else { "" },
+            s.len,
+            s.crc
+        ),
+        None if node.boot_refusal().is_some() => {
+            defmt::warn!("slot policy refused: baseline gait")
+        }
+        None => defmt::info!("no policy in the slots: baseline gait"),
+    }
     let period_ns = node.period_ns();
     defmt::info!(
         "ganglion stm32h743: {=str} node 0, period {=u64} ns, sysclk {=u32} Hz, FDCAN {=u32} bit/s",
@@ -394,6 +451,8 @@ async fn main(_spawner: Spawner) {
         rx: can.reader(),
         props: can.properties(),
         pending: None,
+        flash,
+        keeper: Keeper::new(booted),
     };
     board::run(node, &mut board).await
 }

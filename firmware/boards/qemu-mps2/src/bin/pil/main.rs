@@ -30,11 +30,11 @@ use core::mem::MaybeUninit;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use ganglion_firmware::board::boot::BootConfig;
-use ganglion_firmware::board::slots::{self, BootChoice, Keeper, RamFlash};
+use ganglion_firmware::board::slots::{self, Keeper, RamFlash};
 use ganglion_firmware::board::{self, Board, BoardStats, CanDriver, Clock, NodeState, RecvError};
 use ganglion_firmware::nn::PolicyBank;
 use ganglion_firmware::node::{Node, TickSource};
-use ganglion_protocol::msg::{ErrorCode, Mode};
+use ganglion_protocol::msg::Mode;
 use ganglion_protocol::robot::RobotKind;
 use ganglion_protocol::slcan::Line;
 
@@ -185,27 +185,16 @@ fn main() -> ! {
     let cfg_ok = cfg_note.is_none();
     let mut flash = RamFlash::new(region);
     // No boot block: nothing in the slots is this board's; boot the defaults.
-    let choice = if cfg_ok {
-        slots::choose(&mut flash)
+    let slots::Boot { booted, refusal } = if cfg_ok {
+        slots::boot_into(&mut flash, bank_a)
     } else {
-        Ok(BootChoice::Baseline {
-            rejected: false,
-            damaged: false,
-        })
-    };
-    let (booted, load_error) = match choice {
-        Ok(BootChoice::Slot(s)) => match bank_a.load_from(slots::blob(&flash, &s)) {
-            Ok(_) => (Some(s), None),
-            Err(_) => (None, Some(ErrorCode::CrcMismatch)),
-        },
-        Ok(BootChoice::Baseline { damaged: true, .. }) => (None, Some(ErrorCode::CrcMismatch)),
-        // A trial that never confirmed was given up, and nothing older is left.
-        Ok(BootChoice::Baseline { rejected: true, .. }) => (None, Some(ErrorCode::Other(2))),
-        Ok(BootChoice::Baseline { .. }) => (None, None),
-        Err(_) => (None, Some(ErrorCode::Other(3))),
+        slots::Boot {
+            booted: None,
+            refusal: None,
+        }
     };
     let node = node_slot.write(Node::new(cfg.node_config(), bank_a, bank_b));
-    if let Some(code) = load_error {
+    if let Some(code) = refusal {
         node.refuse_boot_bank(code);
     }
     let mut keeper = Keeper::new(booted.filter(|_| node.live_policy().is_some()));
