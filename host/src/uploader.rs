@@ -38,13 +38,15 @@ pub enum UploadError {
     /// The protocol's sender cannot send this blob (e.g. more chunks than a transfer has).
     #[error("cannot send this blob: {}", code_text(*.0))]
     Unsendable(ErrorCode),
-    /// The controller refused the policy.
-    #[error("controller node {node} refused the policy: {}", code_text(*code))]
+    /// The controller refused the policy (the sender stopped at once).
+    #[error("controller node {node} refused the blob: {}; the blob is {blob}", code_text(*code))]
     Refused {
         /// The controller node.
         node: u8,
         /// Its error code.
         code: ErrorCode,
+        /// What the blob is, in words (its robot by its inputs and actions).
+        blob: String,
     },
     /// The sender aborted the transfer.
     #[error("upload to controller node {node} aborted")]
@@ -100,14 +102,31 @@ fn code_text(code: ErrorCode) -> std::borrow::Cow<'static, str> {
         ErrorCode::TooLarge => "the blob does not fit the inactive bank",
         ErrorCode::TooManyChunks => "more chunks than the receiver can track",
         ErrorCode::BadChunk => "bad chunk size or a chunk outside the blob",
-        ErrorCode::CrcMismatch => "the blob's CRC-32C did not match",
+        ErrorCode::CrcMismatch => {
+            "the blob's CRC-32C did not match, again and again: the link or the controller corrupts the data (check the bus termination and bit timing)"
+        }
         ErrorCode::NotVerified => "commit before the blob was verified",
         ErrorCode::Busy => "busy: the last commit waits for its bank swap",
-        ErrorCode::UnsupportedArch => "the controller cannot run this architecture",
+        ErrorCode::UnsupportedArch => {
+            "it does not fit the controller's robot (its inputs or actions are another robot's)"
+        }
         ErrorCode::NoTransfer => "no transfer in progress",
         ErrorCode::Watchdog => "watchdog fired",
         ErrorCode::Other(n) => return std::borrow::Cow::Owned(format!("error code {n}")),
     })
+}
+
+/// What a blob is, from its architecture: the robot whose inputs and actions it has.
+fn arch_text(a: &ArchDescriptor, len: usize) -> String {
+    let robot = match (a.inputs, a.outputs) {
+        (7, 9) => "a snake policy",
+        (7, 3) => "a hexapod policy",
+        _ => "a policy for neither robot",
+    };
+    format!(
+        "{robot} ({} inputs, {} actions, {} layers, {len} bytes)",
+        a.inputs, a.outputs, a.layers
+    )
 }
 
 /// A live policy in words: `policy 1 v2 crc32 0a1b2c3d`, or `no policy`.
@@ -482,7 +501,11 @@ impl<'b> Uploader<'b> {
         let node = self.opts.node;
         match self.sender.state() {
             SenderState::Failed(SendFailure::Rejected(code)) => {
-                return Err(UploadError::Refused { node, code })
+                return Err(UploadError::Refused {
+                    node,
+                    code,
+                    blob: arch_text(&self.arch, self.blob.len()),
+                })
             }
             SenderState::Failed(SendFailure::Aborted) => return Err(UploadError::Aborted { node }),
             SenderState::Failed(SendFailure::NoResponse) => {

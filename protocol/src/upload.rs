@@ -286,6 +286,15 @@ impl<const BITMAP_BYTES: usize> UploadReceiver<BITMAP_BYTES> {
     pub fn on_msg(&mut self, msg: &HostMsg<'_>, bank: &mut [u8]) -> Option<UploadEvent> {
         self.core.handle(msg, bank)
     }
+
+    /// Refuse the blob of this session (the controller found, once it was verified, that it
+    /// cannot run it): `Error { code }` goes to the sender on the upload channel, behind what
+    /// is already queued, and the session ends. The sender stops on it
+    /// ([`SendFailure::Rejected`]) instead of starting over.
+    pub fn refuse(&mut self, code: ErrorCode, bank: &mut [u8]) {
+        let _ = self.core.refuse(code);
+        let _ = self.core.handle(&HostMsg::Abort, bank);
+    }
 }
 
 /// The receiver's state machine: everything but its reassembler, a field apart from it so a
@@ -679,6 +688,11 @@ enum Ctrl {
     Abort,
 }
 
+/// Whole-blob CRC mismatches after which a sender gives up ([`SendFailure::Rejected`] with
+/// `CrcMismatch`): a CAN frame's own CRC catches almost every corruption in transit, so
+/// repeated mismatches mean the link or the controller corrupts the data.
+pub const MAX_CRC_FAILURES: u32 = 3;
+
 /// Host side of the upload: turns a blob into paced frames and reacts to STATUS.
 ///
 /// `BITMAP_BYTES * 8` is the largest number of chunks.
@@ -707,6 +721,7 @@ pub struct UploadSender<'a, const BITMAP_BYTES: usize = 1024> {
     reasm: Reassembler<256, 1>,
     progress: Progress,
     retries_in_row: u32,
+    crc_failures: u32,
     tick: u64,
     frames_this_tick: u32,
 }
@@ -761,6 +776,7 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
                 timeouts: 0,
             },
             retries_in_row: 0,
+            crc_failures: 0,
             tick: u64::MAX,
             frames_this_tick: 0,
         })
@@ -946,7 +962,17 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
                 }
             }
             CtrlMsg::Error { code } => match code {
+                ErrorCode::CrcMismatch if self.crc_failures + 1 >= MAX_CRC_FAILURES => {
+                    // The same bytes arrived wrong again and again: the link corrupts them
+                    // (or the controller's bank does). Sending them once more would only
+                    // take bus time.
+                    self.crc_failures += 1;
+                    self.state = SenderState::Failed(SendFailure::Rejected(code));
+                    self.seg = None;
+                    self.ctrl_queued = None;
+                }
                 ErrorCode::CrcMismatch => {
+                    self.crc_failures += 1;
                     for i in 0..self.chunks {
                         set_bit(&mut self.acked[..], i, false);
                         set_bit(&mut self.pending[..], i, true);
@@ -1239,6 +1265,74 @@ mod tests {
         assert_eq!(bank, blob(20_000));
         assert!(ev.is_some());
         assert!(p.chunks_resent > 0);
+    }
+
+    /// A controller whose bank corrupts one byte (a stuck RAM bit): every END fails the
+    /// whole-blob CRC. The sender resends the blob, then gives up after MAX_CRC_FAILURES
+    /// rounds instead of resending for ever; the refusal of a blob the controller cannot run
+    /// ([`UploadReceiver::refuse`]) stops it at once.
+    #[test]
+    fn repeated_crc_failures_and_a_refusal_stop_the_sender() {
+        let b = blob(5000);
+        let mut cfg = SenderConfig::classic(0);
+        cfg.reply_timeout_ns = 1_000_000;
+        let mut tx: UploadSender<'_, 64> = UploadSender::new(&b, 1, 1, ARCH, cfg).unwrap();
+        let mut rx: UploadReceiver<64> =
+            UploadReceiver::new(ReceiverConfig::new(0, FrameKind::Classic));
+        let mut bank = [0u8; 6000];
+        let (mut now, mut frames) = (0u64, 0u64);
+        while !matches!(tx.state(), SenderState::Failed(_) | SenderState::Done)
+            && now < 10_000_000_000
+        {
+            now += 100_000;
+            while let Some(f) = tx.poll_transmit(now) {
+                frames += 1;
+                let _ = rx.on_frame(&f, &mut bank);
+                bank[100] = !b[100];
+            }
+            while let Some(f) = rx.poll_transmit() {
+                tx.on_frame(now, &f).unwrap();
+            }
+        }
+        assert_eq!(
+            tx.state(),
+            SenderState::Failed(SendFailure::Rejected(ErrorCode::CrcMismatch))
+        );
+        let one_blob = (b.len() as u64).div_ceil(7) + 20;
+        println!(
+            "CRC failures: stopped after {frames} frames, {} ms",
+            now / 1_000_000
+        );
+        assert!(
+            frames <= u64::from(MAX_CRC_FAILURES + 1) * one_blob,
+            "{frames} frames for a {}-byte blob",
+            b.len()
+        );
+        // Refused once verified: the sender stops on the one Error it gets.
+        let mut tx: UploadSender<'_, 64> = UploadSender::new(&b, 1, 2, ARCH, cfg).unwrap();
+        tx.set_transfer_ids(5, 5);
+        let mut rx: UploadReceiver<64> =
+            UploadReceiver::new(ReceiverConfig::new(0, FrameKind::Classic));
+        let mut now = 0u64;
+        while !matches!(tx.state(), SenderState::Failed(_) | SenderState::Done)
+            && now < 1_000_000_000
+        {
+            now += 100_000;
+            while let Some(f) = tx.poll_transmit(now) {
+                if let Ok(Received::Event(Some(UploadEvent::Verified))) = rx.on_frame(&f, &mut bank)
+                {
+                    rx.refuse(ErrorCode::UnsupportedArch, &mut bank);
+                }
+            }
+            while let Some(f) = rx.poll_transmit() {
+                tx.on_frame(now, &f).unwrap();
+            }
+        }
+        assert_eq!(
+            tx.state(),
+            SenderState::Failed(SendFailure::Rejected(ErrorCode::UnsupportedArch))
+        );
+        assert_eq!(rx.state(), UploadState::Idle);
     }
 
     #[test]

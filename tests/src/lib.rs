@@ -6,7 +6,7 @@
 //! switched on and off while the parties run.
 
 use ganglion_bus::{BusSpec, Endpoint, FaultControl, OpenBus};
-use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
+use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, FloatOp, QuantOptions};
 use ganglion_firmware::node::NodeStats;
 use ganglion_host::uploader::{UploadParty, UploadReport, Uploader};
 use ganglion_protocol::msg::Mode;
@@ -20,6 +20,47 @@ use ganglion_rig::{
 pub fn hexapod_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
     let net = FloatNet::hexapod(seed);
     let calib = seeded_calibration(seed ^ 0xABCD, 4, 40, 7);
+    let opts = QuantOptions {
+        policy_id,
+        policy_version: version,
+        ..Default::default()
+    };
+    match quantize(&net, &calib, &opts) {
+        Ok((blob, _)) => blob,
+        Err(e) => panic!("quantize: {e:?}"),
+    }
+}
+
+/// A small snake-shaped policy blob (7 inputs, 9 actions), seeded: what a hexapod
+/// controller must refuse.
+pub fn snake_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
+    use ganglion_firmware::nn::{Activation, WeightType};
+    let mut rng = ganglion_firmware::nn::Rng::new(seed);
+    let mut w = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| (rng.uniform() * 2.0 - 1.0) as f32 * 0.5)
+            .collect()
+    };
+    let dense = |input: usize, n_in: usize, out_dim: usize, act, weights: Vec<f32>| {
+        let _ = n_in;
+        FloatOp::Dense {
+            input,
+            out_dim,
+            weights,
+            bias: vec![0.0; out_dim],
+            act,
+            weight_type: WeightType::I8,
+        }
+    };
+    let net = FloatNet {
+        input_dim: 7,
+        ops: vec![
+            dense(0, 7, 9, Activation::Relu6, w(63)),
+            dense(1, 9, 9, Activation::None, w(81)),
+            FloatOp::Softmax { input: 2 },
+        ],
+    };
+    let calib = seeded_calibration(seed ^ 0x5A5A, 4, 40, 7);
     let opts = QuantOptions {
         policy_id,
         policy_version: version,

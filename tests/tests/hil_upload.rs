@@ -7,7 +7,7 @@ use ganglion_host::uploader::{UploadOptions, Uploader};
 use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::msg::Mode;
 use ganglion_rig::{Banks, RobotKind};
-use ganglion_tests::{hexapod_blob, on_vcan, Hil};
+use ganglion_tests::{hexapod_blob, on_vcan, snake_blob, Hil};
 
 #[test]
 fn upload_while_walking_goes_live_at_a_tick_boundary() {
@@ -62,4 +62,56 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
         hil.state().live.map(|p| (p.version, p.crc32)),
         Some((2, crc32(&v2)))
     );
+}
+
+/// A blob the controller refuses ends the upload at once, with a message that says why, and
+/// the sender's share of the bus stays bounded while it lasted: a snake policy sent to the
+/// hexapod controller (refused once verified, on the upload channel). The old policy keeps
+/// running. (Repeated CRC failures: `protocol::upload`'s own test.)
+#[test]
+fn refused_uploads_stop_at_once_and_say_why() {
+    let v1 = hexapod_blob(1, 7, 1);
+    let snake = snake_blob(3, 9, 2);
+    let mut banks = Banks::with_policy(&v1).unwrap();
+    let mut hil = Hil::new(&mut banks, RobotKind::Hexapod, Mode::Learned).unwrap();
+    hil.run_for(200_000_000, None).unwrap();
+    let mem = hil.open.mem().cloned();
+    if let Some(m) = &mem {
+        m.reset_load();
+    }
+    let t0 = hil.now();
+    let mut up = Uploader::new(&snake, UploadOptions::classic(0)).unwrap();
+    let budget: u64 = if on_vcan() {
+        60_000_000_000
+    } else {
+        10_000_000_000
+    };
+    let mut err = None;
+    while err.is_none() && hil.now() - t0 < budget {
+        match hil.run_for(10_000_000, Some(&mut up)) {
+            Ok(Some(r)) => panic!("a snake policy went live on the hexapod: {r}"),
+            Ok(None) => {}
+            Err(e) => err = Some(format!("{e:#}")),
+        }
+    }
+    let took_ms = (hil.now() - t0) as f64 / 1e6;
+    let err = err.unwrap_or_else(|| panic!("the refused upload never ended: {:?}", up.progress()));
+    println!("wrong robot: stopped after {took_ms:.1} ms: {err}");
+    assert!(err.contains("does not fit the controller's robot"), "{err}");
+    assert!(err.contains("a snake policy"), "{err}");
+    let p = up.progress();
+    println!("sender: {p:?}");
+    assert_eq!(p.chunks_resent, 0, "the refused blob was sent again");
+    if let Some(m) = &mem {
+        let load = m.load();
+        let bulk = load.class(ganglion_protocol::ids::Class::Bulk).busy_ns as f64
+            / load.elapsed_ns.max(1) as f64;
+        println!("bus over those {took_ms:.1} ms:\n{}", load.table());
+        // Streaming two chunks takes what pacing gives it, then nothing.
+        assert!(took_ms < 200.0, "{took_ms} ms to stop");
+        assert!(bulk < 0.6, "bulk share {bulk}");
+    }
+    let st = hil.stats();
+    assert_eq!(st.swaps, 0);
+    assert_eq!(hil.state().live.map(|p| p.version), Some(1));
 }

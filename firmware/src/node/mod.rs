@@ -556,13 +556,13 @@ impl<'a> Node<'a> {
                 if let Some(bank) = self.inactive() {
                     bank.clear();
                 }
+                // The refusal travels on the upload channel, where the sender listens: it
+                // stops on it instead of sending the blob again and again.
                 let inactive = 1 - self.live.min(1);
                 if let Some(bank) = self.banks.get_mut(inactive) {
-                    let _ = self.rx.on_msg(&HostMsg::Abort, bank.buffer_mut());
+                    self.rx
+                        .refuse(ErrorCode::UnsupportedArch, bank.buffer_mut());
                 }
-                self.send_msg(&CtrlMsg::Error {
-                    code: ErrorCode::UnsupportedArch,
-                });
             }
         }
         // Committed: the swap happens at the next tick boundary (see `run_tick`).

@@ -12,7 +12,7 @@ use ganglion_protocol::frame::Frame;
 use ganglion_protocol::ids;
 use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, Mode, PolicyInfo, UploadState};
 use ganglion_protocol::transfer::Reassembler;
-use ganglion_protocol::upload::{SenderConfig, UploadSender};
+use ganglion_protocol::upload::{SendFailure, SenderConfig, SenderState, UploadSender};
 
 use super::body::{BodyConfig, HexapodConfig};
 use super::*;
@@ -199,7 +199,7 @@ fn a_snake_blob_never_goes_live_on_the_hexapod() {
     let mut tx: UploadSender<'_> =
         UploadSender::new(&snake, 7, 2, arch(&snake, 9), SenderConfig::classic(0)).expect("sender");
     for _ in 0..20_000 {
-        if reports.errors.contains(&ErrorCode::UnsupportedArch) || tx.is_done() {
+        if matches!(tx.state(), SenderState::Failed(_) | SenderState::Done) {
             break;
         }
         while let Some(f) = tx.poll_transmit(0) {
@@ -210,8 +210,12 @@ fn a_snake_blob_never_goes_live_on_the_hexapod() {
             let _ = tx.on_frame(0, &f);
         }
     }
-    assert!(reports.errors.contains(&ErrorCode::UnsupportedArch));
-    assert!(!tx.is_done() && !node.rx.swap_pending());
+    // The refusal reached the sender on the upload channel, and it stopped.
+    assert_eq!(
+        tx.state(),
+        SenderState::Failed(SendFailure::Rejected(ErrorCode::UnsupportedArch))
+    );
+    assert!(!node.rx.swap_pending());
     assert!(node.banks[1].plan().is_none());
     // Had that check let it through, the swap refuses it: the check there is its own.
     let mut node = self::node(&v1);
