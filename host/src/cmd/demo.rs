@@ -212,7 +212,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     for column in ["reward_mean", "ticks", "eval_success"] {
         let plotted = crate::cmd::plot::run(crate::cmd::plot::Args {
             run_dirs: vec![run_dir.clone()],
-            columns: vec![column.into()],
+            columns: Some(vec![column.into()]),
             smooth: 10,
             out: Some(a.out.clone()),
         });

@@ -423,6 +423,13 @@ pub enum PresetError {
         #[source]
         source: toml::de::Error,
     },
+    /// The preset file holds nothing (every value would be a default, and a run would train
+    /// nothing).
+    #[error("preset file `{name}` is empty")]
+    Empty {
+        /// The path.
+        name: String,
+    },
     /// The preset could not be written as TOML.
     #[error("encoding preset `{name}` as TOML")]
     Encode {
@@ -453,6 +460,11 @@ impl Preset {
                 source,
             })?,
         };
+        if text.trim().is_empty() {
+            return Err(PresetError::Empty {
+                name: name.to_string(),
+            });
+        }
         Self::from_toml(&text).map_err(|source| PresetError::Parse {
             name: name.to_string(),
             source,
