@@ -2,28 +2,8 @@
 //! refused, errors name the file and say what is wrong in words (no Rust Debug forms), and
 //! `plot` draws the columns a run has.
 
-use std::process::Command;
-
-fn ganglion(args: &[&str], dir: &std::path::Path) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ganglion"))
-        .args(args)
-        .current_dir(dir)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("ganglion-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+mod common;
+use common::ganglion;
 
 /// No Debug forms: `Name { field: ... }` or `Some(..)` in what a user reads.
 fn no_debug(s: &str) {
@@ -34,8 +14,8 @@ fn no_debug(s: &str) {
 
 #[test]
 fn commands_that_would_do_nothing_are_refused() {
-    let d = tmp("nothing");
-    let (ok, _, err) = ganglion(&["train", "hexapod", "--episodes", "0"], &d);
+    let d = common::tmp("cli", "nothing");
+    let (ok, _, err) = ganglion(&["train", "hexapod", "--episodes", "0"], Some(&d));
     assert!(!ok);
     assert!(
         err.contains("nothing to train") && err.contains("--episodes 0"),
@@ -43,12 +23,12 @@ fn commands_that_would_do_nothing_are_refused() {
     );
     no_debug(&err);
     std::fs::write(d.join("empty.toml"), "\n").unwrap();
-    let (ok, _, err) = ganglion(&["train", "hexapod", "--preset", "empty.toml"], &d);
+    let (ok, _, err) = ganglion(&["train", "hexapod", "--preset", "empty.toml"], Some(&d));
     assert!(!ok);
     assert!(err.contains("empty.toml") && err.contains("empty"), "{err}");
     let (ok, _, err) = ganglion(
         &["train", "snake", "--db", "no-such.db", "--episodes", "0"],
-        &d,
+        Some(&d),
     );
     assert!(!ok);
     assert!(err.contains("nothing to train"), "{err}");
@@ -61,14 +41,14 @@ fn commands_that_would_do_nothing_are_refused() {
 
 #[test]
 fn a_truncated_blob_is_named_and_described_in_words() {
-    let d = tmp("blob");
+    let d = common::tmp("cli", "blob");
     let blob = std::fs::read(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../tests/fixtures/hexapod-slope10.gnw"
     ))
     .unwrap();
     std::fs::write(d.join("cut.gnw"), &blob[..1000]).unwrap();
-    let (ok, _, err) = ganglion(&["upload", "cut.gnw", "--bus", "mem", "--quiet"], &d);
+    let (ok, _, err) = ganglion(&["upload", "cut.gnw", "--bus", "mem", "--quiet"], Some(&d));
     assert!(!ok);
     assert!(err.contains("cut.gnw"), "{err}");
     assert!(err.contains("got 1000"), "{err}");
@@ -78,7 +58,7 @@ fn a_truncated_blob_is_named_and_described_in_words() {
         err.matches("policy blob:").count() <= 1,
         "a repeated prefix: {err}"
     );
-    let (ok, _, err) = ganglion(&["upload", "missing.gnw", "--bus", "mem"], &d);
+    let (ok, _, err) = ganglion(&["upload", "missing.gnw", "--bus", "mem"], Some(&d));
     assert!(!ok);
     assert!(err.contains("missing.gnw"), "{err}");
     let _ = std::fs::remove_dir_all(d);
@@ -86,7 +66,7 @@ fn a_truncated_blob_is_named_and_described_in_words() {
 
 #[test]
 fn plot_draws_the_columns_a_snake_run_has() {
-    let d = tmp("plot");
+    let d = common::tmp("cli", "plot");
     let run = d.join("snake-run");
     std::fs::create_dir_all(&run).unwrap();
     let mut csv =
@@ -104,7 +84,7 @@ fn plot_draws_the_columns_a_snake_run_has() {
         ));
     }
     std::fs::write(run.join("metrics.csv"), csv).unwrap();
-    let (ok, out, err) = ganglion(&["plot", "snake-run"], &d);
+    let (ok, out, err) = ganglion(&["plot", "snake-run"], Some(&d));
     assert!(ok, "{err}");
     for c in ["reward_mean", "policy_loss", "entropy", "value_loss"] {
         assert!(
@@ -114,7 +94,10 @@ fn plot_draws_the_columns_a_snake_run_has() {
     }
     assert!(!run.join("eval_success.svg").exists());
     // A column asked for by name that the run lacks: the file and the columns it has.
-    let (ok, _, err) = ganglion(&["plot", "snake-run", "--columns", "eval_success"], &d);
+    let (ok, _, err) = ganglion(
+        &["plot", "snake-run", "--columns", "eval_success"],
+        Some(&d),
+    );
     assert!(!ok);
     assert!(
         err.contains("metrics.csv") && err.contains("reward_mean"),
@@ -122,7 +105,7 @@ fn plot_draws_the_columns_a_snake_run_has() {
     );
     // No metrics at all.
     std::fs::create_dir_all(d.join("empty-run")).unwrap();
-    let (ok, _, err) = ganglion(&["plot", "empty-run"], &d);
+    let (ok, _, err) = ganglion(&["plot", "empty-run"], Some(&d));
     assert!(!ok);
     assert!(
         err.contains("empty-run") && err.contains("metrics.csv"),

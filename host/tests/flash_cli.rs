@@ -1,8 +1,10 @@
 //! `ganglion flash` without a board: the dry run's plan and slot image, the refusals, and the
 //! real sequence run against a stand-in probe-rs that records its command lines.
 
+mod common;
+use common::ganglion;
+
 use std::path::Path;
-use std::process::Command;
 
 use ganglion_firmware::board::slots::{self, BootChoice, RamFlash};
 
@@ -10,26 +12,6 @@ const POLICY: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/../tests/fixtures/hexapod-slope10.gnw"
 );
-
-fn ganglion(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ganglion"))
-        .args(args)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("ganglion-flash-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// What the board boots from a slot image.
 fn boots(region: &mut [u8]) -> Option<(usize, bool, Vec<u8>)> {
@@ -42,20 +24,23 @@ fn boots(region: &mut [u8]) -> Option<(usize, bool, Vec<u8>)> {
 
 #[test]
 fn dry_run_prints_the_plan_and_writes_a_slot_image_the_board_boots() {
-    let d = tmp("dry");
+    let d = common::tmp("flash", "dry");
     let out = d.join("slots.bin");
-    let (ok, stdout, stderr) = ganglion(&[
-        "flash",
-        "--board",
-        "stm32h743",
-        "--robot",
-        "hexapod",
-        "--policy",
-        POLICY,
-        "--dry-run",
-        "--slots-out",
-        out.to_str().unwrap(),
-    ]);
+    let (ok, stdout, stderr) = ganglion(
+        &[
+            "flash",
+            "--board",
+            "stm32h743",
+            "--robot",
+            "hexapod",
+            "--policy",
+            POLICY,
+            "--dry-run",
+            "--slots-out",
+            out.to_str().unwrap(),
+        ],
+        None,
+    );
     println!("{stdout}{stderr}");
     assert!(ok, "{stderr}");
     for want in [
@@ -72,13 +57,16 @@ fn dry_run_prints_the_plan_and_writes_a_slot_image_the_board_boots() {
     assert_eq!(boots(&mut region), Some((0, true, blob)));
 
     // --clear-slots: both erased, the board boots the baseline gait.
-    let (ok, stdout, stderr) = ganglion(&[
-        "flash",
-        "--clear-slots",
-        "--dry-run",
-        "--slots-out",
-        out.to_str().unwrap(),
-    ]);
+    let (ok, stdout, stderr) = ganglion(
+        &[
+            "flash",
+            "--clear-slots",
+            "--dry-run",
+            "--slots-out",
+            out.to_str().unwrap(),
+        ],
+        None,
+    );
     assert!(ok, "{stderr}");
     assert!(stdout.contains("both slots erased"), "{stdout}");
     let mut region = std::fs::read(&out).unwrap();
@@ -89,19 +77,22 @@ fn dry_run_prints_the_plan_and_writes_a_slot_image_the_board_boots() {
 
 #[test]
 fn a_policy_the_board_would_refuse_is_not_flashed() {
-    let d = tmp("refuse");
+    let d = common::tmp("flash", "refuse");
     let out = d.join("slots.bin");
     // A hexapod policy for the snake image.
-    let (ok, _, stderr) = ganglion(&[
-        "flash",
-        "--robot",
-        "snake",
-        "--policy",
-        POLICY,
-        "--dry-run",
-        "--slots-out",
-        out.to_str().unwrap(),
-    ]);
+    let (ok, _, stderr) = ganglion(
+        &[
+            "flash",
+            "--robot",
+            "snake",
+            "--policy",
+            POLICY,
+            "--dry-run",
+            "--slots-out",
+            out.to_str().unwrap(),
+        ],
+        None,
+    );
     assert!(!ok);
     assert!(stderr.contains("does not fit the snake"), "{stderr}");
     assert!(stderr.contains("hexapod-slope10.gnw"), "{stderr}");
@@ -111,18 +102,24 @@ fn a_policy_the_board_would_refuse_is_not_flashed() {
     blob[mid] ^= 0x40;
     let bad = d.join("bad.gnw");
     std::fs::write(&bad, &blob).unwrap();
-    let (ok, _, stderr) = ganglion(&[
-        "flash",
-        "--policy",
-        bad.to_str().unwrap(),
-        "--dry-run",
-        "--slots-out",
-        out.to_str().unwrap(),
-    ]);
+    let (ok, _, stderr) = ganglion(
+        &[
+            "flash",
+            "--policy",
+            bad.to_str().unwrap(),
+            "--dry-run",
+            "--slots-out",
+            out.to_str().unwrap(),
+        ],
+        None,
+    );
     assert!(!ok);
     assert!(stderr.contains("does not load"), "{stderr}");
     // A missing file is named.
-    let (ok, _, stderr) = ganglion(&["flash", "--policy", "/no/such/policy.gnw", "--dry-run"]);
+    let (ok, _, stderr) = ganglion(
+        &["flash", "--policy", "/no/such/policy.gnw", "--dry-run"],
+        None,
+    );
     assert!(!ok);
     assert!(stderr.contains("/no/such/policy.gnw"), "{stderr}");
     assert!(
@@ -136,7 +133,7 @@ fn a_policy_the_board_would_refuse_is_not_flashed() {
 #[test]
 fn flashing_runs_probe_rs_in_order_and_stops_without_a_probe() {
     use std::os::unix::fs::PermissionsExt;
-    let d = tmp("probe");
+    let d = common::tmp("flash", "probe");
     let log = d.join("calls.log");
     let fake = d.join("probe-rs");
     let elf = d.join("image.elf");
@@ -151,17 +148,20 @@ fn flashing_runs_probe_rs_in_order_and_stops_without_a_probe() {
         std::fs::write(&fake, script(probes)).unwrap();
         std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
         let _ = std::fs::remove_file(&log);
-        let r = ganglion(&[
-            "flash",
-            "--policy",
-            POLICY,
-            "--image",
-            elf.to_str().unwrap(),
-            "--slots-out",
-            d.join("slots.bin").to_str().unwrap(),
-            "--probe-rs",
-            fake.to_str().unwrap(),
-        ]);
+        let r = ganglion(
+            &[
+                "flash",
+                "--policy",
+                POLICY,
+                "--image",
+                elf.to_str().unwrap(),
+                "--slots-out",
+                d.join("slots.bin").to_str().unwrap(),
+                "--probe-rs",
+                fake.to_str().unwrap(),
+            ],
+            None,
+        );
         (r, std::fs::read_to_string(&log).unwrap_or_default())
     };
     // A probe attached: list, then the image, the slots and the reset, in that order.

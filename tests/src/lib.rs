@@ -18,14 +18,18 @@ use ganglion_rig::{
 /// A hexapod policy blob with seeded weights (the shape the trainer exports), quantized with
 /// a seeded calibration set.
 pub fn hexapod_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
-    let net = FloatNet::hexapod(seed);
-    let calib = seeded_calibration(seed ^ 0xABCD, 4, 40, 7);
+    quantized(&FloatNet::hexapod(seed), seed ^ 0xABCD, policy_id, version)
+}
+
+/// `net` quantized into a blob with a seeded calibration set.
+fn quantized(net: &FloatNet, calib_seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
+    let calib = seeded_calibration(calib_seed, 4, 40, 7);
     let opts = QuantOptions {
         policy_id,
         policy_version: version,
         ..Default::default()
     };
-    match quantize(&net, &calib, &opts) {
+    match quantize(net, &calib, &opts) {
         Ok((blob, _)) => blob,
         Err(e) => panic!("quantize: {e:?}"),
     }
@@ -60,16 +64,7 @@ pub fn snake_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
             FloatOp::Softmax { input: 2 },
         ],
     };
-    let calib = seeded_calibration(seed ^ 0x5A5A, 4, 40, 7);
-    let opts = QuantOptions {
-        policy_id,
-        policy_version: version,
-        ..Default::default()
-    };
-    match quantize(&net, &calib, &opts) {
-        Ok((blob, _)) => blob,
-        Err(e) => panic!("quantize: {e:?}"),
-    }
+    quantized(&net, seed ^ 0x5A5A, policy_id, version)
 }
 
 /// The bus of this run: the interface `GANGLION_VCAN` names, else the in-memory bus.
