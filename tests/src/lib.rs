@@ -67,6 +67,36 @@ pub fn snake_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
     quantized(&net, seed ^ 0x5A5A, policy_id, version)
 }
 
+/// A hexapod-shaped blob (7 inputs, 3 actions) too large for a weight bank: six dense
+/// layers, about 265 KB against the bank's 256 KiB.
+pub fn oversized_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
+    use ganglion_firmware::nn::{Activation, WeightType};
+    let mut rng = ganglion_firmware::nn::Rng::new(seed);
+    let mut w = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| (rng.uniform() * 2.0 - 1.0) as f32 * 0.05)
+            .collect()
+    };
+    let dense = |input: usize, out_dim: usize, act, weights: Vec<f32>| FloatOp::Dense {
+        input,
+        out_dim,
+        weights,
+        bias: vec![0.0; out_dim],
+        act,
+        weight_type: WeightType::I8,
+    };
+    // Layers are at most 256 wide (blob::MAX_DIM): four 256 x 256 layers are 256 KiB of
+    // int8 weights alone.
+    let mut ops = vec![dense(0, 256, Activation::Relu, w(7 * 256))];
+    for k in 1..=4 {
+        ops.push(dense(k, 256, Activation::Relu, w(256 * 256)));
+    }
+    ops.push(dense(5, 3, Activation::None, w(256 * 3)));
+    ops.push(FloatOp::Softmax { input: 6 });
+    let net = FloatNet { input_dim: 7, ops };
+    quantized(&net, seed ^ 0x7777, policy_id, version)
+}
+
 /// The bus of this run: the interface `GANGLION_VCAN` names, else the in-memory bus.
 pub fn bus_spec() -> BusSpec {
     match std::env::var("GANGLION_VCAN") {

@@ -7,7 +7,7 @@ use ganglion_host::uploader::{UploadOptions, Uploader};
 use ganglion_protocol::crc::transfer_crc as crc32;
 use ganglion_protocol::msg::Mode;
 use ganglion_rig::{Banks, RobotKind};
-use ganglion_tests::{hexapod_blob, on_vcan, snake_blob, Hil};
+use ganglion_tests::{hexapod_blob, on_vcan, oversized_blob, snake_blob, Hil};
 
 #[test]
 fn upload_while_walking_goes_live_at_a_tick_boundary() {
@@ -110,6 +110,34 @@ fn refused_uploads_stop_at_once_and_say_why() {
         // Streaming two chunks takes what pacing gives it, then nothing.
         assert!(took_ms < 200.0, "{took_ms} ms to stop");
         assert!(bulk < 0.6, "bulk share {bulk}");
+    }
+    // Too large for the bank: refused at BEGIN, before a chunk is sent.
+    let big = oversized_blob(4, 7, 3);
+    assert!(
+        big.len() > ganglion_firmware::nn::MAX_BLOB_LEN,
+        "{}",
+        big.len()
+    );
+    let t0 = hil.now();
+    let mut up = Uploader::new(&big, UploadOptions::classic(0)).unwrap();
+    let mut err = None;
+    while err.is_none() && hil.now() - t0 < budget {
+        match hil.run_for(10_000_000, Some(&mut up)) {
+            Ok(Some(r)) => panic!("an oversized blob went live: {r}"),
+            Ok(None) => {}
+            Err(e) => err = Some(format!("{e:#}")),
+        }
+    }
+    let took_ms = (hil.now() - t0) as f64 / 1e6;
+    let err = err.unwrap_or_else(|| panic!("the refused upload never ended: {:?}", up.progress()));
+    println!(
+        "too large ({} bytes): stopped after {took_ms:.1} ms: {err}",
+        big.len()
+    );
+    assert!(err.contains("does not fit the inactive bank"), "{err}");
+    assert_eq!(up.progress().chunks_sent, 0);
+    if !on_vcan() {
+        assert!(took_ms < 100.0, "{took_ms} ms to stop");
     }
     let st = hil.stats();
     assert_eq!(st.swaps, 0);
