@@ -101,3 +101,33 @@ def npy_raw(header):
 put("npz", "regress-shape-paren", npy_raw("{'descr': '<f4', 'fortran_order': False, 'shape': )"))
 put("npz", "regress-shape-overflow",
     npy_raw("{'descr': '<f4', 'fortran_order': False, 'shape': (4611686018427387904,), }"))
+
+
+# node: event streams for the stateful harness (firmware/src/node/fuzzing.rs, Ev::parse):
+# tag 0 Advance(u16 us), 3 Upload(k), 4 Send(n, deliver, drop, dup, rot, flip, bit),
+# 7 Silence(b). A good upload over a clean channel, a snake one over a lossy channel, the
+# modules silent, then back.
+def node_events():
+    b = bytearray()
+    advance = lambda us: b.extend(b"\x00" + struct.pack("<H", us))
+    upload = lambda k: b.extend(bytes([3, k]))
+    send = lambda n, d, drop=0, dup=0: b.extend(bytes([4, n, d, drop, dup, 0, 0, 0]))
+    silence = lambda on: b.extend(bytes([7, 1 if on else 0]))
+    upload(0)
+    for _ in range(60):
+        send(40, 40)
+        advance(5000)
+    upload(2)
+    for _ in range(40):
+        send(40, 40, 1, 1)
+        advance(5000)
+    silence(True)
+    for _ in range(10):
+        advance(20000)
+    silence(False)
+    for _ in range(10):
+        advance(20000)
+    return bytes(b)
+
+
+put("node", "upload-refuse-silence", node_events())

@@ -16,6 +16,8 @@
 //! joint is more than 3 ticks old or a tick overran, and releases it when feedback is back.
 
 pub mod body;
+#[cfg(feature = "std")]
+pub mod fuzzing;
 pub mod joints;
 pub mod script;
 pub mod ticker;
