@@ -39,7 +39,7 @@ eval_every = 1000
 checkpoint_every = 1
 "#;
 
-fn args<'a>(run: &'a str, resume: bool) -> Vec<&'a str> {
+fn args(run: &str, resume: bool) -> Vec<&str> {
     let mut a = vec![
         "train",
         "hexapod",
