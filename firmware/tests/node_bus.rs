@@ -12,8 +12,6 @@ use ganglion_firmware::nn::{
 use ganglion_firmware::node::body::{BodyConfig, HexapodConfig};
 use ganglion_firmware::node::script::ScriptedModules;
 use ganglion_firmware::node::{Node, NodeConfig, TickSource};
-use ganglion_protocol::blob::Blob;
-use ganglion_protocol::crc::crc32;
 use ganglion_protocol::frame::{CanBus, Frame, TxError};
 use ganglion_protocol::ids;
 use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, Mode, TelemetryRecord};
@@ -49,17 +47,6 @@ fn quantized(net: &FloatNet, seed: u64, version: u32) -> Vec<u8> {
         ..Default::default()
     };
     quantize(net, &calib, &opts).expect("quantize").0
-}
-
-fn arch(blob: &[u8]) -> ArchDescriptor {
-    let b = Blob::parse(blob).expect("blob");
-    let n = b.n_ops();
-    ArchDescriptor {
-        hash: crc32(blob.get(32..32 + 16 * n).unwrap_or(&[])),
-        layers: n as u8,
-        inputs: b.header().input_dim,
-        outputs: 3,
-    }
 }
 
 struct Outbox(VecDeque<Frame>);
@@ -276,7 +263,8 @@ fn transfer_under_faults_goes_live_at_a_tick_boundary_never_mixed() {
     // Small chunks: at 5 % loss a 73-frame chunk would survive only 1 time in 90.
     let mut cfg = SenderConfig::classic(0);
     cfg.chunk_size = 48;
-    let mut sender = UploadSender::new(&v2, 7, 2, arch(&v2), cfg).expect("sender");
+    let mut sender =
+        UploadSender::new(&v2, 7, 2, ArchDescriptor::of(&v2).expect("arch"), cfg).expect("sender");
     rig.run(60_000_000_000, Some(&mut sender));
     assert!(
         sender.is_done(),
@@ -356,8 +344,14 @@ fn cut_transfer_keeps_old_policy_and_retry_completes() {
     let mut rig = Rig::new(Some(&v1));
     rig.run(100_000_000, None);
     {
-        let mut sender =
-            UploadSender::new(&v2, 7, 2, arch(&v2), SenderConfig::classic(0)).expect("sender");
+        let mut sender = UploadSender::new(
+            &v2,
+            7,
+            2,
+            ArchDescriptor::of(&v2).expect("arch"),
+            SenderConfig::classic(0),
+        )
+        .expect("sender");
         // Long enough for part of the blob only, then the host "dies".
         rig.run(1_200_000_000, Some(&mut sender));
         let p = sender.progress();
@@ -375,8 +369,14 @@ fn cut_transfer_keeps_old_policy_and_retry_completes() {
     let (ok, n) = replay_matches(&v1, &rig.telemetry, 0, t);
     assert!(n > 50 && ok == n, "{ok}/{n}");
     // The host restarts: the same BEGIN resumes the transfer and it completes.
-    let mut sender =
-        UploadSender::new(&v2, 7, 2, arch(&v2), SenderConfig::classic(0)).expect("sender");
+    let mut sender = UploadSender::new(
+        &v2,
+        7,
+        2,
+        ArchDescriptor::of(&v2).expect("arch"),
+        SenderConfig::classic(0),
+    )
+    .expect("sender");
     rig.run(12_000_000_000, Some(&mut sender));
     assert!(sender.is_done(), "{:?}", sender.progress());
     assert_eq!(rig.node.live_policy().map(|p| p.version), Some(2));
@@ -423,8 +423,14 @@ fn episodes_start_from_random_stances_and_swaps_wait_for_them() {
         c.greedy = false;
     });
     rig.run(300_000_000, None);
-    let mut sender =
-        UploadSender::new(&v2, 7, 2, arch(&v2), SenderConfig::classic(0)).expect("sender");
+    let mut sender = UploadSender::new(
+        &v2,
+        7,
+        2,
+        ArchDescriptor::of(&v2).expect("arch"),
+        SenderConfig::classic(0),
+    )
+    .expect("sender");
     let mut t = 300_000_000;
     while !sender.is_done() && t < 30_000_000_000 {
         t += 1_000_000_000;

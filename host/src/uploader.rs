@@ -17,7 +17,6 @@ use std::borrow::BorrowMut;
 
 use ganglion_bus::mem::{frame_time_ns, BusConfig, MemBus};
 use ganglion_protocol::blob::{Blob, BlobError};
-use ganglion_protocol::crc::crc32;
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids;
 use ganglion_protocol::msg::{ArchDescriptor, CtrlMsg, ErrorCode, HostMsg, PolicyInfo};
@@ -279,20 +278,6 @@ impl std::fmt::Display for UploadReport {
     }
 }
 
-/// The architecture descriptor the sender announces: a hash of the blob's layer table, its
-/// layer count, input width and the width of its last layer.
-pub(crate) fn arch_of(blob: &[u8]) -> Result<ArchDescriptor, BlobError> {
-    let b = Blob::parse(blob)?;
-    let n = b.n_ops();
-    let outputs = b.ops().last().map_or(0, |o| o.desc.out_dim);
-    Ok(ArchDescriptor {
-        hash: crc32(blob.get(32..32 + 16 * n).unwrap_or(&[])),
-        layers: n as u8,
-        inputs: b.header().input_dim,
-        outputs,
-    })
-}
-
 /// Where an upload is.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum UploadPoll {
@@ -344,7 +329,7 @@ impl<'b> Uploader<'b> {
     pub fn new(blob: &'b [u8], opts: UploadOptions) -> Result<Uploader<'b>, UploadError> {
         let parsed = Blob::parse(blob)?;
         let (policy_id, version) = (parsed.header().policy_id, parsed.header().policy_version);
-        let arch = arch_of(blob)?;
+        let arch = ArchDescriptor::of(blob)?;
         let sender = UploadSender::new(blob, policy_id, version, arch, opts.sender_config())
             .map_err(UploadError::Unsendable)?;
         let bar = crate::train::progress_bar(

@@ -32,6 +32,22 @@ pub struct ArchDescriptor {
     pub outputs: u16,
 }
 
+impl ArchDescriptor {
+    /// The descriptor of `blob` (what a sender puts in BEGIN): the CRC-32 of its layer
+    /// table, its layer count, input width and the last layer's output width.
+    pub fn of(blob: &[u8]) -> Result<ArchDescriptor, crate::blob::BlobError> {
+        let b = crate::blob::Blob::parse(blob)?;
+        let n = b.n_ops();
+        let outputs = b.ops().last().map_or(0, |o| o.desc.out_dim);
+        Ok(ArchDescriptor {
+            hash: crate::crc::crc32(blob.get(32..32 + 16 * n).unwrap_or(&[])),
+            layers: n as u8,
+            inputs: b.header().input_dim,
+            outputs,
+        })
+    }
+}
+
 /// Controller parameters settable from the host.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Param {

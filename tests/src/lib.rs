@@ -6,7 +6,7 @@
 //! switched on and off while the parties run.
 
 use ganglion_bus::{BusSpec, Endpoint, FaultControl, OpenBus};
-use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, FloatOp, QuantOptions};
+use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
 use ganglion_firmware::node::NodeStats;
 use ganglion_host::uploader::{UploadParty, UploadReport, Uploader};
 use ganglion_protocol::msg::Mode;
@@ -38,62 +38,16 @@ fn quantized(net: &FloatNet, calib_seed: u64, policy_id: u32, version: u32) -> V
 /// A small snake-shaped policy blob (7 inputs, 9 actions), seeded: what a hexapod
 /// controller must refuse.
 pub fn snake_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
-    use ganglion_firmware::nn::{Activation, WeightType};
-    let mut rng = ganglion_firmware::nn::Rng::new(seed);
-    let mut w = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| (rng.uniform() * 2.0 - 1.0) as f32 * 0.5)
-            .collect()
-    };
-    let dense = |input: usize, n_in: usize, out_dim: usize, act, weights: Vec<f32>| {
-        let _ = n_in;
-        FloatOp::Dense {
-            input,
-            out_dim,
-            weights,
-            bias: vec![0.0; out_dim],
-            act,
-            weight_type: WeightType::I8,
-        }
-    };
-    let net = FloatNet {
-        input_dim: 7,
-        ops: vec![
-            dense(0, 7, 9, Activation::Relu6, w(63)),
-            dense(1, 9, 9, Activation::None, w(81)),
-            FloatOp::Softmax { input: 2 },
-        ],
-    };
+    let net = FloatNet::seeded_mlp(seed, 7, &[9], 9, 0.5);
     quantized(&net, seed ^ 0x5A5A, policy_id, version)
 }
 
 /// A hexapod-shaped blob (7 inputs, 3 actions) too large for a weight bank: six dense
 /// layers, about 265 KB against the bank's 256 KiB.
 pub fn oversized_blob(seed: u64, policy_id: u32, version: u32) -> Vec<u8> {
-    use ganglion_firmware::nn::{Activation, WeightType};
-    let mut rng = ganglion_firmware::nn::Rng::new(seed);
-    let mut w = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| (rng.uniform() * 2.0 - 1.0) as f32 * 0.05)
-            .collect()
-    };
-    let dense = |input: usize, out_dim: usize, act, weights: Vec<f32>| FloatOp::Dense {
-        input,
-        out_dim,
-        weights,
-        bias: vec![0.0; out_dim],
-        act,
-        weight_type: WeightType::I8,
-    };
     // Layers are at most 256 wide (blob::MAX_DIM): four 256 x 256 layers are 256 KiB of
     // int8 weights alone.
-    let mut ops = vec![dense(0, 256, Activation::Relu, w(7 * 256))];
-    for k in 1..=4 {
-        ops.push(dense(k, 256, Activation::Relu, w(256 * 256)));
-    }
-    ops.push(dense(5, 3, Activation::None, w(256 * 3)));
-    ops.push(FloatOp::Softmax { input: 6 });
-    let net = FloatNet { input_dim: 7, ops };
+    let net = FloatNet::seeded_mlp(seed, 7, &[256; 5], 3, 0.05);
     quantized(&net, seed ^ 0x7777, policy_id, version)
 }
 

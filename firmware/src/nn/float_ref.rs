@@ -437,6 +437,47 @@ impl FloatNet {
         Ok(net)
     }
 
+    /// A seeded multilayer perceptron: `inputs` -> each of `hidden` (dense, ReLU) -> dense
+    /// `outputs` -> softmax, int8 weights drawn uniformly from ±`scale`, zero biases. The
+    /// tests' stand-in policies of any shape (a snake's 9 actions, a hexapod's 3, one too
+    /// large for a bank).
+    pub fn seeded_mlp(
+        seed: u64,
+        inputs: usize,
+        hidden: &[usize],
+        outputs: usize,
+        scale: f32,
+    ) -> FloatNet {
+        let mut rng = super::Rng::new(seed);
+        let mut ops = Vec::new();
+        let mut n_in = inputs;
+        for (k, &n_out) in hidden.iter().chain([outputs].iter()).enumerate() {
+            let weights = (0..n_in * n_out)
+                .map(|_| (rng.uniform() * 2.0 - 1.0) as f32 * scale)
+                .collect();
+            ops.push(FloatOp::Dense {
+                input: k,
+                out_dim: n_out,
+                weights,
+                bias: vec![0.0; n_out],
+                act: if k < hidden.len() {
+                    Activation::Relu
+                } else {
+                    Activation::None
+                },
+                weight_type: WeightType::I8,
+            });
+            n_in = n_out;
+        }
+        ops.push(FloatOp::Softmax {
+            input: hidden.len() + 1,
+        });
+        FloatNet {
+            input_dim: inputs,
+            ops,
+        }
+    }
+
     /// The hexapod network of docs/ARCHITECTURE.md §3 with seeded Glorot-uniform weights and zero biases
     /// (LSTM forget-gate bias 1): 7 -> dense 128 -> 3 x (dense 128, ReLU) -> dense 128 -> add
     /// the first layer's output, ReLU -> dense 128 ReLU -> LSTM 128 -> heads policy (3,

@@ -25,19 +25,15 @@
 use std::boxed::Box;
 use std::collections::VecDeque;
 use std::sync::OnceLock;
-use std::vec;
 use std::vec::Vec;
 
-use crate::nn::{
-    quantize, seeded_calibration, Activation, FloatNet, FloatOp, PolicyBank, QuantOptions,
-    WeightType,
-};
+use crate::nn::{quantize, seeded_calibration, FloatNet, PolicyBank, QuantOptions};
 use crate::node::body::{BodyConfig, HexapodConfig};
 use crate::node::script::ScriptedModules;
 use crate::node::{Node, NodeConfig, TickSource};
 use ganglion_protocol::actuator::Command;
 use ganglion_protocol::blob::Blob;
-use ganglion_protocol::crc::{crc32, transfer_crc};
+use ganglion_protocol::crc::transfer_crc;
 use ganglion_protocol::frame::{Frame, Id};
 use ganglion_protocol::ids;
 use ganglion_protocol::msg::{ArchDescriptor, HostMsg, Mode, Param};
@@ -48,28 +44,7 @@ use ganglion_protocol::upload::{SenderConfig, UploadSender};
 /// A small policy blob (7 inputs, `actions` actions): hexapod-shaped with 3, snake-shaped
 /// with 9. Small so an upload completes within a case.
 pub fn small_blob(seed: u64, actions: usize, version: u32) -> Vec<u8> {
-    let mut rng = crate::nn::Rng::new(seed);
-    let mut w = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| (rng.uniform() * 2.0 - 1.0) as f32 * 0.5)
-            .collect()
-    };
-    let dense = |input: usize, out_dim: usize, act, weights: Vec<f32>| FloatOp::Dense {
-        input,
-        out_dim,
-        weights,
-        bias: vec![0.0; out_dim],
-        act,
-        weight_type: WeightType::I8,
-    };
-    let net = FloatNet {
-        input_dim: 7,
-        ops: vec![
-            dense(0, 16, Activation::Relu, w(7 * 16)),
-            dense(1, actions, Activation::None, w(16 * actions)),
-            FloatOp::Softmax { input: 2 },
-        ],
-    };
+    let net = FloatNet::seeded_mlp(seed, 7, &[16], actions, 0.5);
     let calib = seeded_calibration(seed, 4, 40, 7);
     let opts = QuantOptions {
         policy_id: 7,
@@ -105,17 +80,6 @@ pub fn blobs() -> &'static Blobs {
             }),
         }
     })
-}
-
-fn arch(blob: &[u8], outputs: u16) -> ArchDescriptor {
-    let b = Blob::parse(blob).expect("blob");
-    let n = b.n_ops();
-    ArchDescriptor {
-        hash: crc32(blob.get(32..32 + 16 * n).unwrap_or(&[])),
-        layers: n as u8,
-        inputs: b.header().input_dim,
-        outputs,
-    }
 }
 
 /// One event of a case.
@@ -373,11 +337,11 @@ impl<'a> Harness<'a> {
             }
             Ev::Upload(k) => {
                 let b = blobs();
-                let (blob, outputs): (&'static [u8], u16) = match k {
-                    0 => (b.good[1], 3),
-                    1 => (b.good[2], 3),
-                    2 => (b.snake, 9),
-                    _ => (b.corrupted, 3),
+                let blob: &'static [u8] = match k {
+                    0 => b.good[1],
+                    1 => b.good[2],
+                    2 => b.snake,
+                    _ => b.corrupted,
                 };
                 self.session += 1;
                 let version = 10 + self.session;
@@ -390,7 +354,7 @@ impl<'a> Harness<'a> {
                     self.tids = s.transfer_ids();
                 }
                 // A corrupted copy does not parse; describe it by the good one's arch.
-                let a = arch(if *k == 3 { b.good[1] } else { blob }, outputs);
+                let a = ArchDescriptor::of(if *k == 3 { b.good[1] } else { blob }).expect("arch");
                 let mut s = UploadSender::new(blob, 7, version, a, cfg).expect("sender");
                 s.set_transfer_ids(self.tids.0, self.tids.1);
                 self.sender = Some(s);

@@ -50,14 +50,11 @@ fn blob(seed: u64, version: u32, actions: usize) -> Vec<u8> {
     quantize(&net, &calib, &opts).expect("quantize").0
 }
 
+/// `blob`'s descriptor, claiming `outputs` actions (a test may lie about them).
 fn arch(blob: &[u8], outputs: u16) -> ArchDescriptor {
-    let b = ganglion_protocol::blob::Blob::parse(blob).expect("blob");
-    let n = b.n_ops();
     ArchDescriptor {
-        hash: crc32(blob.get(32..32 + 16 * n).unwrap_or(&[])),
-        layers: n as u8,
-        inputs: b.header().input_dim,
         outputs,
+        ..ArchDescriptor::of(blob).expect("blob")
     }
 }
 
