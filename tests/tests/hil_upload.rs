@@ -64,6 +64,24 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     );
 }
 
+/// Run the upload until it fails; returns its error in words and the time it took, ms.
+fn until_refused(hil: &mut Hil<'_>, up: &mut Uploader<'_>) -> (String, f64) {
+    let budget: u64 = if on_vcan() {
+        60_000_000_000
+    } else {
+        10_000_000_000
+    };
+    let t0 = hil.now();
+    while hil.now() - t0 < budget {
+        match hil.run_for(10_000_000, Some(&mut *up)) {
+            Ok(Some(r)) => panic!("a refused blob went live: {r}"),
+            Ok(None) => {}
+            Err(e) => return (format!("{e:#}"), (hil.now() - t0) as f64 / 1e6),
+        }
+    }
+    panic!("the refused upload never ended: {:?}", up.progress())
+}
+
 /// A blob the controller refuses ends the upload at once, with a message that says why, and
 /// the sender's share of the bus stays bounded while it lasted: a snake policy sent to the
 /// hexapod controller (refused once verified, on the upload channel). The old policy keeps
@@ -79,23 +97,8 @@ fn refused_uploads_stop_at_once_and_say_why() {
     if let Some(m) = &mem {
         m.reset_load();
     }
-    let t0 = hil.now();
     let mut up = Uploader::new(&snake, UploadOptions::classic(0)).unwrap();
-    let budget: u64 = if on_vcan() {
-        60_000_000_000
-    } else {
-        10_000_000_000
-    };
-    let mut err = None;
-    while err.is_none() && hil.now() - t0 < budget {
-        match hil.run_for(10_000_000, Some(&mut up)) {
-            Ok(Some(r)) => panic!("a snake policy went live on the hexapod: {r}"),
-            Ok(None) => {}
-            Err(e) => err = Some(format!("{e:#}")),
-        }
-    }
-    let took_ms = (hil.now() - t0) as f64 / 1e6;
-    let err = err.unwrap_or_else(|| panic!("the refused upload never ended: {:?}", up.progress()));
+    let (err, took_ms) = until_refused(&mut hil, &mut up);
     println!("wrong robot: stopped after {took_ms:.1} ms: {err}");
     assert!(err.contains("does not fit the controller's robot"), "{err}");
     assert!(err.contains("a snake policy"), "{err}");
@@ -118,18 +121,8 @@ fn refused_uploads_stop_at_once_and_say_why() {
         "{}",
         big.len()
     );
-    let t0 = hil.now();
     let mut up = Uploader::new(&big, UploadOptions::classic(0)).unwrap();
-    let mut err = None;
-    while err.is_none() && hil.now() - t0 < budget {
-        match hil.run_for(10_000_000, Some(&mut up)) {
-            Ok(Some(r)) => panic!("an oversized blob went live: {r}"),
-            Ok(None) => {}
-            Err(e) => err = Some(format!("{e:#}")),
-        }
-    }
-    let took_ms = (hil.now() - t0) as f64 / 1e6;
-    let err = err.unwrap_or_else(|| panic!("the refused upload never ended: {:?}", up.progress()));
+    let (err, took_ms) = until_refused(&mut hil, &mut up);
     println!(
         "too large ({} bytes): stopped after {took_ms:.1} ms: {err}",
         big.len()
