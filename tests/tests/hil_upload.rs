@@ -32,8 +32,10 @@ fn upload_while_walking_goes_live_at_a_tick_boundary() {
     let walked = hil.stats().ticks;
     assert!(walked >= 10, "controller not ticking: {:?}", hil.stats());
     let mut up = Uploader::new(&v2, UploadOptions::classic(0)).unwrap();
+    // Over vcan the wall clock of CI's emulated VM decides: it once moved only ~350 frames a
+    // second, 60 s for 289 of the blob's 458 chunks. The whole blob gets 300 s there.
     let budget: u64 = if on_vcan() {
-        60_000_000_000
+        300_000_000_000
     } else {
         15_000_000_000
     };
