@@ -117,10 +117,12 @@ fn code_text(code: ErrorCode) -> std::borrow::Cow<'static, str> {
 
 /// What a blob is, from its architecture: the robot whose inputs and actions it has.
 fn arch_text(a: &ArchDescriptor, len: usize) -> String {
-    let robot = match (a.inputs, a.outputs) {
-        (7, 9) => "a snake policy",
-        (7, 3) => "a hexapod policy",
-        _ => "a policy for neither robot",
+    use ganglion_firmware::node::body::robot_for;
+    use ganglion_protocol::robot::RobotKind;
+    let robot = match robot_for(usize::from(a.inputs), usize::from(a.outputs)) {
+        Some(RobotKind::Snake) => "a snake policy",
+        Some(RobotKind::Hexapod) => "a hexapod policy",
+        None => "a policy for neither robot",
     };
     format!(
         "{robot} ({} inputs, {} actions, {} layers, {len} bytes)",

@@ -962,40 +962,39 @@ impl<'a, const BITMAP_BYTES: usize> UploadSender<'a, BITMAP_BYTES> {
                 }
             }
             CtrlMsg::Error { code } => match code {
-                ErrorCode::CrcMismatch if self.crc_failures + 1 >= MAX_CRC_FAILURES => {
-                    // The same bytes arrived wrong again and again: the link corrupts them
-                    // (or the controller's bank does). Sending them once more would only
-                    // take bus time.
-                    self.crc_failures += 1;
-                    self.state = SenderState::Failed(SendFailure::Rejected(code));
-                    self.seg = None;
-                    self.ctrl_queued = None;
-                }
                 ErrorCode::CrcMismatch => {
                     self.crc_failures += 1;
-                    for i in 0..self.chunks {
-                        set_bit(&mut self.acked[..], i, false);
-                        set_bit(&mut self.pending[..], i, true);
+                    if self.crc_failures >= MAX_CRC_FAILURES {
+                        // The same bytes arrived wrong again and again: the link corrupts
+                        // them (or the controller's bank does). Sending them once more would
+                        // only take bus time.
+                        self.reject(code);
+                    } else {
+                        for i in 0..self.chunks {
+                            set_bit(&mut self.acked[..], i, false);
+                            set_bit(&mut self.pending[..], i, true);
+                        }
+                        self.state = SenderState::Streaming;
+                        self.cursor = 0;
                     }
-                    self.state = SenderState::Streaming;
-                    self.cursor = 0;
                 }
                 ErrorCode::TooLarge | ErrorCode::TooManyChunks | ErrorCode::UnsupportedArch => {
-                    self.state = SenderState::Failed(SendFailure::Rejected(code));
-                    self.seg = None;
-                    self.ctrl_queued = None;
+                    self.reject(code)
                 }
-                ErrorCode::BadChunk if self.state == SenderState::Beginning => {
-                    self.state = SenderState::Failed(SendFailure::Rejected(code));
-                    self.seg = None;
-                    self.ctrl_queued = None;
-                }
+                ErrorCode::BadChunk if self.state == SenderState::Beginning => self.reject(code),
                 ErrorCode::NoTransfer => self.restart(now),
                 // Busy, NotVerified and the rest: the timeout repeats the last request.
                 _ => {}
             },
             _ => {}
         }
+    }
+
+    /// The controller refused the blob: stop sending it.
+    fn reject(&mut self, code: ErrorCode) {
+        self.state = SenderState::Failed(SendFailure::Rejected(code));
+        self.seg = None;
+        self.ctrl_queued = None;
     }
 
     fn finish(&mut self) {

@@ -561,9 +561,19 @@ impl Keeper {
     /// One pass (see the type's docs).
     pub fn after_pass(&mut self, flash: &mut impl Flash, node: &crate::node::Node<'_>) {
         let st = node.stats();
+        // Poll the flash once per pass. A driver reports the end of an operation it started,
+        // and its failure, once, to whoever asks first: a failed erase drops the write here
+        // (the target slot stays invalid, the others untouched) instead of being lost.
+        let idle = match flash.busy() {
+            Ok(busy) => !busy,
+            Err(_) => {
+                self.errors += 1;
+                self.writer = None;
+                true
+            }
+        };
         // Confirm the trial slot while it is the one running (once the flash is idle: a bank
         // that is erasing cannot program).
-        let idle = matches!(flash.busy(), Ok(false));
         if let Some(b) = self.booted.filter(|b| b.on_trial() && idle) {
             let running = node.live_policy().is_some_and(|p| p.crc32 == b.crc);
             if running && st.ticks >= CONFIRM_TICKS && st.trips == 0 && st.policy_errors == 0 {

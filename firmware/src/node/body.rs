@@ -180,13 +180,19 @@ pub enum Body {
     Hexapod(HexapodBody),
 }
 
-/// Can this robot run the plan? (7 inputs; 9 actions for the snake, 3 for the hexapod.)
+/// The robot whose policies have `inputs` inputs and `actions` actions (7 inputs; 9 actions
+/// for the snake, 3 for the hexapod), if any.
+pub fn robot_for(inputs: usize, actions: usize) -> Option<RobotKind> {
+    match (inputs, actions) {
+        (OBS, 9) => Some(RobotKind::Snake),
+        (OBS, 3) => Some(RobotKind::Hexapod),
+        _ => None,
+    }
+}
+
+/// Can this robot run the plan?
 pub fn accepts(kind: RobotKind, plan: &Plan) -> bool {
-    let actions = match kind {
-        RobotKind::Snake => 9,
-        RobotKind::Hexapod => 3,
-    };
-    plan.input_dim() == OBS && plan.n_actions() == actions
+    robot_for(plan.input_dim(), plan.n_actions()) == Some(kind)
 }
 
 fn period_ns(dt_s: f64) -> u64 {

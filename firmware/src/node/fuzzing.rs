@@ -158,7 +158,6 @@ pub struct Harness<'a> {
     ticks_all_answered: u32,
     fb_this_tick: usize,
     jumped: bool,
-    swaps_seen: u32,
     session: u32,
     tids: (u8, u8),
     /// (see the type)
@@ -196,7 +195,6 @@ impl<'a> Harness<'a> {
             ticks_all_answered: 0,
             fb_this_tick: 0,
             jumped: false,
-            swaps_seen: 0,
             session: 0,
             tids: (0, 0),
             events: 0,
@@ -314,9 +312,6 @@ impl<'a> Harness<'a> {
             for f in self.modules.end_tick().into_iter().flatten() {
                 self.to_node.push_back(f);
             }
-        }
-        if st.swaps != self.swaps_seen {
-            self.swaps_seen = st.swaps;
         }
         self.check_live();
         self.drain_node();

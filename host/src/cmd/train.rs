@@ -133,16 +133,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         preset.hexapod.terrain = t.clone();
     }
     preset.realism = a.realism.apply(&preset.realism);
-    if preset.hexapod.episodes == 0 {
-        anyhow::bail!(
-            "nothing to train: 0 episodes ({}; give --episodes N)",
-            if a.episodes == Some(0) {
-                "--episodes 0".to_string()
-            } else {
-                format!("preset `{}` sets hexapod.episodes = 0", a.preset)
-            }
-        );
-    }
+    super::refuse_no_episodes(
+        preset.hexapod.episodes,
+        a.episodes,
+        &a.preset,
+        "hexapod.episodes",
+    )?;
     let mode = match a.centralized.as_deref() {
         None => TrainMode::Distributed,
         Some(s) => TrainMode::parse(s)?,

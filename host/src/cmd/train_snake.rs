@@ -82,16 +82,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let preset = Preset::named(&a.preset)?;
     let mut spec = TrainSpec::from_preset(preset, a.seed)?;
     spec.episodes = a.episodes.unwrap_or(spec.preset.snake.episodes_per_worker);
-    if spec.episodes == 0 {
-        anyhow::bail!(
-            "nothing to train: 0 episodes per worker ({}; give --episodes N)",
-            if a.episodes == Some(0) {
-                "--episodes 0".to_string()
-            } else {
-                format!("preset `{}` sets snake.episodes_per_worker = 0", a.preset)
-            }
-        );
-    }
+    super::refuse_no_episodes(
+        spec.episodes,
+        a.episodes,
+        &a.preset,
+        "snake.episodes_per_worker",
+    )?;
     if let Some(c) = a.critic {
         spec.preset.snake.critic = c;
     }
