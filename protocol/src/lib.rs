@@ -18,6 +18,7 @@
 pub mod actuator;
 pub mod blob;
 pub mod crc;
+pub mod ether;
 pub mod frame;
 pub mod ids;
 pub mod msg;

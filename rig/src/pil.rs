@@ -2,10 +2,17 @@
 //! `pil`) under `qemu-system-arm`, as a [`Party`] of the rig in place of the soft controller.
 //!
 //! ```text
-//!   bus endpoint ── PilController ── unix socket ── QEMU chardev ── UART0 of the image
-//!                   (SLCAN lines)                                   (SLCAN port, node)
+//!   bus endpoint ── PilController ── unix datagrams ── QEMU -netdev dgram ── LAN9118 of the image
+//!                   (SLCAN lines)     (Ethernet frames: ganglion_protocol::ether) (SLCAN port, node)
+//!                                  └─ or a unix stream ── QEMU chardev ── UART0 (`ImageLink::Uart`)
 //!   boot block (node settings, policy slot) ── QEMU -device loader ── PSRAM 0x6000_0000
 //! ```
+//!
+//! The link: QEMU's UART model takes one byte per trip through its I/O thread, about 76 µs
+//! of host time per byte here, so a 230 kB policy (about 730 kB of SLCAN text) took a
+//! minute to upload and a hexapod tick's feedback about 30 ms. Ethernet carries the same
+//! SLCAN text a frame (up to 1400 bytes) per trip, and is the default; the UART is what
+//! `slcand` attaches to (`Emulator::boot_pty`) and stays selectable.
 //!
 //! Lockstep (the only mode this party runs): each [`Party::poll`] at `now` sends `>now`,
 //! the frames the endpoint received, and `!`; the image hands them to its node at `now`,
@@ -27,7 +34,7 @@
 //! reads SysTick (25 MHz, 40 ns per count = 20 instructions) around each poll.
 
 use std::io::{BufRead, BufReader, Read, Write};
-use std::os::unix::net::{UnixListener, UnixStream};
+use std::os::unix::net::{UnixDatagram, UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
@@ -37,6 +44,7 @@ use crate::sched::{Party, RigError};
 use ganglion_firmware::board::boot::{encode_region, BootConfig};
 use ganglion_firmware::board::NodeState;
 use ganglion_firmware::node::{NodeConfig, TickSource};
+use ganglion_protocol::ether::{self, SeqCheck, HOST_MAC, MAX_FRAME, MAX_PAYLOAD};
 use ganglion_protocol::frame::{CanBus, Frame};
 use ganglion_protocol::ids::Class;
 use ganglion_protocol::slcan::{self, Decoder, Line, MAX_LINE};
@@ -104,6 +112,38 @@ pub struct PilConfig {
     /// file, so what the image writes survives QEMU being killed (a power cut) and the next
     /// boot of the same file. `None`: a fresh boot block each boot, loaded by QEMU.
     pub flash: Option<PathBuf>,
+    /// The image's link to this process.
+    pub link: ImageLink,
+}
+
+/// Which of the board's peripherals carries the SLCAN text.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ImageLink {
+    /// The Ethernet controller, a frame per trip (see the module doc): `eth`.
+    #[default]
+    Ethernet,
+    /// UART0, a byte per trip (what `slcand` attaches to): `uart`.
+    Uart,
+}
+
+impl std::str::FromStr for ImageLink {
+    type Err = String;
+    fn from_str(s: &str) -> Result<ImageLink, String> {
+        match s {
+            "eth" | "ethernet" => Ok(ImageLink::Ethernet),
+            "uart" | "serial" => Ok(ImageLink::Uart),
+            _ => Err(format!("`{s}`: expected eth or uart")),
+        }
+    }
+}
+
+impl std::fmt::Display for ImageLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ImageLink::Ethernet => "Ethernet",
+            ImageLink::Uart => "UART",
+        })
+    }
 }
 
 impl PilConfig {
@@ -116,7 +156,166 @@ impl PilConfig {
             image: image.into(),
             timeout: Duration::from_secs(30),
             flash: None,
+            link: ImageLink::default(),
         }
+    }
+}
+
+/// This process's end of the image's link: a byte stream either way (a stream socket for
+/// the UART; for Ethernet, datagrams each holding one `ganglion_protocol::ether` frame, the
+/// payloads concatenated).
+pub struct HostLine {
+    kind: LineKind,
+}
+
+enum LineKind {
+    Stream(UnixStream),
+    Frames {
+        sock: UnixDatagram,
+        /// QEMU's end.
+        peer: PathBuf,
+        tx_seq: u16,
+        rx_seq: SeqCheck,
+        /// Payload bytes received but not yet read.
+        rest: std::collections::VecDeque<u8>,
+        /// Frames that were not the link's.
+        foreign: u64,
+    },
+}
+
+impl HostLine {
+    fn frames(sock: UnixDatagram, peer: PathBuf) -> HostLine {
+        HostLine {
+            kind: LineKind::Frames {
+                sock,
+                peer,
+                tx_seq: 0,
+                rx_seq: SeqCheck::default(),
+                rest: Default::default(),
+                foreign: 0,
+            },
+        }
+    }
+
+    /// Wait for the image's first frame, which is empty (its receiver is on).
+    fn wait_hello(&mut self) -> std::io::Result<()> {
+        let LineKind::Frames {
+            sock,
+            rx_seq,
+            rest,
+            foreign,
+            ..
+        } = &mut self.kind
+        else {
+            return Ok(());
+        };
+        loop {
+            let mut frame = [0u8; 2048];
+            let n = sock.recv(&mut frame)?;
+            match ether::decode(frame.get(..n).unwrap_or(&[])) {
+                Ok((seq, payload)) => {
+                    rx_seq.saw(seq);
+                    rest.extend(payload);
+                    return Ok(());
+                }
+                Err(_) => *foreign += 1,
+            }
+        }
+    }
+
+    /// A second handle on the same link (one reads, one writes).
+    pub fn try_clone(&self) -> std::io::Result<HostLine> {
+        Ok(match &self.kind {
+            LineKind::Stream(s) => HostLine {
+                kind: LineKind::Stream(s.try_clone()?),
+            },
+            LineKind::Frames { sock, peer, .. } => {
+                HostLine::frames(sock.try_clone()?, peer.clone())
+            }
+        })
+    }
+
+    /// Reads wait at most this long.
+    pub fn set_read_timeout(&self, t: Option<Duration>) -> std::io::Result<()> {
+        match &self.kind {
+            LineKind::Stream(s) => s.set_read_timeout(t),
+            LineKind::Frames { sock, .. } => sock.set_read_timeout(t),
+        }
+    }
+
+    /// Reads and writes return `WouldBlock` instead of waiting.
+    pub fn set_nonblocking(&self, on: bool) -> std::io::Result<()> {
+        match &self.kind {
+            LineKind::Stream(s) => s.set_nonblocking(on),
+            LineKind::Frames { sock, .. } => sock.set_nonblocking(on),
+        }
+    }
+
+    /// Ethernet frames from the image lost on the way (sequence gaps), and frames that were
+    /// not the link's; `(0, 0)` on the UART.
+    pub fn frame_losses(&self) -> (u64, u64) {
+        match &self.kind {
+            LineKind::Stream(_) => (0, 0),
+            LineKind::Frames {
+                rx_seq, foreign, ..
+            } => (u64::from(rx_seq.lost), *foreign),
+        }
+    }
+}
+
+impl Read for HostLine {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match &mut self.kind {
+            LineKind::Stream(s) => s.read(buf),
+            LineKind::Frames {
+                sock,
+                rx_seq,
+                rest,
+                foreign,
+                ..
+            } => {
+                while rest.is_empty() {
+                    let mut frame = [0u8; 2048];
+                    let n = sock.recv(&mut frame)?;
+                    match ether::decode(frame.get(..n).unwrap_or(&[])) {
+                        Ok((seq, payload)) => {
+                            rx_seq.saw(seq);
+                            rest.extend(payload);
+                        }
+                        Err(_) => *foreign += 1,
+                    }
+                }
+                let n = buf.len().min(rest.len());
+                for (d, s) in buf.iter_mut().zip(rest.drain(..n)) {
+                    *d = s;
+                }
+                Ok(n)
+            }
+        }
+    }
+}
+
+impl Write for HostLine {
+    /// On Ethernet one frame per call: the first [`MAX_PAYLOAD`] bytes of `buf`.
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match &mut self.kind {
+            LineKind::Stream(s) => s.write(buf),
+            LineKind::Frames {
+                sock, peer, tx_seq, ..
+            } => {
+                let n = buf.len().min(MAX_PAYLOAD);
+                let mut frame = [0u8; MAX_FRAME];
+                let len = ether::encode(HOST_MAC, *tx_seq, buf.get(..n).unwrap_or(&[]), &mut frame)
+                    .map_err(std::io::Error::other)?;
+                sock.send_to(frame.get(..len).unwrap_or(&[]), &*peer)?;
+                *tx_seq = tx_seq.wrapping_add(1);
+                Ok(n)
+            }
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
     }
 }
 
@@ -153,8 +352,8 @@ pub struct SerialStats {
 /// The emulated board in lockstep on a bus endpoint.
 pub struct PilController<B: CanBus> {
     emu: Emulator,
-    writer: UnixStream,
-    reader: BufReader<UnixStream>,
+    writer: HostLine,
+    reader: BufReader<HostLine>,
     decoder: Decoder,
     bus: B,
     outbox: Outbox,
@@ -223,7 +422,7 @@ impl<B: CanBus> PilController<B> {
     }
 
     fn boot(cfg: &PilConfig, sync: bool, region: Option<&[u8]>, bus: B) -> Result<Self, RigError> {
-        let (emu, writer) = Emulator::boot_socket(cfg, region)?;
+        let (emu, writer) = Emulator::boot_link(cfg, region)?;
         let read_half = writer.try_clone().map_err(rig_err)?;
         read_half
             .set_read_timeout(Some(cfg.timeout))
@@ -251,9 +450,13 @@ impl<B: CanBus> PilController<B> {
     pub fn link(&self) -> LinkStats {
         self.link
     }
-    /// What the serial line carried.
+    /// What the link carried.
     pub fn serial(&self) -> SerialStats {
         self.serial
+    }
+    /// Ethernet frames from the image lost, and foreign frames (see [`HostLine::frame_losses`]).
+    pub fn frame_losses(&self) -> (u64, u64) {
+        self.reader.get_ref().frame_losses()
     }
     /// Instructions per tick.
     pub fn cost(&self) -> &TickCost {
@@ -415,12 +618,14 @@ pub struct Emulator {
     printed: Option<std::sync::Arc<std::sync::Mutex<String>>>,
 }
 
-/// Where the image's UART goes.
+/// Where the image's link goes.
 enum SerialTo<'a> {
-    /// A unix socket this process listens on.
+    /// The UART on a unix socket this process listens on.
     Socket(&'a Path),
-    /// A pseudo-terminal QEMU opens (`slcand` attaches to it).
+    /// The UART on a pseudo-terminal QEMU opens (`slcand` attaches to it).
     Pty,
+    /// The Ethernet controller on unix datagram sockets: QEMU's end, then ours.
+    Frames(&'a Path, &'a Path),
 }
 
 impl Emulator {
@@ -446,10 +651,19 @@ impl Emulator {
             SerialTo::Socket(sock) => {
                 cmd.arg("-chardev")
                     .arg(format!("socket,id=slcan,path={}", sock.display()))
-                    .args(["-serial", "chardev:slcan"]);
+                    .args(["-serial", "chardev:slcan", "-nic", "none"]);
             }
             SerialTo::Pty => {
-                cmd.args(["-serial", "pty"]);
+                cmd.args(["-serial", "pty", "-nic", "none"]);
+            }
+            SerialTo::Frames(qemu_end, ours) => {
+                cmd.args(["-serial", "null", "-netdev"])
+                    .arg(format!(
+                        "dgram,id=slcan,local.type=unix,local.path={},remote.type=unix,remote.path={}",
+                        qemu_end.display(),
+                        ours.display()
+                    ))
+                    .args(["-net", "nic,model=lan9118,netdev=slcan"]);
             }
         }
         match (&cfg.flash, region) {
@@ -507,19 +721,58 @@ impl Emulator {
         })
     }
 
-    /// Boot with the UART on a unix socket; returns the connected line. `region`: the boot
-    /// block to write first (`None`: reboot from `cfg.flash` as it is).
-    pub fn boot_socket(
+    /// Boot with the link `cfg.link` names; returns this process's end of it. `region`: the
+    /// boot block to write first (`None`: reboot from `cfg.flash` as it is).
+    pub fn boot_link(
         cfg: &PilConfig,
         region: Option<&[u8]>,
-    ) -> Result<(Emulator, UnixStream), RigError> {
+    ) -> Result<(Emulator, HostLine), RigError> {
         let dir = temp_dir().map_err(|e| rig_err(format!("temporary directory: {e}")))?;
-        let sock = dir.join("slcan.sock");
-        let listener =
-            UnixListener::bind(&sock).map_err(|e| rig_err(format!("{}: {e}", sock.display())))?;
-        let emu = Emulator::spawn(cfg, region, SerialTo::Socket(&sock), dir)?;
-        let line = accept(&listener, cfg.timeout)?;
-        Ok((emu, line))
+        match cfg.link {
+            ImageLink::Uart => {
+                let sock = dir.join("slcan.sock");
+                let listener = UnixListener::bind(&sock)
+                    .map_err(|e| rig_err(format!("{}: {e}", sock.display())))?;
+                let emu = Emulator::spawn(cfg, region, SerialTo::Socket(&sock), dir)?;
+                let line = accept(&listener, cfg.timeout)?;
+                Ok((
+                    emu,
+                    HostLine {
+                        kind: LineKind::Stream(line),
+                    },
+                ))
+            }
+            ImageLink::Ethernet => {
+                let (qemu_end, ours) = (dir.join("qemu.eth"), dir.join("host.eth"));
+                let sock = UnixDatagram::bind(&ours)
+                    .map_err(|e| rig_err(format!("{}: {e}", ours.display())))?;
+                let mut emu =
+                    Emulator::spawn(cfg, region, SerialTo::Frames(&qemu_end, &ours), dir)?;
+                // QEMU binds its end as it starts; frames sent before that would be lost.
+                let until = std::time::Instant::now() + cfg.timeout;
+                while !qemu_end.exists() {
+                    if std::time::Instant::now() > until {
+                        return Err(rig_err(
+                            emu.exit_note("the emulated board did not open its Ethernet link"),
+                        ));
+                    }
+                    if let Ok(Some(_)) = emu.child.try_wait() {
+                        return Err(rig_err(emu.exit_note("qemu stopped at boot")));
+                    }
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+                // Then the image's empty hello frame: its receiver is on (ganglion_protocol::ether).
+                sock.set_read_timeout(Some(cfg.timeout)).map_err(rig_err)?;
+                let mut line = HostLine::frames(sock, qemu_end);
+                line.wait_hello().map_err(|e| {
+                    rig_err(emu.exit_note(&format!(
+                        "no hello from the emulated board's Ethernet link: {e}"
+                    )))
+                })?;
+                line.set_read_timeout(None).map_err(rig_err)?;
+                Ok((emu, line))
+            }
+        }
     }
 
     /// Boot with the UART on a pseudo-terminal; returns its path (`/dev/pts/N`), what Linux's
@@ -635,7 +888,7 @@ fn accept(listener: &UnixListener, timeout: Duration) -> Result<UnixStream, RigE
 /// as SLCAN lines at once; the line is read without waiting on every poll (every 0.5 ms).
 pub struct PilBridge<B: CanBus> {
     emu: Emulator,
-    line: UnixStream,
+    line: HostLine,
     decoder: Decoder,
     bus: B,
     outbox: Outbox,
@@ -655,7 +908,10 @@ impl<B: CanBus> PilBridge<B> {
         bus: B,
     ) -> Result<Self, RigError> {
         let region = encode_region(&BootConfig::from_node_config(node, false), policy);
-        let (emu, line) = Emulator::boot_socket(cfg, Some(&region))?;
+        let (emu, mut line) = Emulator::boot_link(cfg, Some(&region))?;
+        // Open the channel, as a host does with a USB-CAN adapter: the image answers on the
+        // link the host speaks on first, and until then holds what its node sends.
+        line.write_all(b"O\r").map_err(rig_err)?;
         line.set_nonblocking(true).map_err(rig_err)?;
         Ok(PilBridge {
             emu,
@@ -673,9 +929,13 @@ impl<B: CanBus> PilBridge<B> {
     pub fn link(&self) -> LinkStats {
         self.link
     }
-    /// What the serial line carried.
+    /// What the link carried.
     pub fn serial(&self) -> SerialStats {
         self.serial
+    }
+    /// Ethernet frames from the image lost, and foreign frames (see [`HostLine::frame_losses`]).
+    pub fn frame_losses(&self) -> (u64, u64) {
+        self.line.frame_losses()
     }
 
     /// Stop the image; what it printed.

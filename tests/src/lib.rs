@@ -255,7 +255,16 @@ pub fn pil_image() -> ganglion_rig::pil::PilConfig {
         Some(p) if !p.is_empty() => std::path::PathBuf::from(p),
         _ => ganglion_rig::pil::build_image().unwrap_or_else(|e| panic!("{e}")),
     };
-    ganglion_rig::pil::PilConfig::new(path)
+    let link = match std::env::var("GANGLION_PIL_LINK") {
+        Ok(l) if !l.is_empty() => l
+            .parse()
+            .unwrap_or_else(|e| panic!("GANGLION_PIL_LINK: {e}")),
+        _ => ganglion_rig::pil::ImageLink::default(),
+    };
+    ganglion_rig::pil::PilConfig {
+        link,
+        ..ganglion_rig::pil::PilConfig::new(path)
+    }
 }
 
 /// Upload `blob` into the controller `choice` and score `episodes` greedy episodes at the

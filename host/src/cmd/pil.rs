@@ -1,7 +1,8 @@
 //! `ganglion pil`: processor in the loop. The compiled Cortex-M7 controller image
 //! (`firmware/boards/qemu-mps2`, bin `pil`) boots under `qemu-system-arm` (mps2-an500, with
-//! `-icount shift=1`: 2 ns of emulated time per instruction), speaks SLCAN on its UART, and
-//! drives the simulated robot on the bus.
+//! `-icount shift=1`: 2 ns of emulated time per instruction), speaks SLCAN in Ethernet frames
+//! (`--link eth`, the default) or on its UART (`--link uart`, a byte per trip through QEMU:
+//! about 40 times slower here), and drives the simulated robot on the bus.
 //!
 //! ```text
 //! ganglion pil --robot hexapod --bus mem --lockstep --terrain slope:10 --policy p.gnw --log pil.csv
@@ -36,7 +37,7 @@ use std::path::PathBuf;
 use anyhow::bail;
 use ganglion_bus::BusSpec;
 use ganglion_protocol::msg::Mode;
-use ganglion_rig::pil::{build_image, PilBridge, PilConfig};
+use ganglion_rig::pil::{build_image, ImageLink, PilBridge, PilConfig};
 use ganglion_rig::{node_config, Party, RobotKind, Scheduler};
 
 use super::sim::{self, Controller, ControllerKind};
@@ -80,6 +81,10 @@ pub struct Args {
     /// The `pil` ELF to boot (default: build it in this repository).
     #[arg(long)]
     pub image: Option<PathBuf>,
+    /// The board's link to this process: `eth` (SLCAN in Ethernet frames, a frame per trip
+    /// through QEMU) or `uart` (a byte per trip; what Linux's `slcand` attaches to).
+    #[arg(long, default_value = "eth")]
+    pub link: ImageLink,
 }
 
 /// Run `ganglion pil`.
@@ -112,7 +117,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         controller: ControllerKind::Soft,
         policy: None,
     };
-    sim::run_with(sim_args, Controller::Pil(PilConfig::new(image), policy))
+    let cfg = PilConfig {
+        link: args.link,
+        ..PilConfig::new(image)
+    };
+    sim::run_with(sim_args, Controller::Pil(cfg, policy))
 }
 
 /// Real time on an interface: the image on its own loop, ticking on the bus's SYNC, bridged
@@ -138,25 +147,28 @@ fn bridge(args: &Args, image: PathBuf, policy: Option<Vec<u8>>) -> anyhow::Resul
     };
     let cfg = node_config(args.robot, mode, true);
     let mut bridge = PilBridge::start(
-        &PilConfig::new(image),
+        &PilConfig {
+            link: args.link,
+            ..PilConfig::new(image)
+        },
         &cfg,
         policy.as_deref(),
         open.endpoint("pil")?,
     )?;
     println!(
-        "pil: the {} image on {} (SYNC ticks), bridged for {} s",
-        args.robot, args.bus.bus, args.seconds
+        "pil: the {} image on {} (SYNC ticks), bridged over its {} for {} s",
+        args.robot, args.bus.bus, args.link, args.seconds
     );
     let mut sched = Scheduler::real_time();
     let until = (args.seconds * 1e9) as u64;
     while sched.now() < until {
         sched.step(&mut [&mut bridge as &mut dyn Party], until)?;
     }
-    let (link, serial) = (bridge.link(), bridge.serial());
+    let (link, serial, (eth_lost, _)) = (bridge.link(), bridge.serial(), bridge.frame_losses());
     print!("{}", bridge.finish());
     println!(
-        "pil: {} frames from the bus to the image, {} from the image to the bus ({} lost); SLCAN {} B in, {} B out",
-        link.rx_frames, link.tx_frames, link.tx_lost, serial.to_image, serial.from_image
+        "pil: {} frames from the bus to the image, {} from the image to the bus ({} lost); SLCAN {} B in, {} B out; {} Ethernet frames from the image lost",
+        link.rx_frames, link.tx_frames, link.tx_lost, serial.to_image, serial.from_image, eth_lost
     );
     open.flush()?;
     Ok(())

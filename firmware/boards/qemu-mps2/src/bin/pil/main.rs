@@ -22,6 +22,7 @@
 #![no_main]
 
 mod clock;
+mod eth;
 mod port;
 mod uart;
 
@@ -39,7 +40,7 @@ use ganglion_protocol::robot::RobotKind;
 use ganglion_protocol::slcan::Line;
 
 use clock::SysTickClock;
-use port::SlcanPort;
+use port::{Link, SlcanPort, Which};
 
 /// The boot block: the start of the AN500's 16 MiB PSRAM.
 const BOOT_BLOCK: usize = 0x6000_0000;
@@ -159,6 +160,8 @@ fn main() -> ! {
         exit(debug::EXIT_FAILURE)
     };
     let mut clock = SysTickClock::start(cp.SYST);
+    // First, so the host (waiting for the controller's hello) is not held up by the boot.
+    let eth = eth::Eth::init();
     // SAFETY: the boot block is plain RAM of the board's memory map (PSRAM), written by the
     // loader before reset; this is the only reference ever made to it.
     let region: &'static mut [u8] =
@@ -234,13 +237,13 @@ fn main() -> ! {
             ""
         }
     );
-    let uart = uart::Uart::uart0();
+    let link = Link::new(uart::Uart::uart0(), eth);
     if cfg.lockstep {
-        let mut port = SlcanPort::new(uart, true);
+        let mut port = SlcanPort::new(link, true);
         let stats = lockstep(node, &mut port, &mut clock, &mut flash, &mut keeper);
         let s = node.stats();
         hprintln!(
-            "ganglion pil: done: ticks {} overruns {} trips {} swaps {} | slot writes {} confirms {} flash errors {} | rx {} err {} bad lines {} tx {} dropped {}",
+            "ganglion pil: done: ticks {} overruns {} trips {} swaps {} | slot writes {} confirms {} flash errors {} | rx {} err {} bad lines {} tx {} dropped {} | link {}",
             s.ticks,
             s.overruns,
             s.trips,
@@ -252,17 +255,36 @@ fn main() -> ! {
             stats.rx_errors,
             port.bad_lines,
             stats.tx_frames,
-            stats.tx_dropped
+            stats.tx_dropped,
+            LinkNote(port.link())
         );
         exit(debug::EXIT_SUCCESS)
     }
     let mut board = Mps2 {
-        port: SlcanPort::new(uart, false),
+        port: SlcanPort::new(link, false),
         clock,
         flash,
         keeper,
     };
     embassy_futures::block_on(board::run(node, &mut board))
+}
+
+/// The link the host used, for the closing line (with Ethernet's losses).
+struct LinkNote<'a>(&'a Link);
+
+impl core::fmt::Display for LinkNote<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match (self.0.on(), self.0.eth()) {
+            (Some(Which::Eth), Some(e)) => write!(
+                f,
+                "ethernet: frames in lost {} foreign {}, frames out {}",
+                e.rx_seq.lost, e.rx_foreign, e.tx_frames
+            ),
+            (Some(Which::Eth), None) => write!(f, "ethernet"),
+            (Some(Which::Uart), _) => write!(f, "uart"),
+            (None, _) => write!(f, "none"),
+        }
+    }
 }
 
 /// End the run with `status` (QEMU exits through semihosting).

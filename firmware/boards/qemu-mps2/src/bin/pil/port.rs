@@ -1,5 +1,10 @@
 //! The CAN controller of the emulated board: SLCAN lines (`ganglion_protocol::slcan`) on
-//! UART0, with a software transmit queue in front of the UART.
+//! UART0 or in Ethernet frames (`crate::eth`), with a software transmit queue in front.
+//!
+//! The image listens on both links and answers on the one the host speaks on first (`slcand`
+//! and `ganglion pil --link uart` on the UART; `ganglion pil`'s default on Ethernet); until
+//! then what the node sends waits in the queue. On Ethernet the queue goes out a frame at a
+//! time: when a frame's worth is queued, and whenever the image waits or drains.
 //!
 //! On a bus (`ganglion pil`'s bridge or Linux's `slcand`) the port behaves like a USB-CAN
 //! adapter's serial side: it acknowledges the adapter commands (`S8`, `O`, `C`, ... with CR;
@@ -8,8 +13,10 @@
 //! waits for every frame of a poll before the simulator goes on, so the port waits for the
 //! UART instead.
 
+use crate::eth::Eth;
 use crate::uart::Uart;
 use ganglion_firmware::board::{CanDriver, RecvError, SendError};
+use ganglion_protocol::ether::MAX_PAYLOAD;
 use ganglion_protocol::frame::Frame;
 use ganglion_protocol::slcan::{self, Decoder, Line, CR, MAX_LINE};
 
@@ -17,9 +24,105 @@ use ganglion_protocol::slcan::{self, Decoder, Line, CR, MAX_LINE};
 /// 3 kB of SLCAN text (measured by the bridge), so two ticks fit.
 const TX_BYTES: usize = 8192;
 
-/// SLCAN on UART0.
-pub struct SlcanPort {
+/// Which link the host spoke on.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Which {
+    /// UART0.
+    Uart,
+    /// The Ethernet controller.
+    Eth,
+}
+
+/// The two links to the host, and the one in use.
+pub struct Link {
     uart: Uart,
+    eth: Option<Eth>,
+    on: Option<Which>,
+}
+
+impl Link {
+    /// Both links; none chosen yet.
+    pub fn new(uart: Uart, eth: Option<Eth>) -> Link {
+        Link {
+            uart,
+            eth,
+            on: None,
+        }
+    }
+
+    /// The link in use, once the host spoke.
+    pub fn on(&self) -> Option<Which> {
+        self.on
+    }
+
+    /// The Ethernet controller, when there is one.
+    pub fn eth(&self) -> Option<&Eth> {
+        self.eth.as_ref()
+    }
+
+    fn try_read(&mut self) -> Option<u8> {
+        match self.on {
+            Some(Which::Uart) => self.uart.try_read(),
+            Some(Which::Eth) => self.eth.as_mut()?.try_read(),
+            None => {
+                if let Some(b) = self.uart.try_read() {
+                    self.on = Some(Which::Uart);
+                    return Some(b);
+                }
+                let b = self.eth.as_mut()?.try_read()?;
+                self.on = Some(Which::Eth);
+                Some(b)
+            }
+        }
+    }
+
+    fn has_input(&self) -> bool {
+        let eth = || self.eth.as_ref().is_some_and(Eth::has_input);
+        match self.on {
+            Some(Which::Uart) => self.uart.has_input(),
+            Some(Which::Eth) => eth(),
+            None => self.uart.has_input() || eth(),
+        }
+    }
+
+    /// Move queued bytes out while the link takes them. On Ethernet a frame leaves when a
+    /// full one is queued, or with whatever is queued when `all`.
+    fn send_from<const N: usize>(&mut self, tx: &mut heapless::Deque<u8, N>, all: bool) {
+        match self.on {
+            None => {}
+            Some(Which::Uart) => {
+                while let Some(&b) = tx.front() {
+                    if !self.uart.try_write(b) {
+                        break;
+                    }
+                    tx.pop_front();
+                }
+            }
+            Some(Which::Eth) => {
+                let Some(eth) = self.eth.as_mut() else {
+                    return;
+                };
+                while tx.len() >= MAX_PAYLOAD || (all && !tx.is_empty()) {
+                    let mut buf = [0u8; MAX_PAYLOAD];
+                    let n = tx.len().min(MAX_PAYLOAD);
+                    for (d, s) in buf.iter_mut().zip(tx.iter()) {
+                        *d = *s;
+                    }
+                    if !eth.try_send(buf.get(..n).unwrap_or(&[])) {
+                        break;
+                    }
+                    for _ in 0..n {
+                        tx.pop_front();
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// SLCAN on the host's link.
+pub struct SlcanPort {
+    link: Link,
     decoder: Decoder,
     tx: heapless::Deque<u8, TX_BYTES>,
     /// Lockstep: wait for room instead of dropping.
@@ -31,10 +134,10 @@ pub struct SlcanPort {
 }
 
 impl SlcanPort {
-    /// The port on `uart`; `blocking` for lockstep.
-    pub fn new(uart: Uart, blocking: bool) -> SlcanPort {
+    /// The port on `link`; `blocking` for lockstep.
+    pub fn new(link: Link, blocking: bool) -> SlcanPort {
         SlcanPort {
-            uart,
+            link,
             decoder: Decoder::new(),
             tx: heapless::Deque::new(),
             blocking,
@@ -43,24 +146,25 @@ impl SlcanPort {
         }
     }
 
-    /// Move queued bytes into the UART while it takes them.
+    /// The host's link.
+    pub fn link(&self) -> &Link {
+        &self.link
+    }
+
+    /// Move queued bytes out while the link takes them, the last partial Ethernet frame
+    /// included (the loop calls this whenever it waits).
     pub fn pump(&mut self) {
-        while let Some(&b) = self.tx.front() {
-            if !self.uart.try_write(b) {
-                break;
-            }
-            self.tx.pop_front();
-        }
+        self.link.send_from(&mut self.tx, true);
     }
 
     /// Has the host sent anything not yet read?
     pub fn has_input(&mut self) -> bool {
-        self.uart.has_input()
+        self.link.has_input()
     }
 
-    /// Pump until everything queued is out.
+    /// Pump until everything queued is out (nothing to wait for before the host spoke).
     pub fn drain(&mut self) {
-        while !self.tx.is_empty() {
+        while !self.tx.is_empty() && self.link.on().is_some() {
             self.pump();
         }
     }
@@ -75,13 +179,17 @@ impl SlcanPort {
                 }
             }
             while TX_BYTES - self.tx.len() < bytes.len() {
+                if self.link.on().is_none() {
+                    return false;
+                }
                 self.pump();
             }
         }
         for &b in bytes {
             let _ = self.tx.push_back(b);
         }
-        self.pump();
+        // Whole Ethernet frames only: the rest goes with the next wait or drain.
+        self.link.send_from(&mut self.tx, false);
         true
     }
 
@@ -129,7 +237,7 @@ impl SlcanPort {
     /// The next whole line from the host, if its bytes are in (commands are answered here
     /// and also returned).
     pub fn poll_line(&mut self) -> Option<Result<Line, RecvError>> {
-        while let Some(b) = self.uart.try_read() {
+        while let Some(b) = self.link.try_read() {
             match self.decoder.push(b) {
                 None => {}
                 Some(Ok(Line::Command(c))) => {
