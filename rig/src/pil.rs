@@ -163,91 +163,154 @@ impl PilConfig {
 
 /// This process's end of the image's link: a byte stream either way (a stream socket for
 /// the UART; for Ethernet, datagrams each holding one `ganglion_protocol::ether` frame, the
-/// payloads concatenated).
+/// payloads concatenated, with at most [`ether::WINDOW`] frames unacknowledged).
 pub struct HostLine {
     kind: LineKind,
 }
 
 enum LineKind {
     Stream(UnixStream),
-    Frames {
-        sock: UnixDatagram,
-        /// QEMU's end.
-        peer: PathBuf,
-        tx_seq: u16,
-        rx_seq: SeqCheck,
-        /// Payload bytes received but not yet read.
-        rest: std::collections::VecDeque<u8>,
-        /// Frames that were not the link's.
-        foreign: u64,
-    },
+    Frames(FrameLine),
 }
 
-impl HostLine {
-    fn frames(sock: UnixDatagram, peer: PathBuf) -> HostLine {
-        HostLine {
-            kind: LineKind::Frames {
-                sock,
-                peer,
-                tx_seq: 0,
-                rx_seq: SeqCheck::default(),
-                rest: Default::default(),
-                foreign: 0,
-            },
+/// The Ethernet link's state. The socket is non-blocking; a blocking read or a write into a
+/// full window waits here, up to `timeout`.
+struct FrameLine {
+    sock: UnixDatagram,
+    /// QEMU's end.
+    peer: PathBuf,
+    tx_seq: u16,
+    /// The image's last acknowledgement: the sequence number it expects next.
+    peer_ack: u16,
+    rx_seq: SeqCheck,
+    /// Payload bytes received but not yet read.
+    rest: std::collections::VecDeque<u8>,
+    /// Frames that were not the link's.
+    foreign: u64,
+    /// Reads and writes wait (up to `timeout`) instead of returning `WouldBlock`.
+    blocking: bool,
+    timeout: Option<Duration>,
+}
+
+impl FrameLine {
+    /// Take one datagram if one is there; `false` when none is.
+    fn take(&mut self) -> std::io::Result<bool> {
+        let mut frame = [0u8; 2048];
+        let n = match self.sock.recv(&mut frame) {
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(false),
+            Err(e) => return Err(e),
+        };
+        match ether::decode(frame.get(..n).unwrap_or(&[])) {
+            Ok(d) => {
+                self.rx_seq.saw(d.seq);
+                // Acknowledgements only move forward (a late frame carries an older one).
+                if d.ack.wrapping_sub(self.peer_ack) < 0x8000 {
+                    self.peer_ack = d.ack;
+                }
+                self.rest.extend(d.payload);
+            }
+            Err(_) => self.foreign += 1,
         }
+        Ok(true)
+    }
+
+    /// Wait for the next datagram (blocking mode), or `WouldBlock`.
+    fn wait(&mut self, since: std::time::Instant) -> std::io::Result<()> {
+        if self.take()? {
+            return Ok(());
+        }
+        if !self.blocking || self.timeout.is_some_and(|t| since.elapsed() > t) {
+            return Err(std::io::ErrorKind::WouldBlock.into());
+        }
+        std::thread::sleep(Duration::from_micros(20));
+        Ok(())
+    }
+
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let t0 = std::time::Instant::now();
+        while self.rest.is_empty() {
+            self.wait(t0)?;
+        }
+        let n = buf.len().min(self.rest.len());
+        for (d, s) in buf.iter_mut().zip(self.rest.drain(..n)) {
+            *d = s;
+        }
+        Ok(n)
+    }
+
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let t0 = std::time::Instant::now();
+        // Take what came in first: it may carry the acknowledgement that opens the window.
+        while self.take()? {}
+        while self.tx_seq.wrapping_sub(self.peer_ack) >= ether::WINDOW {
+            self.wait(t0)?;
+        }
+        let n = buf.len().min(MAX_PAYLOAD);
+        let mut frame = [0u8; MAX_FRAME];
+        let ack = self.rx_seq.next();
+        let len = ether::encode(
+            HOST_MAC,
+            self.tx_seq,
+            ack,
+            buf.get(..n).unwrap_or(&[]),
+            &mut frame,
+        )
+        .map_err(std::io::Error::other)?;
+        self.sock
+            .send_to(frame.get(..len).unwrap_or(&[]), &self.peer)?;
+        self.tx_seq = self.tx_seq.wrapping_add(1);
+        Ok(n)
     }
 
     /// Wait for the image's first frame, which is empty (its receiver is on).
     fn wait_hello(&mut self) -> std::io::Result<()> {
-        let LineKind::Frames {
-            sock,
-            rx_seq,
-            rest,
-            foreign,
-            ..
-        } = &mut self.kind
-        else {
-            return Ok(());
-        };
-        loop {
-            let mut frame = [0u8; 2048];
-            let n = sock.recv(&mut frame)?;
-            match ether::decode(frame.get(..n).unwrap_or(&[])) {
-                Ok((seq, payload)) => {
-                    rx_seq.saw(seq);
-                    rest.extend(payload);
-                    return Ok(());
-                }
-                Err(_) => *foreign += 1,
-            }
+        let t0 = std::time::Instant::now();
+        let got = self.rx_seq.next();
+        while self.rx_seq.next() == got {
+            self.wait(t0)?;
         }
+        Ok(())
     }
+}
 
-    /// A second handle on the same link (one reads, one writes).
-    pub fn try_clone(&self) -> std::io::Result<HostLine> {
-        Ok(match &self.kind {
-            LineKind::Stream(s) => HostLine {
-                kind: LineKind::Stream(s.try_clone()?),
-            },
-            LineKind::Frames { sock, peer, .. } => {
-                HostLine::frames(sock.try_clone()?, peer.clone())
-            }
+impl HostLine {
+    fn frames(sock: UnixDatagram, peer: PathBuf, timeout: Duration) -> std::io::Result<HostLine> {
+        sock.set_nonblocking(true)?;
+        Ok(HostLine {
+            kind: LineKind::Frames(FrameLine {
+                sock,
+                peer,
+                tx_seq: 0,
+                peer_ack: 0,
+                rx_seq: SeqCheck::default(),
+                rest: Default::default(),
+                foreign: 0,
+                blocking: true,
+                timeout: Some(timeout),
+            }),
         })
     }
 
-    /// Reads wait at most this long.
-    pub fn set_read_timeout(&self, t: Option<Duration>) -> std::io::Result<()> {
-        match &self.kind {
+    /// Reads wait at most this long (`None`: for ever).
+    pub fn set_read_timeout(&mut self, t: Option<Duration>) -> std::io::Result<()> {
+        match &mut self.kind {
             LineKind::Stream(s) => s.set_read_timeout(t),
-            LineKind::Frames { sock, .. } => sock.set_read_timeout(t),
+            LineKind::Frames(f) => {
+                f.timeout = t;
+                Ok(())
+            }
         }
     }
 
     /// Reads and writes return `WouldBlock` instead of waiting.
-    pub fn set_nonblocking(&self, on: bool) -> std::io::Result<()> {
-        match &self.kind {
+    pub fn set_nonblocking(&mut self, on: bool) -> std::io::Result<()> {
+        match &mut self.kind {
             LineKind::Stream(s) => s.set_nonblocking(on),
-            LineKind::Frames { sock, .. } => sock.set_nonblocking(on),
+            LineKind::Frames(f) => {
+                f.blocking = !on;
+                Ok(())
+            }
         }
     }
 
@@ -256,9 +319,7 @@ impl HostLine {
     pub fn frame_losses(&self) -> (u64, u64) {
         match &self.kind {
             LineKind::Stream(_) => (0, 0),
-            LineKind::Frames {
-                rx_seq, foreign, ..
-            } => (u64::from(rx_seq.lost), *foreign),
+            LineKind::Frames(f) => (u64::from(f.rx_seq.lost), f.foreign),
         }
     }
 }
@@ -267,50 +328,18 @@ impl Read for HostLine {
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
         match &mut self.kind {
             LineKind::Stream(s) => s.read(buf),
-            LineKind::Frames {
-                sock,
-                rx_seq,
-                rest,
-                foreign,
-                ..
-            } => {
-                while rest.is_empty() {
-                    let mut frame = [0u8; 2048];
-                    let n = sock.recv(&mut frame)?;
-                    match ether::decode(frame.get(..n).unwrap_or(&[])) {
-                        Ok((seq, payload)) => {
-                            rx_seq.saw(seq);
-                            rest.extend(payload);
-                        }
-                        Err(_) => *foreign += 1,
-                    }
-                }
-                let n = buf.len().min(rest.len());
-                for (d, s) in buf.iter_mut().zip(rest.drain(..n)) {
-                    *d = s;
-                }
-                Ok(n)
-            }
+            LineKind::Frames(f) => f.read(buf),
         }
     }
 }
 
 impl Write for HostLine {
-    /// On Ethernet one frame per call: the first [`MAX_PAYLOAD`] bytes of `buf`.
+    /// On Ethernet one frame per call: the first [`MAX_PAYLOAD`] bytes of `buf`, once the
+    /// window has room.
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
         match &mut self.kind {
             LineKind::Stream(s) => s.write(buf),
-            LineKind::Frames {
-                sock, peer, tx_seq, ..
-            } => {
-                let n = buf.len().min(MAX_PAYLOAD);
-                let mut frame = [0u8; MAX_FRAME];
-                let len = ether::encode(HOST_MAC, *tx_seq, buf.get(..n).unwrap_or(&[]), &mut frame)
-                    .map_err(std::io::Error::other)?;
-                sock.send_to(frame.get(..len).unwrap_or(&[]), &*peer)?;
-                *tx_seq = tx_seq.wrapping_add(1);
-                Ok(n)
-            }
+            LineKind::Frames(f) => f.write(buf),
         }
     }
 
@@ -352,7 +381,7 @@ pub struct SerialStats {
 /// The emulated board in lockstep on a bus endpoint.
 pub struct PilController<B: CanBus> {
     emu: Emulator,
-    writer: HostLine,
+    /// The link (written through `get_mut`).
     reader: BufReader<HostLine>,
     decoder: Decoder,
     bus: B,
@@ -422,15 +451,12 @@ impl<B: CanBus> PilController<B> {
     }
 
     fn boot(cfg: &PilConfig, sync: bool, region: Option<&[u8]>, bus: B) -> Result<Self, RigError> {
-        let (emu, writer) = Emulator::boot_link(cfg, region)?;
-        let read_half = writer.try_clone().map_err(rig_err)?;
-        read_half
-            .set_read_timeout(Some(cfg.timeout))
-            .map_err(rig_err)?;
+        let (emu, mut line) = Emulator::boot_link(cfg, region)?;
+        line.set_read_timeout(Some(cfg.timeout)).map_err(rig_err)?;
         Ok(PilController {
             emu,
-            writer,
-            reader: BufReader::new(read_half),
+            // Larger than a frame's payload: one read takes a whole datagram.
+            reader: BufReader::with_capacity(8192, line),
             decoder: Decoder::new(),
             bus,
             outbox: Outbox::default(),
@@ -469,7 +495,8 @@ impl<B: CanBus> PilController<B> {
 
     fn send(&mut self, bytes: &[u8]) -> Result<(), RigError> {
         self.serial.to_image += bytes.len() as u64;
-        self.writer
+        self.reader
+            .get_mut()
             .write_all(bytes)
             .map_err(|e| rig_err(format!("writing to the emulated board: {e}")))
     }
@@ -762,14 +789,14 @@ impl Emulator {
                     std::thread::sleep(Duration::from_millis(2));
                 }
                 // Then the image's empty hello frame: its receiver is on (ganglion_protocol::ether).
-                sock.set_read_timeout(Some(cfg.timeout)).map_err(rig_err)?;
-                let mut line = HostLine::frames(sock, qemu_end);
-                line.wait_hello().map_err(|e| {
-                    rig_err(emu.exit_note(&format!(
-                        "no hello from the emulated board's Ethernet link: {e}"
-                    )))
-                })?;
-                line.set_read_timeout(None).map_err(rig_err)?;
+                let mut line = HostLine::frames(sock, qemu_end, cfg.timeout).map_err(rig_err)?;
+                if let LineKind::Frames(f) = &mut line.kind {
+                    f.wait_hello().map_err(|e| {
+                        rig_err(emu.exit_note(&format!(
+                            "no hello from the emulated board's Ethernet link: {e}"
+                        )))
+                    })?;
+                }
                 Ok((emu, line))
             }
         }
@@ -889,6 +916,8 @@ fn accept(listener: &UnixListener, timeout: Duration) -> Result<UnixStream, RigE
 pub struct PilBridge<B: CanBus> {
     emu: Emulator,
     line: HostLine,
+    /// SLCAN bytes for the image that the link has not taken yet (Ethernet's window full).
+    to_image: std::collections::VecDeque<u8>,
     decoder: Decoder,
     bus: B,
     outbox: Outbox,
@@ -896,6 +925,12 @@ pub struct PilBridge<B: CanBus> {
     serial: SerialStats,
     /// Lines from the image that were not frames (acks) or did not decode.
     pub other_lines: u64,
+    /// The node's last counters (the image sends them after every tick once asked).
+    state: Option<NodeState>,
+    /// Counters lines received.
+    counter_lines: u64,
+    /// Longest wait for an answer to `?`.
+    timeout: Duration,
 }
 
 impl<B: CanBus> PilBridge<B> {
@@ -912,17 +947,99 @@ impl<B: CanBus> PilBridge<B> {
         // Open the channel, as a host does with a USB-CAN adapter: the image answers on the
         // link the host speaks on first, and until then holds what its node sends.
         line.write_all(b"O\r").map_err(rig_err)?;
+        line.set_read_timeout(None).map_err(rig_err)?;
         line.set_nonblocking(true).map_err(rig_err)?;
         Ok(PilBridge {
             emu,
             line,
+            to_image: Default::default(),
             decoder: Decoder::new(),
             bus,
             outbox: Outbox::default(),
             link: LinkStats::default(),
             serial: SerialStats::default(),
             other_lines: 0,
+            state: None,
+            counter_lines: 0,
+            timeout: cfg.timeout,
         })
+    }
+
+    /// Give the link what it takes of the bytes queued for the image, without waiting (on
+    /// Ethernet, what the window allows; the UART socket takes what its buffer holds).
+    fn write_out(&mut self) -> Result<(), RigError> {
+        while !self.to_image.is_empty() {
+            let pending = self.to_image.make_contiguous();
+            match self.line.write(pending) {
+                Ok(n) => {
+                    self.to_image.drain(..n);
+                    self.serial.to_image += n as u64;
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(e) => {
+                    return Err(rig_err(
+                        self.emu
+                            .exit_note(&format!("writing to the emulated board: {e}")),
+                    ))
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Take what the image sent: frames into the outbox, counters into the state.
+    fn read_line(&mut self) -> Result<(), RigError> {
+        let mut buf = [0u8; 4096];
+        loop {
+            match self.line.read(&mut buf) {
+                Ok(0) => {
+                    return Err(rig_err(
+                        self.emu.exit_note("the emulated board closed its line"),
+                    ))
+                }
+                Ok(n) => {
+                    self.serial.from_image += n as u64;
+                    for &c in buf.get(..n).unwrap_or(&[]) {
+                        match self.decoder.push(c) {
+                            Some(Ok(Line::Frame { frame, .. })) => self.outbox.push(frame),
+                            Some(Ok(Line::Counters { values, len })) => {
+                                let v = values.get(..usize::from(len)).unwrap_or(&[]);
+                                self.state = Some(NodeState::from_counters(v));
+                                self.counter_lines += 1;
+                            }
+                            Some(_) => self.other_lines += 1,
+                            None => {}
+                        }
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(()),
+                Err(e) => return Err(rig_err(format!("reading from the emulated board: {e}"))),
+            }
+        }
+    }
+
+    /// The node's counters as of now: asks with `?` and waits for the answer (frames that
+    /// come meanwhile go to the bus at the next poll). From the first call on, the image
+    /// also sends them after every tick, which [`ControllerParty::ticks`] reads.
+    pub fn counters(&mut self) -> Result<NodeState, RigError> {
+        let seen = self.counter_lines;
+        self.to_image.extend(b"?\r");
+        let until = std::time::Instant::now() + self.timeout;
+        while self.counter_lines == seen {
+            self.write_out()?;
+            self.read_line()?;
+            if self.counter_lines != seen {
+                break;
+            }
+            if std::time::Instant::now() > until {
+                return Err(rig_err(
+                    self.emu.exit_note("the emulated board did not answer `?`"),
+                ));
+            }
+            std::thread::sleep(Duration::from_micros(100));
+        }
+        self.state
+            .ok_or_else(|| rig_err("no counters from the emulated board"))
     }
 
     /// Bus counters.
@@ -960,48 +1077,9 @@ impl<B: CanBus> PilBridge<B> {
                 }
             }
         }
-        if !out.is_empty() {
-            // The socket is non-blocking; a short write waits for the rest (QEMU drains it
-            // one byte per UART read).
-            let mut at = 0;
-            while at < out.len() {
-                match self.line.write(out.get(at..).unwrap_or(&[])) {
-                    Ok(n) => at += n,
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                        std::thread::sleep(Duration::from_micros(50))
-                    }
-                    Err(e) => {
-                        return Err(rig_err(
-                            self.emu
-                                .exit_note(&format!("writing to the emulated board: {e}")),
-                        ))
-                    }
-                }
-            }
-            self.serial.to_image += out.len() as u64;
-        }
-        let mut buf = [0u8; 4096];
-        loop {
-            match self.line.read(&mut buf) {
-                Ok(0) => {
-                    return Err(rig_err(
-                        self.emu.exit_note("the emulated board closed its line"),
-                    ))
-                }
-                Ok(n) => {
-                    self.serial.from_image += n as u64;
-                    for &c in buf.get(..n).unwrap_or(&[]) {
-                        match self.decoder.push(c) {
-                            Some(Ok(Line::Frame { frame, .. })) => self.outbox.push(frame),
-                            Some(_) => self.other_lines += 1,
-                            None => {}
-                        }
-                    }
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
-                Err(e) => return Err(rig_err(format!("reading from the emulated board: {e}"))),
-            }
-        }
+        self.to_image.extend(out);
+        self.write_out()?;
+        self.read_line()?;
         let (sent, lost) = self.outbox.flush(now_ns, &mut self.bus);
         self.link.tx_frames += sent;
         self.link.tx_lost += lost;
@@ -1016,6 +1094,19 @@ impl<B: CanBus> Party for PilBridge<B> {
     fn next_wakeup(&self, now_ns: u64) -> Option<u64> {
         // The line is not on the bus: look at it every 0.5 ms.
         Some(now_ns + 500_000)
+    }
+}
+
+impl<B: CanBus> ControllerParty for PilBridge<B> {
+    /// The ticks in the image's last counters line (0 before the first [`Self::state`]).
+    fn ticks(&self) -> u32 {
+        self.state.as_ref().map_or(0, |s| s.stats.ticks)
+    }
+    fn state(&mut self) -> Result<NodeState, RigError> {
+        self.counters()
+    }
+    fn link_stats(&self) -> LinkStats {
+        self.link
     }
 }
 

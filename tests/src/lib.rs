@@ -150,25 +150,38 @@ impl<'a> Hil<'a> {
             let policy = banks.policy_bytes().map(<[u8]>::to_vec);
             let image = pil_image();
             if lockstep {
-                anyhow::bail!(
-                    "GANGLION_HIL_CONTROLLER=pil runs on the in-memory bus (the image in lockstep); over an interface hil_pil covers the image"
-                );
+                // Over an interface the image runs its own loop in real time, ticking on the
+                // robot's gated SYNC, bridged to the interface: the board as a lab runs it.
+                Box::new(ganglion_rig::pil::PilBridge::start(
+                    &image,
+                    &cfg,
+                    policy.as_deref(),
+                    ctl_bus,
+                )?)
+            } else {
+                Box::new(ganglion_rig::pil::PilController::start(
+                    &image,
+                    &cfg,
+                    policy.as_deref(),
+                    ctl_bus,
+                )?)
             }
-            Box::new(ganglion_rig::pil::PilController::start(
-                &image,
-                &cfg,
-                policy.as_deref(),
-                ctl_bus,
-            )?)
         } else {
             Box::new(SoftController::new(cfg, banks, ctl_bus))
+        };
+        // The gate's wait for a tick's commands: the emulated board in the VM takes tens of
+        // milliseconds of wall time per tick (a learned hexapod tick is 2 M instructions).
+        let gate_ns = if hil_controller_is_pil() {
+            3_000_000_000
+        } else {
+            40_000_000
         };
         let robot = match (lockstep, robot) {
             // The snake simulator is the SYNC master in gated lockstep over an interface.
             (true, RobotKind::Snake) => RobotParty::snake_gated(robot_bus, 1, 500_000_000),
             (true, RobotKind::Hexapod) => RobotParty::Scripted(Box::new(
                 ganglion_rig::robots::ScriptedRobot::new(robot, robot_bus, 20_000_000)
-                    .gated(40_000_000, 20_000_000),
+                    .gated(gate_ns, 20_000_000),
             )),
             (false, _) => RobotParty::new(robot, robot_bus, 1),
         };

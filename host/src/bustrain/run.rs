@@ -111,12 +111,13 @@ pub fn run_with_simulated_robot(
 pub enum ControllerChoice {
     /// The firmware core on Linux (the soft controller).
     Soft,
-    /// The compiled Cortex-M7 image under QEMU, on the in-memory bus (processor in the loop).
+    /// The compiled Cortex-M7 image under QEMU (processor in the loop): in lockstep on the
+    /// in-memory bus, on its own loop bridged to an interface.
     Pil(ganglion_rig::pil::PilConfig),
 }
 
-/// [`run_with_simulated_robot`] with the controller `choice`: the emulated board (lockstep
-/// on the in-memory bus) in place of the soft controller runs the same parties.
+/// [`run_with_simulated_robot`] with the controller `choice`: the emulated board in place of
+/// the soft controller runs the same parties.
 #[allow(clippy::too_many_arguments)]
 pub fn run_with_controller(
     open: &mut ganglion_bus::OpenBus,
@@ -144,13 +145,15 @@ pub fn run_with_controller(
     cfg.link = link;
     let mut ctl: Box<dyn ControllerParty + '_> = match choice {
         ControllerChoice::Soft => Box::new(SoftController::new(cfg, &mut banks, ctl_bus)),
-        ControllerChoice::Pil(p) => {
-            if !matches!(open.spec(), ganglion_bus::BusSpec::Mem { .. }) {
-                return Err(BusRunError::NotInMemory);
-            }
+        // In memory, the image in lockstep; over an interface, on its own loop in real time
+        // (ticking on the gated SYNC), bridged to the interface.
+        ControllerChoice::Pil(p) if matches!(open.spec(), ganglion_bus::BusSpec::Mem { .. }) => {
             Box::new(ganglion_rig::pil::PilController::start(
                 p, &cfg, None, ctl_bus,
             )?)
+        }
+        ControllerChoice::Pil(p) => {
+            Box::new(ganglion_rig::pil::PilBridge::start(p, &cfg, None, ctl_bus)?)
         }
     };
     let mut robot = Some(ganglion_rig::hexapod::HexapodSim::new(

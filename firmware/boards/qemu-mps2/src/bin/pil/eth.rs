@@ -51,6 +51,8 @@ pub struct Eth {
     rx_at: usize,
     rx_end: usize,
     tx_seq: u16,
+    /// The acknowledgement last sent (the host's frames taken from the FIFO).
+    acked: u16,
     /// Frames the host sent that never arrived (sequence gaps).
     pub rx_seq: SeqCheck,
     /// Frames that were not the link's (another EtherType, too short, bad length).
@@ -96,6 +98,7 @@ impl Eth {
             rx_at: 0,
             rx_end: 0,
             tx_seq: 0,
+            acked: 0,
             rx_seq: SeqCheck::default(),
             rx_foreign: 0,
             tx_frames: 0,
@@ -134,11 +137,11 @@ impl Eth {
                 .get(..len.saturating_sub(4).min(RX_BUF))
                 .unwrap_or(&[]);
             match ether::decode(frame) {
-                Ok((seq, payload)) => {
-                    self.rx_seq.saw(seq);
-                    if !payload.is_empty() {
+                Ok(d) => {
+                    self.rx_seq.saw(d.seq);
+                    if !d.payload.is_empty() {
                         self.rx_at = ether::HEADER;
-                        self.rx_end = ether::HEADER + payload.len();
+                        self.rx_end = ether::HEADER + d.payload.len();
                         return true;
                     }
                 }
@@ -162,7 +165,8 @@ impl Eth {
     /// FIFO has no room for it (nothing sent).
     pub fn try_send(&mut self, payload: &[u8]) -> bool {
         let mut frame = [0u8; MAX_FRAME];
-        let Ok(n) = ether::encode(IMAGE_MAC, self.tx_seq, payload, &mut frame) else {
+        let ack = self.rx_seq.next();
+        let Ok(n) = ether::encode(IMAGE_MAC, self.tx_seq, ack, payload, &mut frame) else {
             return false;
         };
         // Room for the two command words and the data, in bytes.
@@ -181,6 +185,15 @@ impl Eth {
         }
         self.tx_seq = self.tx_seq.wrapping_add(1);
         self.tx_frames = self.tx_frames.wrapping_add(1);
+        self.acked = ack;
         true
+    }
+
+    /// Acknowledge, in an empty frame, what was taken from the FIFO since the last frame
+    /// sent (the host holds back what does not fit its window until then).
+    pub fn ack_if_due(&mut self) {
+        if self.rx_seq.next() != self.acked {
+            self.try_send(&[]);
+        }
     }
 }

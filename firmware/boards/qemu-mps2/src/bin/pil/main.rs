@@ -65,6 +65,8 @@ struct Mps2 {
     clock: SysTickClock,
     flash: RamFlash<'static>,
     keeper: Keeper,
+    /// The tick of the last counters line sent.
+    counted_tick: u32,
 }
 
 impl CanDriver for Mps2 {
@@ -85,6 +87,13 @@ impl Clock for Mps2 {
 impl Board for Mps2 {
     fn after_service(&mut self, node: &Node<'_>) {
         self.keeper.after_pass(&mut self.flash, node);
+        // The counters, once the host asked (`?`): at once, then after every tick.
+        let ticks = node.stats().ticks;
+        if self.port.counters_due || (self.port.counters_wanted && ticks != self.counted_tick) {
+            self.port.counters_due = false;
+            self.counted_tick = ticks;
+            self.port.send_counters(&NodeState::of(node).to_counters());
+        }
     }
 
     async fn wait(&mut self, deadline_ns: u64) {
@@ -265,6 +274,7 @@ fn main() -> ! {
         clock,
         flash,
         keeper,
+        counted_tick: 0,
     };
     embassy_futures::block_on(board::run(node, &mut board))
 }

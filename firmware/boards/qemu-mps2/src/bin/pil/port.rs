@@ -115,6 +115,9 @@ impl Link {
                         tx.pop_front();
                     }
                 }
+                if all {
+                    eth.ack_if_due();
+                }
             }
         }
     }
@@ -131,6 +134,10 @@ pub struct SlcanPort {
     pub bad_lines: u32,
     /// Lockstep lines the host sent while the image was not in lockstep (ignored).
     pub stray_lockstep: u32,
+    /// On its own loop: the host asked for the counters (`?`), so they follow every tick.
+    pub counters_wanted: bool,
+    /// A `?` not answered yet.
+    pub counters_due: bool,
 }
 
 impl SlcanPort {
@@ -143,6 +150,8 @@ impl SlcanPort {
             blocking,
             bad_lines: 0,
             stray_lockstep: 0,
+            counters_wanted: false,
+            counters_due: false,
         }
     }
 
@@ -285,13 +294,13 @@ impl CanDriver for SlcanPort {
                 Ok(Line::Frame { frame, .. }) => return Some(Ok(frame)),
                 // Remote frames, acks and adapter commands are not frames for the node.
                 Ok(Line::Remote { .. } | Line::Ack | Line::Refused | Line::Command(_)) => {}
-                Ok(
-                    Line::Time(_)
-                    | Line::Poll
-                    | Line::Polled { .. }
-                    | Line::CountersPlease
-                    | Line::Counters { .. },
-                ) => {
+                // On its own loop the counters go out after each tick from then on (the loop
+                // answers: `Board::after_service`), so a rig can follow the node.
+                Ok(Line::CountersPlease) => {
+                    self.counters_wanted = true;
+                    self.counters_due = true;
+                }
+                Ok(Line::Time(_) | Line::Poll | Line::Polled { .. } | Line::Counters { .. }) => {
                     self.stray_lockstep = self.stray_lockstep.wrapping_add(1);
                 }
                 Err(e) => return Some(Err(e)),
