@@ -31,8 +31,8 @@
 //!   before each): the node's statistics, in the order the image documents.
 //!
 //! Lines starting with `>`, `!`, `?` or `=` are not Lawicel commands, so a standard tool on the same
-//! line (`slcand`) never sends them; the image acts on them only when it was booted for
-//! lockstep.
+//! line (`slcand`) never sends them; the image acts on `>` and `!` only when it was booted for
+//! lockstep. On its own loop it answers `?` too, and from then on sends `=` after every tick.
 
 use crate::frame::{Frame, Id};
 

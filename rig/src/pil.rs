@@ -918,6 +918,8 @@ pub struct PilBridge<B: CanBus> {
     line: HostLine,
     /// SLCAN bytes for the image that the link has not taken yet (Ethernet's window full).
     to_image: std::collections::VecDeque<u8>,
+    /// Frames from the bus waiting for room in the Ethernet window.
+    waiting: Vec<Frame>,
     decoder: Decoder,
     bus: B,
     outbox: Outbox,
@@ -946,13 +948,16 @@ impl<B: CanBus> PilBridge<B> {
         let (emu, mut line) = Emulator::boot_link(cfg, Some(&region))?;
         // Open the channel, as a host does with a USB-CAN adapter: the image answers on the
         // link the host speaks on first, and until then holds what its node sends.
-        line.write_all(b"O\r").map_err(rig_err)?;
+        // Then `?`: the image sends its counters after every tick from now on, which
+        // `ControllerParty::state` reads without a round trip.
+        line.write_all(b"O\r?\r").map_err(rig_err)?;
         line.set_read_timeout(None).map_err(rig_err)?;
         line.set_nonblocking(true).map_err(rig_err)?;
-        Ok(PilBridge {
+        let mut bridge = PilBridge {
             emu,
             line,
             to_image: Default::default(),
+            waiting: Vec::new(),
             decoder: Decoder::new(),
             bus,
             outbox: Outbox::default(),
@@ -962,12 +967,29 @@ impl<B: CanBus> PilBridge<B> {
             state: None,
             counter_lines: 0,
             timeout: cfg.timeout,
-        })
+        };
+        // The first counters come once the image is through its boot (banks, slot checks,
+        // policy load) and in its loop: a run that starts before that would see its first
+        // ticks late (seconds, in CI's VM).
+        let until = std::time::Instant::now() + cfg.timeout;
+        while bridge.state.is_none() {
+            bridge.read_line()?;
+            if std::time::Instant::now() > until {
+                return Err(rig_err(
+                    bridge
+                        .emu
+                        .exit_note("the emulated board did not finish booting"),
+                ));
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        Ok(bridge)
     }
 
     /// Give the link what it takes of the bytes queued for the image, without waiting (on
     /// Ethernet, what the window allows; the UART socket takes what its buffer holds).
     fn write_out(&mut self) -> Result<(), RigError> {
+        self.fill()?;
         while !self.to_image.is_empty() {
             let pending = self.to_image.make_contiguous();
             match self.line.write(pending) {
@@ -983,7 +1005,35 @@ impl<B: CanBus> PilBridge<B> {
                     ))
                 }
             }
+            self.fill()?;
         }
+        Ok(())
+    }
+
+    /// Move waiting bus frames into the byte queue. On Ethernet only a frame's worth at a
+    /// time, once the queue is empty, highest CAN priority first (stable: a sender's frames
+    /// keep their order): while the image computes a tick, an upload's backlog must not
+    /// hold the next SYNC and the actuator feedback behind it, as the bus's arbitration and
+    /// the STM32's filtered receive FIFOs would not. The UART is a byte pipe: all at once.
+    fn fill(&mut self) -> Result<(), RigError> {
+        let eth = matches!(self.line.kind, LineKind::Frames(_));
+        if self.waiting.is_empty() || (eth && !self.to_image.is_empty()) {
+            return Ok(());
+        }
+        if eth {
+            self.waiting.sort_by_key(|f| f.id().arbitration_key());
+        }
+        let mut b = [0u8; MAX_LINE];
+        let mut taken = 0;
+        for f in &self.waiting {
+            let n = slcan::encode(f, &mut b).map_err(rig_err)?;
+            if eth && self.to_image.len() + n > MAX_PAYLOAD {
+                break;
+            }
+            self.to_image.extend(b.get(..n).unwrap_or(&[]));
+            taken += 1;
+        }
+        self.waiting.drain(..taken);
         Ok(())
     }
 
@@ -1061,14 +1111,11 @@ impl<B: CanBus> PilBridge<B> {
     }
 
     fn step(&mut self, now_ns: u64) -> Result<(), RigError> {
-        let mut out = Vec::new();
-        let mut b = [0u8; MAX_LINE];
         loop {
             match self.bus.try_recv(now_ns) {
                 Ok(Some(f)) => {
                     self.link.rx_frames += 1;
-                    let n = slcan::encode(&f, &mut b).map_err(rig_err)?;
-                    out.extend_from_slice(b.get(..n).unwrap_or(&[]));
+                    self.waiting.push(f);
                 }
                 Ok(None) => break,
                 Err(_) => {
@@ -1077,7 +1124,6 @@ impl<B: CanBus> PilBridge<B> {
                 }
             }
         }
-        self.to_image.extend(out);
         self.write_out()?;
         self.read_line()?;
         let (sent, lost) = self.outbox.flush(now_ns, &mut self.bus);
@@ -1098,12 +1144,18 @@ impl<B: CanBus> Party for PilBridge<B> {
 }
 
 impl<B: CanBus> ControllerParty for PilBridge<B> {
-    /// The ticks in the image's last counters line (0 before the first [`Self::state`]).
+    /// The ticks in the image's last counters line.
     fn ticks(&self) -> u32 {
         self.state.as_ref().map_or(0, |s| s.stats.ticks)
     }
+    /// The image's last counters line (sent after every tick; the bridge reads it at every
+    /// poll). Waiting here for a fresh answer would stall every other party of the run for
+    /// as long as the image takes over a tick.
     fn state(&mut self) -> Result<NodeState, RigError> {
-        self.counters()
+        match self.state {
+            Some(s) => Ok(s),
+            None => self.counters(),
+        }
     }
     fn link_stats(&self) -> LinkStats {
         self.link

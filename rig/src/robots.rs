@@ -170,6 +170,16 @@ pub enum RobotParty<B: CanBus> {
 }
 
 impl<B: CanBus> RobotParty<B> {
+    /// SYNCs the robot sent on its gate's timeout rather than on the tick's commands (0
+    /// when not gated): each is a tick the controller did not finish within the gate's wait.
+    pub fn gate_timeouts(&self) -> u64 {
+        match self {
+            RobotParty::Scripted(r) => r.gate.as_ref().map_or(0, SyncGate::timeouts),
+            RobotParty::Hexapod(h) => h.stats().timeouts,
+            RobotParty::Snake(s) => s.stats().gate_timeouts,
+        }
+    }
+
     /// The snake simulator on open ground as the SYNC master in gated lockstep (the next tick
     /// once every module has its command, or after `timeout_ns`, never sooner than the
     /// snake's period), for a controller ticking on its SYNC.

@@ -169,10 +169,12 @@ impl<'a> Hil<'a> {
         } else {
             Box::new(SoftController::new(cfg, banks, ctl_bus))
         };
-        // The gate's wait for a tick's commands: the emulated board in the VM takes tens of
-        // milliseconds of wall time per tick (a learned hexapod tick is 2 M instructions).
+        // The gate's wait for a tick's commands. The emulated board in CI's VM takes 30-100 ms
+        // of wall time per tick, now and then much longer (the VM's two cores are shared with
+        // QEMU's, the robot's and the host's threads): a gate that gave up on it would send
+        // the next SYNC before the last was served, which the node counts as an overrun.
         let gate_ns = if hil_controller_is_pil() {
-            3_000_000_000
+            1_500_000_000
         } else {
             40_000_000
         };
@@ -257,6 +259,18 @@ impl<'a> Hil<'a> {
             .filter(|w| w[0].live_version != w[1].live_version)
             .map(|w| (w[1].tick, w[1].live_version))
             .collect()
+    }
+}
+
+/// Wall time for a HIL run to do what takes `ns` with the soft controller: over an
+/// interface the emulated board runs at a fifth of real time or less inside CI's VM (the
+/// gated robot waits for it), and a fault's recovery waits out the robot's 1.5 s gate, so
+/// its runs get ten times as long.
+pub fn hil_time(ns: u64) -> u64 {
+    if on_vcan() && hil_controller_is_pil() {
+        10 * ns
+    } else {
+        ns
     }
 }
 

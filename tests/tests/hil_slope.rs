@@ -42,10 +42,16 @@ fn hold_blob() -> Vec<u8> {
     quantize(&net, &calib, &opts).expect("quantize").0
 }
 
-/// Uploads `blob` into the soft controller and scores `episodes` greedy episodes on the
-/// 10° slope (`ganglion_tests::slope_episodes`).
+/// Uploads `blob` into the controller (the soft controller; with `GANGLION_HIL_CONTROLLER=pil`
+/// the compiled image under QEMU) and scores `episodes` greedy episodes on the 10° slope
+/// (`ganglion_tests::slope_episodes`).
 fn evaluate(blob: &[u8], episodes: usize) -> (UploadReport, Vec<BusOutcome>, RigReport) {
-    slope_episodes(blob, episodes, &ControllerChoice::Soft)
+    let choice = if ganglion_tests::hil_controller_is_pil() {
+        ControllerChoice::Pil(ganglion_tests::pil_image())
+    } else {
+        ControllerChoice::Soft
+    };
+    slope_episodes(blob, episodes, &choice)
 }
 
 fn rate(outcomes: &[BusOutcome]) -> f64 {

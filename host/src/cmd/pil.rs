@@ -2,7 +2,7 @@
 //! (`firmware/boards/qemu-mps2`, bin `pil`) boots under `qemu-system-arm` (mps2-an500, with
 //! `-icount shift=1`: 2 ns of emulated time per instruction), speaks SLCAN in Ethernet frames
 //! (`--link eth`, the default) or on its UART (`--link uart`, a byte per trip through QEMU:
-//! about 40 times slower here), and drives the simulated robot on the bus.
+//! 6 to 20 times slower here), and drives the simulated robot on the bus.
 //!
 //! ```text
 //! ganglion pil --robot hexapod --bus mem --lockstep --terrain slope:10 --policy p.gnw --log pil.csv
