@@ -1143,6 +1143,23 @@ impl<B: CanBus> Party for PilBridge<B> {
     }
 }
 
+/// The emulated board as the controller party of a run: on the in-memory bus in lockstep
+/// ([`PilController`], on the bus's virtual time); on an interface on its own loop in real
+/// time, ticking on the bus's SYNC, bridged to it ([`PilBridge`]): the board as a lab runs it.
+pub fn controller_party<'a, B: CanBus + 'a>(
+    cfg: &PilConfig,
+    node: &NodeConfig,
+    policy: Option<&[u8]>,
+    bus: B,
+    in_memory: bool,
+) -> Result<Box<dyn ControllerParty + 'a>, RigError> {
+    Ok(if in_memory {
+        Box::new(PilController::start(cfg, node, policy, bus)?)
+    } else {
+        Box::new(PilBridge::start(cfg, node, policy, bus)?)
+    })
+}
+
 impl<B: CanBus> ControllerParty for PilBridge<B> {
     /// The ticks in the image's last counters line.
     fn ticks(&self) -> u32 {

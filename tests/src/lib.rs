@@ -148,24 +148,13 @@ impl<'a> Hil<'a> {
         let ctl: Box<dyn ControllerParty + 'a> = if hil_controller_is_pil() {
             // The banks' policy goes into the image's flash slot.
             let policy = banks.policy_bytes().map(<[u8]>::to_vec);
-            let image = pil_image();
-            if lockstep {
-                // Over an interface the image runs its own loop in real time, ticking on the
-                // robot's gated SYNC, bridged to the interface: the board as a lab runs it.
-                Box::new(ganglion_rig::pil::PilBridge::start(
-                    &image,
-                    &cfg,
-                    policy.as_deref(),
-                    ctl_bus,
-                )?)
-            } else {
-                Box::new(ganglion_rig::pil::PilController::start(
-                    &image,
-                    &cfg,
-                    policy.as_deref(),
-                    ctl_bus,
-                )?)
-            }
+            ganglion_rig::pil::controller_party(
+                &pil_image(),
+                &cfg,
+                policy.as_deref(),
+                ctl_bus,
+                !lockstep,
+            )?
         } else {
             Box::new(SoftController::new(cfg, banks, ctl_bus))
         };

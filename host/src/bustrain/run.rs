@@ -145,16 +145,13 @@ pub fn run_with_controller(
     cfg.link = link;
     let mut ctl: Box<dyn ControllerParty + '_> = match choice {
         ControllerChoice::Soft => Box::new(SoftController::new(cfg, &mut banks, ctl_bus)),
-        // In memory, the image in lockstep; over an interface, on its own loop in real time
-        // (ticking on the gated SYNC), bridged to the interface.
-        ControllerChoice::Pil(p) if matches!(open.spec(), ganglion_bus::BusSpec::Mem { .. }) => {
-            Box::new(ganglion_rig::pil::PilController::start(
-                p, &cfg, None, ctl_bus,
-            )?)
-        }
-        ControllerChoice::Pil(p) => {
-            Box::new(ganglion_rig::pil::PilBridge::start(p, &cfg, None, ctl_bus)?)
-        }
+        ControllerChoice::Pil(p) => ganglion_rig::pil::controller_party(
+            p,
+            &cfg,
+            None,
+            ctl_bus,
+            matches!(open.spec(), ganglion_bus::BusSpec::Mem { .. }),
+        )?,
     };
     let mut robot = Some(ganglion_rig::hexapod::HexapodSim::new(
         robot_bus,
