@@ -1,6 +1,7 @@
 //! The snake replay database reader (`GSNKDB` files, `Db::from_bytes`): arbitrary bytes
 //! never panic (nor abort on a huge allocation), whatever parses serialises back to the
-//! same bytes, and every well-formed file built from the input parses.
+//! same bytes (a version-1 file: to a version-2 file that parses to the same), and every
+//! well-formed file built from the input parses.
 #![no_main]
 
 use ganglion_host::snake::db::{Db, MAGIC, OBS, RECORD, VERSION};
@@ -33,13 +34,23 @@ fn well_formed(data: &[u8]) -> Vec<u8> {
         // seed, start (3 f32), M, B, K diagonals (3 x 2W f32), then the records.
         bytes(8 + 4 * (3 + 6 * W) + 4 * RECORD * ticks as usize, &mut out);
     }
+    // The version-2 trailer: the CRC-32 of everything before it.
+    let crc = ganglion_protocol::crc::crc32(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
     out
 }
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(db) = Db::from_bytes(data) {
-        // The format has no slack (the reader checks the length), so bytes must match.
-        assert_eq!(db.to_bytes(), data);
+        // The format has no slack (the reader checks the length and the CRC), so bytes must
+        // match; a version-1 file comes back as version 2, which reads back the same.
+        let again = db.to_bytes();
+        if data.get(8..12) == Some(&VERSION.to_le_bytes()[..]) {
+            assert_eq!(again, data);
+        } else {
+            let back = Db::from_bytes(&again).expect("version 2 of a version-1 file parses");
+            assert_eq!(back.to_bytes(), again);
+        }
     }
     let file = well_formed(data);
     let db = Db::from_bytes(&file).expect("a well-formed database parses");

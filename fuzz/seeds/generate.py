@@ -10,6 +10,7 @@ import math
 import os
 import struct
 import zipfile
+import zlib
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -35,12 +36,18 @@ put("candump", "fd", "(0.000001) can0 700##1010203\n")
 put("candump", "log",
     "(1.000000) can0 123#R\n(2.000000) can0 7FF#\n(3.000000) can1 123##0" + "AB" * 64 + "\n")
 
-# snake_db: GSNKDB v1, W = 6 windows, OBS = 7, RECORD = 70 floats per tick.
+# snake_db: GSNKDB, W = 6 windows, OBS = 7, RECORD = 70 floats per tick; version 2 ends in
+# the CRC-32 of the bytes before it, version 1 (still read) has no trailer.
 W, OBS, RECORD = 6, 7, 70
 
 
-def db(trials):
-    out = b"GSNKDB\0\0" + struct.pack("<5I", 1, len(trials), W, OBS, RECORD)
+def db(trials, version=1):
+    out = db_body(trials, version)
+    return out + struct.pack("<I", zlib.crc32(out)) if version == 2 else out
+
+
+def db_body(trials, version):
+    out = b"GSNKDB\0\0" + struct.pack("<5I", version, len(trials), W, OBS, RECORD)
     out += struct.pack("<f", math.pi / 160)
     for i, ticks in enumerate(trials):
         out += struct.pack("<IIQ", i, ticks, 1000 + i)
@@ -52,6 +59,7 @@ def db(trials):
 
 put("snake_db", "empty", db([]))
 put("snake_db", "two_trials", db([1, 2]))
+put("snake_db", "two_trials_v2", db([1, 2], version=2))
 
 
 # npz: .npy format 1.0 members in a stored zip, as host/src/snake/npz.rs writes them.

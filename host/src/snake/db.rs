@@ -1,7 +1,7 @@
 //! The snake replay database: compliant-controller trials in the simulator (`ganglion
 //! collect snake`), read by the offline trainer (`ganglion train snake`).
 //!
-//! # File format `GSNKDB`, version 1 (all little-endian)
+//! # File format `GSNKDB`, version 2 (all little-endian)
 //! ```text
 //! header   (32 bytes)
 //!   0  [u8; 8]  magic  "GSNKDB\0\0"
@@ -28,7 +28,11 @@
 //!     [46..58]  the step's shape change [ΔA_0..5, ΔS_0..5] (admittance update, before
 //!               the step's window shift, so free of the shift's jump)
 //!     [58..70]  β after the step (after floor and shift) [A_0..5, S_0..5]
+//! trailer (version 2)
+//!   u32       CRC-32 (IEEE) of every byte before it
 //! ```
+//! Version 1 is the same without the trailer; it is still read (unchecked). A file whose
+//! trailer does not match its bytes (a flipped bit, a changed or replaced part) is refused.
 //! The shape (A_w, S_w) and the projected torques of a tick are inside its observations; the
 //! trial's rest shape β₀ is not recorded in v1 (see [`RestShape`]; [`trial_setup`] recomputes it).
 //! A reader must check magic, version, W, the observation width and R, and that the file
@@ -41,8 +45,8 @@ use std::path::{Path, PathBuf};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"GSNKDB\0\0";
-/// Format version.
-pub const VERSION: u32 = 1;
+/// Format version written (version 1, without the CRC trailer, is still read).
+pub const VERSION: u32 = 2;
 /// Observation width.
 pub const OBS: usize = 7;
 /// Floats per tick record.
@@ -73,8 +77,18 @@ pub enum DbFormatError {
     #[error("not a snake database (bad magic)")]
     BadMagic,
     /// A format version this build does not read.
-    #[error("snake database version {0}, this build reads {VERSION}")]
+    #[error("snake database version {0}, this build reads 1 and {VERSION}")]
     Version(u32),
+    /// The CRC-32 trailer does not match the bytes before it.
+    #[error(
+        "the database is damaged (changed, cut or replaced): its bytes give CRC-32 {computed:08x}, its trailer says {stored:08x}"
+    )]
+    Checksum {
+        /// The trailer.
+        stored: u32,
+        /// What the bytes give.
+        computed: u32,
+    },
     /// Windows, observation width or record length differ from this build's.
     #[error(
         "database layout {windows} windows / {obs} obs / {record} floats per tick, expected \
@@ -243,6 +257,8 @@ impl Db {
             put_f32s(&mut out, &t.gains.k);
             put_f32s(&mut out, &t.records);
         }
+        let crc = ganglion_protocol::crc::crc32(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
         out
     }
 
@@ -253,9 +269,20 @@ impl Db {
             return Err(DbFormatError::BadMagic);
         }
         let version = r.u32()?;
-        if version != VERSION {
+        if version != 1 && version != VERSION {
             return Err(DbFormatError::Version(version));
         }
+        // Version 2 ends in the CRC-32 of everything before it.
+        let (body, trailer) = match (version, b.len().checked_sub(4)) {
+            (1, _) => (b, None),
+            (_, Some(end)) if end >= r.at => {
+                let (body, t) = b.split_at(end);
+                (body, Some(u32::from_le_bytes([t[0], t[1], t[2], t[3]])))
+            }
+            _ => return Err(DbFormatError::Truncated { at: b.len() }),
+        };
+        let mut r = Reader { b: body, at: r.at };
+        let b = body;
         let n = r.u32()? as usize;
         let (w, o, rec) = (r.u32()?, r.u32()?, r.u32()?);
         if (w as usize, o as usize, rec as usize) != (WINDOWS, OBS, RECORD) {
@@ -295,6 +322,12 @@ impl Db {
         }
         if r.at != b.len() {
             return Err(DbFormatError::Trailing(b.len() - r.at));
+        }
+        if let Some(stored) = trailer {
+            let computed = ganglion_protocol::crc::crc32(body);
+            if stored != computed {
+                return Err(DbFormatError::Checksum { stored, computed });
+            }
         }
         Ok(Db { dt: dt[0], trials })
     }
@@ -602,6 +635,23 @@ mod tests {
         for n in 0..bytes.len() {
             assert!(Db::from_bytes(&bytes[..n]).is_err(), "{n} bytes parsed");
         }
+    }
+
+    #[test]
+    fn a_flipped_byte_is_refused_and_version_1_still_reads() {
+        let db = tiny();
+        let mut bytes = db.to_bytes();
+        assert_eq!(Db::from_bytes(&bytes).unwrap().trials, db.trials);
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0x10;
+        let e = Db::from_bytes(&bytes).unwrap_err();
+        assert!(matches!(e, DbFormatError::Checksum { .. }), "{e}");
+        assert!(e.to_string().contains("damaged"), "{e}");
+        // A version-1 file: no trailer, read unchecked.
+        let mut v1 = db.to_bytes();
+        v1.truncate(v1.len() - 4);
+        v1[8..12].copy_from_slice(&1u32.to_le_bytes());
+        assert_eq!(Db::from_bytes(&v1).unwrap().trials, db.trials);
     }
 
     #[test]

@@ -8,7 +8,10 @@
 //! - `state.safetensors`: any other float state the trainer needs to continue exactly
 //!   (the replay pools), under names the trainer chooses;
 //! - `meta.json`: counters, optimizer step, RNG states, the preset, and whatever else the
-//!   trainer puts in its metadata (JSON object).
+//!   trainer puts in its metadata (JSON object);
+//! - `checksums.txt`: the CRC-32 of each file above, one `XXXXXXXX  name` line each, checked
+//!   on every read, so a file that was cut short, flipped or replaced is refused with its name
+//!   (a checkpoint without the list, from before it existed, is read unchecked).
 //!
 //! Writing: everything goes into `checkpoint.tmp/`, which is then renamed over
 //! `checkpoint/` (the previous one is first moved to `checkpoint.old/` and deleted after);
@@ -96,6 +99,27 @@ pub enum CheckpointError {
         /// The parser's complaint.
         #[source]
         source: std::num::ParseIntError,
+    },
+    /// A file's bytes do not match the CRC-32 the checkpoint recorded for it.
+    #[error(
+        "{}: the file is damaged (cut short, changed or replaced): its CRC-32 is {computed:08x}, the checkpoint recorded {stored:08x}",
+        path.display()
+    )]
+    Checksum {
+        /// The file.
+        path: PathBuf,
+        /// What `checksums.txt` says.
+        stored: u32,
+        /// What the bytes give.
+        computed: u32,
+    },
+    /// `checksums.txt` does not list a file, or a line of it is not `XXXXXXXX  name`.
+    #[error("{}: {what}", path.display())]
+    Checksums {
+        /// `checksums.txt`.
+        path: PathBuf,
+        /// What is wrong.
+        what: String,
     },
     /// `meta.json` is not JSON, or not the metadata this trainer writes.
     #[error("parsing {}", path.display())]
@@ -315,10 +339,58 @@ fn write_tensors(
     })
 }
 
+/// The files a checkpoint holds, in `checksums.txt` order.
+const FILES: [&str; 4] = [
+    "weights.safetensors",
+    "optimizer.safetensors",
+    "state.safetensors",
+    "meta.json",
+];
+/// The checksum list in a checkpoint directory.
+const CHECKSUMS: &str = "checksums.txt";
+
+/// Reads `path`, checked against its directory's `checksums.txt` when there is one.
+fn read_checked(path: &Path) -> Result<Vec<u8>, CheckpointError> {
+    let bytes = fs::read(path)?;
+    let Some(dir) = path.parent() else {
+        return Ok(bytes);
+    };
+    let list = dir.join(CHECKSUMS);
+    if !list.exists() {
+        return Ok(bytes);
+    }
+    let text = fs::read_to_string(&list)?;
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    let bad = |what: String| CheckpointError::Checksums {
+        path: list.clone(),
+        what,
+    };
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let (crc, file) = line
+            .split_once("  ")
+            .ok_or_else(|| bad(format!("line `{line}` is not `XXXXXXXX  name`")))?;
+        if file != name {
+            continue;
+        }
+        let stored = u32::from_str_radix(crc, 16)
+            .map_err(|_| bad(format!("`{crc}` is not a hexadecimal CRC-32")))?;
+        let computed = ganglion_protocol::crc::crc32(&bytes);
+        if stored != computed {
+            return Err(CheckpointError::Checksum {
+                path: path.to_path_buf(),
+                stored,
+                computed,
+            });
+        }
+        return Ok(bytes);
+    }
+    Err(bad(format!("no checksum for {name}")))
+}
+
 fn read_tensors(
     path: &Path,
 ) -> Result<(Vec<NamedTensor>, HashMap<String, String>), CheckpointError> {
-    let bytes = fs::read(path)?;
+    let bytes = read_checked(path)?;
     let decode = |e| CheckpointError::Decode {
         path: path.to_path_buf(),
         source: SafetensorsError(e),
@@ -393,13 +465,14 @@ pub fn save(dir: &Path, ckpt: &Checkpoint) -> Result<(), CheckpointError> {
     write_tensors(&tmp.join("state.safetensors"), &state, HashMap::new())?;
     // `{:#}` of a JSON value is `to_vec_pretty`'s text, and cannot fail.
     fs::write(&tmp.join("meta.json"), format!("{:#}", ckpt.meta))?;
-    // fsync the files before the renames make them live.
-    for f in [
-        "weights.safetensors",
-        "optimizer.safetensors",
-        "state.safetensors",
-        "meta.json",
-    ] {
+    // The checksums of what is on disk, then fsync everything before the renames make it live.
+    let mut sums = String::new();
+    for f in FILES {
+        let crc = ganglion_protocol::crc::crc32(&fs::read(&tmp.join(f))?);
+        sums.push_str(&format!("{crc:08x}  {f}\n"));
+    }
+    fs::write(&tmp.join(CHECKSUMS), sums)?;
+    for f in FILES.into_iter().chain([CHECKSUMS]) {
         fs::sync(&tmp.join(f))?;
     }
     if old.exists() {
@@ -418,7 +491,7 @@ pub fn save(dir: &Path, ckpt: &Checkpoint) -> Result<(), CheckpointError> {
 /// The `meta.json` of the checkpoint directory `c` (from [`locate`]), as `T`.
 pub(crate) fn read_meta<T: serde::de::DeserializeOwned>(c: &Path) -> Result<T, CheckpointError> {
     let path = c.join("meta.json");
-    let bytes = fs::read(&path)?;
+    let bytes = read_checked(&path)?;
     serde_json::from_slice(&bytes).map_err(|source| CheckpointError::Meta { path, source })
 }
 
