@@ -678,10 +678,13 @@ impl Emulator {
             SerialTo::Socket(sock) => {
                 cmd.arg("-chardev")
                     .arg(format!("socket,id=slcan,path={}", sock.display()))
-                    .args(["-serial", "chardev:slcan", "-nic", "none"]);
+                    .args(["-serial", "chardev:slcan"]);
             }
+            // (No `-nic none`: with it, QEMU inside the vcan VM never passed the pty's bytes
+            // to the image in `slcand`'s test; the default NIC's frames are not the link's,
+            // and the image skips them.)
             SerialTo::Pty => {
-                cmd.args(["-serial", "pty", "-nic", "none"]);
+                cmd.args(["-serial", "pty"]);
             }
             SerialTo::Frames(qemu_end, ours) => {
                 cmd.args(["-serial", "null", "-netdev"])

@@ -3,7 +3,9 @@
 //!
 //! The image listens on both links and answers on the one the host speaks on first (`slcand`
 //! and `ganglion pil --link uart` on the UART; `ganglion pil`'s default on Ethernet); until
-//! then what the node sends waits in the queue. On Ethernet the queue goes out a frame at a
+//! then what the node sends goes to the UART, as a USB-CAN adapter's serial side would, so a
+//! host that only listens at first still hears the node. Our Ethernet host speaks before the
+//! image's loop sends anything. On Ethernet the queue goes out a frame at a
 //! time: when a frame's worth is queued, and whenever the image waits or drains.
 //!
 //! On a bus (`ganglion pil`'s bridge or Linux's `slcand`) the port behaves like a USB-CAN
@@ -89,8 +91,7 @@ impl Link {
     /// full one is queued, or with whatever is queued when `all`.
     fn send_from<const N: usize>(&mut self, tx: &mut heapless::Deque<u8, N>, all: bool) {
         match self.on {
-            None => {}
-            Some(Which::Uart) => {
+            None | Some(Which::Uart) => {
                 while let Some(&b) = tx.front() {
                     if !self.uart.try_write(b) {
                         break;
@@ -171,9 +172,9 @@ impl SlcanPort {
         self.link.has_input()
     }
 
-    /// Pump until everything queued is out (nothing to wait for before the host spoke).
+    /// Pump until everything queued is out.
     pub fn drain(&mut self) {
-        while !self.tx.is_empty() && self.link.on().is_some() {
+        while !self.tx.is_empty() {
             self.pump();
         }
     }
@@ -188,9 +189,6 @@ impl SlcanPort {
                 }
             }
             while TX_BYTES - self.tx.len() < bytes.len() {
-                if self.link.on().is_none() {
-                    return false;
-                }
                 self.pump();
             }
         }
