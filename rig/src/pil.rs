@@ -950,10 +950,8 @@ impl<B: CanBus> PilBridge<B> {
         let region = encode_region(&BootConfig::from_node_config(node, false), policy);
         let (emu, mut line) = Emulator::boot_link(cfg, Some(&region))?;
         // Open the channel, as a host does with a USB-CAN adapter: the image answers on the
-        // link the host speaks on first, and until then holds what its node sends.
-        // Then `?`: the image sends its counters after every tick from now on, which
-        // `ControllerParty::state` reads without a round trip.
-        line.write_all(b"O\r?\r").map_err(rig_err)?;
+        // link the host speaks on first.
+        line.write_all(b"O\r").map_err(rig_err)?;
         line.set_read_timeout(None).map_err(rig_err)?;
         line.set_nonblocking(true).map_err(rig_err)?;
         let mut bridge = PilBridge {
@@ -971,21 +969,11 @@ impl<B: CanBus> PilBridge<B> {
             counter_lines: 0,
             timeout: cfg.timeout,
         };
-        // The first counters come once the image is through its boot (banks, slot checks,
-        // policy load) and in its loop: a run that starts before that would see its first
-        // ticks late (seconds, in CI's VM).
-        let until = std::time::Instant::now() + cfg.timeout;
-        while bridge.state.is_none() {
-            bridge.read_line()?;
-            if std::time::Instant::now() > until {
-                return Err(rig_err(
-                    bridge
-                        .emu
-                        .exit_note("the emulated board did not finish booting"),
-                ));
-            }
-            std::thread::sleep(Duration::from_micros(200));
-        }
+        // Then `?`: the answer comes once the image is through its boot (banks, slot checks,
+        // policy load) and in its loop, so a run that starts after it does not see its first
+        // ticks late (seconds, in CI's VM); and from then on the image sends its counters
+        // after every tick, which `ControllerParty::state` reads without a round trip.
+        bridge.counters()?;
         Ok(bridge)
     }
 
@@ -1172,10 +1160,8 @@ impl<B: CanBus> ControllerParty for PilBridge<B> {
     /// poll). Waiting here for a fresh answer would stall every other party of the run for
     /// as long as the image takes over a tick.
     fn state(&mut self) -> Result<NodeState, RigError> {
-        match self.state {
-            Some(s) => Ok(s),
-            None => self.counters(),
-        }
+        self.state
+            .ok_or_else(|| rig_err("no counters from the emulated board"))
     }
     fn link_stats(&self) -> LinkStats {
         self.link
