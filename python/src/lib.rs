@@ -8,6 +8,7 @@
 
 use ganglion_host::env::hexapod::{HexapodEnv, RewardForm as HexapodReward};
 use ganglion_host::env::snake::{SnakeEnv, SnakeEnvConfig};
+use ganglion_host::env::threads::Pool;
 use ganglion_host::env::MultiAgentEnv;
 use ganglion_host::nn::SplitMix64;
 use ganglion_host::snake::eval::Protocol;
@@ -133,6 +134,8 @@ struct Episode {
     rng: SplitMix64,
     episode: u64,
     paid: usize,
+    /// In a vector env: the episode ended, so the next step resets it (next-step autoreset).
+    reset_next: bool,
 }
 
 /// What one step gives back.
@@ -149,6 +152,7 @@ impl Episode {
             rng: SplitMix64::new(0),
             episode: 0,
             paid: 0,
+            reset_next: false,
         }
     }
 
@@ -161,18 +165,16 @@ impl Episode {
         self.env.get_mut().reset(e, &mut self.rng);
         self.episode += 1;
         self.paid = 0;
+        self.reset_next = false;
     }
 
     fn step(&mut self, actions: &[usize]) -> StepOut {
         let env = self.env.get_mut();
         let done = env.step(actions);
-        // Each agent's reward of this tick: the newest entry of its episode rewards (both
+        // Each agent's reward of this tick: its episode rewards' entry for the tick (both
         // forms allowed here are causal: the entry for a tick is final once it is done).
-        let all = env.episode_rewards();
-        let rewards = all
-            .iter()
-            .map(|r| r.get(self.paid).copied().unwrap_or(0.0))
-            .collect();
+        let mut rewards = vec![0.0; env.agents()];
+        env.tick_rewards(self.paid, &mut rewards);
         self.paid += 1;
         let success = env.success();
         StepOut {
@@ -364,9 +366,49 @@ fn to_2d(py: Python<'_>, v: Vec<f32>, cols: usize) -> Bound<'_, PyArray2<f32>> {
 #[pyclass(module = "ganglion._native")]
 struct Robots {
     eps: Vec<Episode>,
+    /// Robots, agents per robot and observation width (kept apart from `eps`, which is
+    /// empty while a step runs and after the robots were lost).
+    n: usize,
+    agents: usize,
+    obs_size: usize,
     threads: usize,
-    /// Robots to reset at their next step.
-    pending: Vec<bool>,
+    /// `threads - 1` persistent threads (the caller's thread steps the first chunk); taken
+    /// out while a step runs without the GIL. `None` after a robot's step panicked (the
+    /// robots it held are lost).
+    pool: Option<Pool<StepJob>>,
+}
+
+/// The error of a vector env whose robots were lost (a robot's step panicked: a bug).
+fn lost() -> PyErr {
+    pyo3::exceptions::PyRuntimeError::new_err(
+        "a robot's step panicked on its thread and the vector env lost its robots: make a new one",
+    )
+}
+
+/// One thread's share of a vector step: robots, their actions, and what the step gave.
+struct StepJob {
+    eps: Vec<Episode>,
+    acts: Vec<Vec<usize>>,
+    outs: Vec<StepOut>,
+}
+
+/// A vector step of one chunk: each robot steps, or resets if its episode ended last step.
+fn step_job(j: &mut StepJob) {
+    j.outs.clear();
+    for (ep, a) in j.eps.iter_mut().zip(&j.acts) {
+        j.outs.push(if ep.reset_next {
+            ep.reset(None);
+            StepOut {
+                rewards: vec![0.0; a.len()],
+                terminated: false,
+                truncated: false,
+            }
+        } else {
+            let o = ep.step(a);
+            ep.reset_next = o.terminated || o.truncated;
+            o
+        });
+    }
 }
 
 #[pymethods]
@@ -392,16 +434,20 @@ impl Robots {
         let threads = threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .clamp(1, n);
+        let (agents, obs_size) = (robot.ep.env.get().agents(), robot.ep.env.get().obs_size());
         Ok(Robots {
             eps,
+            n,
+            agents,
+            obs_size,
             threads,
-            pending: vec![false; n],
+            pool: Some(Pool::new(threads - 1, step_job)),
         })
     }
 
     /// Robots.
     fn __len__(&self) -> usize {
-        self.eps.len()
+        self.n
     }
 
     /// Starts every robot's episode; robot i's stream is seeded with `seeds[i]` (or continues).
@@ -412,6 +458,9 @@ impl Robots {
         py: Python<'py>,
         seeds: Option<Vec<u64>>,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
+        if self.pool.is_none() {
+            return Err(lost());
+        }
         if let Some(s) = &seeds {
             if s.len() != self.eps.len() {
                 return Err(PyValueError::new_err(format!(
@@ -424,7 +473,6 @@ impl Robots {
         for (i, ep) in self.eps.iter_mut().enumerate() {
             ep.reset(seeds.as_ref().and_then(|s| s.get(i).copied()));
         }
-        self.pending.iter_mut().for_each(|p| *p = false);
         Ok(self.observe(py))
     }
 
@@ -441,6 +489,9 @@ impl Robots {
         Bound<'py, PyArray1<bool>>,
         Bound<'py, PyArray1<bool>>,
     )> {
+        if self.pool.is_none() {
+            return Err(lost());
+        }
         let a = actions.as_array();
         if a.nrows() != self.eps.len() {
             return Err(PyValueError::new_err(format!(
@@ -454,58 +505,34 @@ impl Robots {
             let r: Vec<i64> = row.iter().copied().collect();
             acts.push(check_actions(ep.env.get(), &r)?);
         }
-        let agents = self.eps[0].env.get().agents();
-        let threads = self.threads;
-        let eps = &mut self.eps;
-        let pending = &mut self.pending;
-        let outs: Vec<StepOut> = py.allow_threads(|| {
-            let per = eps.len().div_ceil(threads);
-            let mut outs: Vec<Option<StepOut>> = (0..eps.len()).map(|_| None).collect();
-            let step_chunk = |eps: &mut [Episode],
-                              outs: &mut [Option<StepOut>],
-                              acts: &[Vec<usize>],
-                              pending: &mut [bool]| {
-                for (((ep, out), a), p) in eps.iter_mut().zip(outs).zip(acts).zip(pending) {
-                    *out = Some(if *p {
-                        ep.reset(None);
-                        *p = false;
-                        StepOut {
-                            rewards: vec![0.0; a.len()],
-                            terminated: false,
-                            truncated: false,
-                        }
-                    } else {
-                        let o = ep.step(a);
-                        *p = o.terminated || o.truncated;
-                        o
-                    });
-                }
-            };
-            // The first chunk on this thread, the others on scoped threads (a robot alone
-            // spawns nothing).
-            std::thread::scope(|s| {
-                let mut chunks = eps
-                    .chunks_mut(per)
-                    .zip(outs.chunks_mut(per))
-                    .zip(acts.chunks(per).zip(pending.chunks_mut(per)));
-                let first = chunks.next();
-                for ((eps, outs), (acts, pending)) in chunks {
-                    s.spawn(move || step_chunk(eps, outs, acts, pending));
-                }
-                if let Some(((eps, outs), (acts, pending))) = first {
-                    step_chunk(eps, outs, acts, pending);
-                }
+        let agents = self.agents;
+        let pool = self.pool.take().ok_or_else(lost)?;
+        // Chunks of `per` robots, moved to the pool's threads and back.
+        let per = self.eps.len().div_ceil(self.threads);
+        let mut eps = std::mem::take(&mut self.eps);
+        let mut jobs = Vec::with_capacity(self.threads);
+        while !eps.is_empty() {
+            let rest = eps.split_off(per.min(eps.len()));
+            let rest_acts = acts.split_off(per.min(acts.len()));
+            jobs.push(StepJob {
+                eps,
+                acts,
+                outs: Vec::new(),
             });
-            outs.into_iter()
-                .map(|o| {
-                    o.unwrap_or(StepOut {
-                        rewards: vec![0.0; agents],
-                        terminated: false,
-                        truncated: false,
-                    })
-                })
-                .collect()
+            eps = rest;
+            acts = rest_acts;
+        }
+        let (pool, done) = py.allow_threads(move || {
+            let done = pool.run(jobs);
+            (pool, done)
         });
+        let jobs = done.map_err(|_| lost())?;
+        self.pool = Some(pool);
+        let mut outs = Vec::with_capacity(self.threads * per);
+        for j in jobs {
+            self.eps.extend(j.eps);
+            outs.extend(j.outs);
+        }
         let rewards: Vec<f32> = outs
             .iter()
             .flat_map(|o| o.rewards.iter().copied())
@@ -522,8 +549,7 @@ impl Robots {
 
     /// Every robot's observations, `[n, agents, obs_size]`.
     fn observe<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f32>> {
-        let env = self.eps[0].env.get();
-        let (agents, obs) = (env.agents(), env.obs_size());
+        let (agents, obs) = (self.agents, self.obs_size);
         let mut v = vec![0.0f32; self.eps.len() * agents * obs];
         for (ep, dst) in self.eps.iter().zip(v.chunks_exact_mut(agents * obs)) {
             ep.observe(dst);

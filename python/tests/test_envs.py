@@ -113,15 +113,17 @@ def test_episodes_are_deterministic_by_seed():
     assert not np.array_equal(run(11), run(12))
 
 
+@pytest.mark.parametrize("n,threads", [(3, 2), (5, 3)])
 @pytest.mark.parametrize("kind,settings", [("hexapod", {"max_ticks": 12}), ("snake", {"seconds": 0.1})])
-def test_the_vector_env_is_the_robots_one_by_one(kind, settings):
-    """Stepped on threads, each robot of the vector env follows exactly the single robot with
-    its seed, and is reset at the step after its episode ends."""
-    n = 3
-    venv = RobotVectorEnv(kind, n, threads=2, **settings)
+def test_the_vector_env_is_the_robots_one_by_one(kind, settings, n, threads):
+    """Stepped on the pool's threads (chunks of unequal size), each robot of the vector env
+    follows exactly the single robot with its seed, and is reset at the step after its
+    episode ends."""
+    venv = RobotVectorEnv(kind, n, threads=threads, **settings)
     single = [RobotVectorEnv(kind, 1, threads=1, **settings) for _ in range(n)]
-    obs, _ = venv.reset(seed=[10, 20, 30])
-    ref = [s.reset(seed=sd)[0][0] for s, sd in zip(single, [10, 20, 30])]
+    seeds = [10 * (i + 1) for i in range(n)]
+    obs, _ = venv.reset(seed=seeds)
+    ref = [s.reset(seed=sd)[0][0] for s, sd in zip(single, seeds)]
     np.testing.assert_array_equal(obs, np.stack(ref))
     agents = venv.single_action_space.shape[0]
     ends = 0

@@ -377,6 +377,23 @@ impl MultiAgentEnv for HexapodEnv {
             })
             .collect()
     }
+    fn tick_rewards(&self, tick: usize, out: &mut [f32]) {
+        match self.cfg.reward {
+            // Eq. 18's reward of tick i reads Z_i, Z_{i+1} and the label of i alone: the same
+            // function on those entries gives the same value without the episode's others.
+            RewardForm::Paper => {
+                for ((o, z), g) in out.iter_mut().zip(&self.z).zip(&self.ground) {
+                    let mut r = [0.0f32];
+                    if let (Some(z), Some(g)) = (z.get(tick..tick + 2), g.get(tick..tick + 1)) {
+                        fwtrain::rewards_paper(z, g, CONTROL_DT, &mut r);
+                    }
+                    *o = r[0];
+                }
+            }
+            // The code's form filters Z over ticks on both sides: the whole episode's.
+            RewardForm::Code => super::pick_tick(&self.episode_rewards(), tick, out),
+        }
+    }
     fn fork(&self) -> Option<Self> {
         // The settings were accepted once, so building from them again succeeds.
         HexapodEnv::new(self.cfg.clone()).ok()
@@ -541,6 +558,47 @@ mod tests {
         assert_ne!(o_blend, o_measured);
         assert_ne!(code, paper);
         assert!(paper.iter().flatten().all(|v| v.is_finite()));
+    }
+
+    /// `tick_rewards` (paid tick by tick) is the episode's rewards entry for that tick, for
+    /// both forms: each tick as it is done for the paper's, and the final episode's for the
+    /// code's (whose entries change as later ticks come in).
+    #[test]
+    fn tick_rewards_are_the_episode_rewards() {
+        for reward in [RewardForm::Paper, RewardForm::Code] {
+            let mut env = HexapodEnv::new(HexapodEnvConfig {
+                max_ticks: 40,
+                reward,
+                ..Default::default()
+            })
+            .unwrap();
+            env.reset(0, &mut SplitMix64::new(9));
+            let mut paid = vec![];
+            for t in 0..40 {
+                let done = env.step(&[t % 3, 2, 0, 1, (t / 2) % 3, 0]);
+                let mut r = [0.0; 6];
+                env.tick_rewards(t, &mut r);
+                paid.push(r);
+                if done {
+                    break;
+                }
+            }
+            let all = env.episode_rewards();
+            for (t, r) in paid.iter().enumerate() {
+                for (leg, v) in r.iter().enumerate() {
+                    if reward == RewardForm::Paper {
+                        assert_eq!(*v, all[leg][t], "tick {t} leg {leg}");
+                    }
+                }
+            }
+            let mut last = [0.0; 6];
+            for t in 0..paid.len() {
+                env.tick_rewards(t, &mut last);
+                let want: Vec<f32> = all.iter().map(|r| r[t]).collect();
+                assert_eq!(last.to_vec(), want, "tick {t}");
+            }
+            assert!(paid.iter().flatten().any(|v| *v != 0.0));
+        }
     }
 
     /// Walking runs every tick of the episode (nothing to stabilise into), the CPG moves the

@@ -9,6 +9,7 @@ use crate::nn::SplitMix64;
 
 pub mod hexapod;
 pub mod snake;
+pub mod threads;
 pub mod toy;
 
 /// Where an environment's episode is; every environment keeps one and steps it the same way
@@ -74,6 +75,14 @@ pub trait MultiAgentEnv: Send {
     /// (`[agents][ticks]`). Computed over the whole trajectory, because the hexapod's
     /// reward (SPEC B6) uses a centred moving mean.
     fn episode_rewards(&self) -> Vec<Vec<f32>>;
+    /// Each agent's reward of tick `tick` of the current episode into `out` (what
+    /// `episode_rewards()[agent][tick]` holds; 0 where there is none). The default computes
+    /// the whole episode's rewards, O(ticks); environments with a per-tick reward override it
+    /// with O(1) work, so a learner paid tick by tick (the Python environments) is not
+    /// quadratic in the episode length.
+    fn tick_rewards(&self, tick: usize, out: &mut [f32]) {
+        pick_tick(&self.episode_rewards(), tick, out);
+    }
     /// A fresh environment with the same settings (for evaluating starts on several cores),
     /// or `None` if this one cannot be copied (the evaluation then runs on one core).
     fn fork(&self) -> Option<Self>
@@ -81,5 +90,12 @@ pub trait MultiAgentEnv: Send {
         Self: Sized,
     {
         None
+    }
+}
+
+/// `out[agent] = rewards[agent][tick]`, 0 where that tick has no reward yet.
+pub(crate) fn pick_tick(rewards: &[Vec<f32>], tick: usize, out: &mut [f32]) {
+    for (o, r) in out.iter_mut().zip(rewards) {
+        *o = r.get(tick).copied().unwrap_or(0.0);
     }
 }

@@ -87,7 +87,7 @@ impl SnakeEnv {
             progress: EpisodeProgress::default(),
             placement,
         };
-        env.start(placement);
+        env.begin();
         env
     }
 
@@ -115,6 +115,11 @@ impl SnakeEnv {
         self.placement = at;
         self.gait = SnakeGait::new(self.cfg.setting.learned_gait);
         self.world = sim::world(&self.cfg.setting, &self.gait, at);
+        self.begin();
+    }
+
+    /// The episode's bookkeeping from the world just built (a fresh gait, at `placement`).
+    fn begin(&mut self) {
         let p = self.world.mocap();
         self.positions.clear();
         self.positions.push([p[0] as f32, p[1] as f32]);
@@ -195,6 +200,9 @@ impl MultiAgentEnv for SnakeEnv {
 
     fn episode_rewards(&self) -> Vec<Vec<f32>> {
         vec![self.rewards.clone(); WINDOWS]
+    }
+    fn tick_rewards(&self, tick: usize, out: &mut [f32]) {
+        out.fill(self.rewards.get(tick).copied().unwrap_or(0.0));
     }
 
     fn fork(&self) -> Option<Self> {
