@@ -9,19 +9,25 @@
 //! controller and simulator. The policy must stabilize more episodes than hold, so a
 //! stabilization rate that the slope and the stances give any controller cannot pass.
 //!
-//! The policy is `tests/fixtures/hexapod-slope10.gnw`, made by the repo's own commands
-//! (tests/fixtures/README.md): `ganglion train hexapod --terrain slope:10 --episodes 176
-//! --seed 1 --deterministic` then `ganglion export` (int8). Training it here would take
-//! minutes in the emulated vcan VM.
+//! Two policies, each its own test (tests/fixtures/README.md says how each was made):
+//! - `tests/fixtures/hexapod-slope10.gnw`, made by the repo's own commands: `ganglion train
+//!   hexapod --terrain slope:10 --episodes 176 --seed 1 --deterministic` then `ganglion
+//!   export` (int8);
+//! - `tests/fixtures/hexapod-rllib-slope10.gnw`, trained by Ray RLlib's APPO
+//!   (`examples/rllib_hexapod.py`) on `ganglion.envs.HexapodLegs` and exported from its
+//!   PyTorch state dict by `ganglion.policy.export`.
+//!
+//! Training them here would take minutes in the emulated vcan VM (and Ray and PyTorch are
+//! not in CI).
 
 use ganglion_firmware::nn::{quantize, seeded_calibration, FloatNet, QuantOptions};
 use ganglion_host::bustrain::{BusOutcome, ControllerChoice, RigReport};
 use ganglion_host::uploader::UploadReport;
 use ganglion_tests::{on_vcan, slope_episodes};
 
-fn fixture() -> Vec<u8> {
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/hexapod-slope10.gnw");
-    std::fs::read(p).unwrap_or_else(|e| panic!("{p}: {e} (see tests/fixtures/README.md)"))
+fn fixture(name: &str) -> Vec<u8> {
+    let p = format!("{}/fixtures/{name}", env!("CARGO_MANIFEST_DIR"));
+    std::fs::read(&p).unwrap_or_else(|e| panic!("{p}: {e} (see tests/fixtures/README.md)"))
 }
 
 /// The hold baseline as a policy blob: the hexapod network with its action head's weights
@@ -58,20 +64,39 @@ fn rate(outcomes: &[BusOutcome]) -> f64 {
     outcomes.iter().filter(|o| o.success).count() as f64 / outcomes.len().max(1) as f64
 }
 
-#[test]
-fn uploaded_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
-    let blob = fixture();
+/// The hold baseline's outcomes on the slope's start stances, run once for every test of
+/// this binary (they run on parallel threads; the second waits for the first's).
+fn hold_outcomes(episodes: usize) -> &'static [BusOutcome] {
+    static HOLD: std::sync::OnceLock<Vec<BusOutcome>> = std::sync::OnceLock::new();
+    HOLD.get_or_init(|| {
+        let (hold_up, hold, hold_rig) = evaluate(&hold_blob(), episodes);
+        for o in &hold {
+            println!("hold: {o:?}");
+        }
+        assert_eq!(hold_up.live.version, 1);
+        assert_eq!(
+            (hold_rig.controller.overruns, hold_rig.controller.trips),
+            (0, 0)
+        );
+        assert_eq!(hold.len(), episodes);
+        hold
+    })
+}
+
+/// Uploads `blob`, runs it on the slope and checks the upload, the controller's health and
+/// that it stabilizes at least 75 % of the episodes and more than the hold baseline.
+fn stabilizes_on_the_slope(blob: &[u8], name: &str) {
     let episodes = if on_vcan() { 4 } else { 10 };
-    let (up, outcomes, rig) = evaluate(&blob, episodes);
-    println!("upload: {up}");
+    let (up, outcomes, rig) = evaluate(blob, episodes);
+    println!("{name}: upload: {up}");
     for o in &outcomes {
-        println!("{o:?}");
+        println!("{name}: {o:?}");
     }
-    println!("rig: {rig:?}");
+    println!("{name}: rig: {rig:?}");
     assert_eq!(up.live.version, 1);
     assert_eq!(
         up.live.crc32,
-        ganglion_protocol::crc::transfer_crc(&blob),
+        ganglion_protocol::crc::transfer_crc(blob),
         "the live policy is not the uploaded one"
     );
     assert_eq!(rig.controller.overruns, 0, "control deadlines missed");
@@ -84,33 +109,37 @@ fn uploaded_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
     );
     assert_eq!(outcomes.len(), episodes);
     // The hold baseline on the same start stances.
-    let (hold_up, hold, hold_rig) = evaluate(&hold_blob(), episodes);
-    for o in &hold {
-        println!("hold: {o:?}");
-    }
-    assert_eq!(hold_up.live.version, 1);
-    assert_eq!(
-        (hold_rig.controller.overruns, hold_rig.controller.trips),
-        (0, 0)
-    );
-    assert_eq!(hold.len(), episodes);
+    let hold = hold_outcomes(episodes);
     // Stabilized = every leg |VE| < 7.07 mm after >= 10 ticks, within 250 ticks.
-    let (policy_rate, hold_rate) = (rate(&outcomes), rate(&hold));
+    let (policy_rate, hold_rate) = (rate(&outcomes), rate(hold));
     println!(
-        "stabilized at the deployed action range: policy {:.0} %, hold {:.0} % of {episodes}",
+        "{name}: stabilized at the deployed action range: policy {:.0} %, hold {:.0} % of {episodes}",
         100.0 * policy_rate,
         100.0 * hold_rate
     );
     assert!(
         policy_rate > hold_rate,
-        "the policy ({:.0} %) does not beat holding still ({:.0} %)",
+        "{name}: the policy ({:.0} %) does not beat holding still ({:.0} %)",
         100.0 * policy_rate,
         100.0 * hold_rate
     );
     assert!(
         policy_rate >= 0.75,
-        "stabilized in {:.0} % of {} episodes on the slope",
+        "{name}: stabilized in {:.0} % of {} episodes on the slope",
         100.0 * policy_rate,
         outcomes.len()
     );
+}
+
+#[test]
+fn uploaded_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
+    stabilizes_on_the_slope(&fixture("hexapod-slope10.gnw"), "ganglion");
+}
+
+/// A policy trained by Ray RLlib (APPO, `examples/rllib_hexapod.py`) and exported by
+/// `ganglion.policy.export` from its PyTorch state dict goes through the same upload and
+/// does the same job.
+#[test]
+fn an_rllib_trained_policy_stabilizes_the_hexapod_on_a_10_degree_slope() {
+    stabilizes_on_the_slope(&fixture("hexapod-rllib-slope10.gnw"), "rllib");
 }
