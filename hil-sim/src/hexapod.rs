@@ -863,6 +863,14 @@ impl HexapodWorld {
         self.imu_reading
     }
 
+    /// Centre of link `k` of leg `l` in the world (0: the shoulder module, 1: the upper
+    /// link, 2: the lower link's end, the foot), m (None for a missing leg).
+    pub fn link_position(&self, l: usize, k: usize) -> Option<[f32; 3]> {
+        let leg = self.legs.get(l)?.as_ref()?;
+        let t = self.bodies.get(*leg.bodies.get(k)?)?.translation();
+        Some([t.x, t.y, t.z])
+    }
+
     /// Foot position of leg `l` in the world, m (None for a missing leg).
     pub fn foot_world(&self, l: usize) -> Option<[f32; 3]> {
         let leg = self.legs.get(l)?.as_ref()?;

@@ -9,6 +9,7 @@
 use crate::hexapod::{HexapodParams, HexapodWorld, HEX_JOINTS};
 use crate::node::SimRobot;
 use crate::snake::{PegArrayParams, Serpenoid, SnakeParams, SnakeWorld, JOINTS};
+use crate::view::{self, Shape, Snapshot};
 use ganglion_protocol::actuator::Command;
 use ganglion_protocol::frame::Frame;
 use ganglion_protocol::ids;
@@ -45,12 +46,17 @@ fn bus_err(e: &dyn core::fmt::Debug) -> RunError {
     RunError::Bus(format!("{e:?}"))
 }
 
-/// A simulated robot that writes one CSV log row per control tick.
+/// A simulated robot that writes one CSV log row per control tick, and says how it looks
+/// ([`crate::view`]) for a recording.
 pub trait Logged: SimRobot {
     /// The CSV header line (no newline).
     fn log_header(&self) -> String;
     /// One row (with newline) for control tick `step` (1-based), after it was simulated.
     fn log_row(&self, step: u64, out: &mut dyn Write) -> std::io::Result<()>;
+    /// What does not move, drawn (ground, pegs): for a viewer or a recording.
+    fn scene(&self) -> Vec<Shape>;
+    /// The robot now, drawn, with its base pose, joints and contacts.
+    fn snapshot(&self) -> Snapshot;
 }
 
 /// CSV header of a snake log: time, the mocap position (`currentpos_*` as in the real
@@ -69,6 +75,12 @@ pub fn snake_header() -> String {
 impl Logged for SnakeWorld {
     fn log_header(&self) -> String {
         snake_header()
+    }
+    fn scene(&self) -> Vec<Shape> {
+        view::snake_scene(self)
+    }
+    fn snapshot(&self) -> Snapshot {
+        view::snake_snapshot(self)
     }
     fn log_row(&self, step: u64, out: &mut dyn Write) -> std::io::Result<()> {
         let m = self.mocap();
@@ -99,6 +111,12 @@ pub fn hexapod_header() -> String {
 impl Logged for HexapodWorld {
     fn log_header(&self) -> String {
         hexapod_header()
+    }
+    fn scene(&self) -> Vec<Shape> {
+        view::hexapod_scene(self)
+    }
+    fn snapshot(&self) -> Snapshot {
+        view::hexapod_snapshot(self)
     }
     fn log_row(&self, step: u64, out: &mut dyn Write) -> std::io::Result<()> {
         let p = self.body_position();

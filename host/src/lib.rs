@@ -12,6 +12,7 @@ pub(crate) mod hil;
 pub mod logs;
 pub mod nn;
 pub(crate) mod online;
+pub mod record;
 pub mod signing;
 pub mod snake;
 pub mod train;

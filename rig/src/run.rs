@@ -114,7 +114,12 @@ pub struct LockstepRun<B: CanBus, C: Party, R: Logged> {
     pub controller: C,
     sched: Scheduler,
     logged: u64,
+    observer: Option<TickObserver<R>>,
 }
+
+/// Called after each control tick with its number (1-based) and the robot, beside the CSV
+/// row (e.g. a recording: `ganglion sim --mcap`).
+pub type TickObserver<R> = Box<dyn FnMut(u64, &R) + Send>;
 
 impl<B: CanBus, D: CanBus, R: Logged> LockstepRun<B, DriverNode<D>, R> {
     /// `world` behind `node_bus`, `driver` behind `driver_bus`, both endpoints of `bus`
@@ -158,7 +163,14 @@ impl<B: CanBus, C: Party, R: Logged> LockstepRun<B, C, R> {
             controller,
             sched: Scheduler::virtual_time(bus.clone()),
             logged: 0,
+            observer: None,
         }
+    }
+
+    /// Call `f` (if any) after every tick, beside the CSV row.
+    pub fn observe(mut self, f: Option<TickObserver<R>>) -> Self {
+        self.observer = f;
+        self
     }
 
     /// Write the CSV header, run `ticks` ticks writing a row each, and hand back the node
@@ -193,6 +205,9 @@ impl<B: CanBus, C: Party, R: Logged> LockstepRun<B, C, R> {
         }
         self.logged = target;
         self.node.robot().log_row(target, out)?;
+        if let Some(f) = self.observer.as_mut() {
+            f(target, self.node.robot());
+        }
         Ok(())
     }
 }

@@ -80,6 +80,9 @@ pub struct Args {
     /// Write one CSV row per control tick here (the same format as `ganglion sim --log`).
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// With `--bus mem`: record the run to this MCAP file (as `ganglion sim --mcap`).
+    #[arg(long)]
+    pub mcap: Option<PathBuf>,
     /// The hexapod's realism (default: the realistic robot).
     #[command(flatten)]
     pub realism: super::realism::RealismArgs,
@@ -103,6 +106,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let policy = sim::read_policy(args.policy.as_deref())?;
     if !matches!(BusSpec::parse(&args.bus.bus), BusSpec::Mem { .. }) {
+        if args.mcap.is_some() {
+            anyhow::bail!("--mcap records a run on --bus mem (on an interface, record with `ganglion sim --mcap`)");
+        }
         return bridge(&args, image, policy);
     }
     let sim_args = sim::Args {
@@ -118,6 +124,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         terrain: args.terrain,
         no_pegs: args.no_pegs,
         log: args.log,
+        mcap: args.mcap,
         realism: args.realism,
         controller: ControllerKind::Soft,
         policy: None,

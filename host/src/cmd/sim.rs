@@ -26,10 +26,11 @@ use ganglion_hil_sim::node::{SimClock, SimNode, SimNodeConfig, SimRobot};
 use ganglion_hil_sim::run::{HexapodRun, Logged, RunSpec, SnakeRun};
 use ganglion_hil_sim::snake::{PegArrayParams, SnakeParams, SnakeWorld};
 use ganglion_protocol::msg::Mode;
-use ganglion_rig::run::{DriverNode, LockstepRun};
+use ganglion_rig::run::{DriverNode, LockstepRun, TickObserver};
 use ganglion_rig::{node_config, Banks, Party, RigError, RobotKind, Scheduler, SoftController};
 
 use crate::bus::BusArgs;
+use crate::record::{Backpressure, Record, RecordTx, Recorder};
 use ganglion_bus::{BusSpec, Endpoint, OpenBus};
 
 /// Arguments of `ganglion sim`.
@@ -75,6 +76,11 @@ pub struct Args {
     /// Write one CSV row per control tick here.
     #[arg(long)]
     pub log: Option<std::path::PathBuf>,
+    /// Record the run to this MCAP file, for Foxglove: the robot in 3D with its ground or
+    /// pegs, its pose, joints and contacts, the command's summary and (on `--bus mem`) every
+    /// CAN frame. Written by its own thread, off the tick path.
+    #[arg(long)]
+    pub mcap: Option<std::path::PathBuf>,
     /// The hexapod's realism (default: the realistic robot; the snake has none of these).
     #[command(flatten)]
     pub realism: super::realism::RealismArgs,
@@ -176,6 +182,29 @@ pub(crate) fn run_with(args: Args, controller: Controller) -> anyhow::Result<()>
         bail!("a controller in the loop (--controller soft, ganglion pil) runs in lockstep on --bus mem only");
     }
     let mut open = args.bus.open()?;
+    // On virtual time the run waits for the writer (nothing lost); on the wall clock it
+    // never does (what does not fit is counted).
+    let recorder = match &args.mcap {
+        Some(p) => Some(Recorder::create(
+            p,
+            if pace == Pace::Virtual {
+                Backpressure::Block
+            } else {
+                Backpressure::Drop
+            },
+        )?),
+        None => None,
+    };
+    if let (Some(rec), Some(mem)) = (&recorder, open.mem()) {
+        let tx = rec.tx();
+        mem.add_tap(Box::new(move |d| {
+            tx.record(Record::Frame {
+                t_ns: d.done_ns,
+                frame: d.frame,
+            })
+        }));
+    }
+    let rec = recorder.as_ref().map(Recorder::tx);
     let log_name = args.log.as_ref().map(|p| p.display().to_string());
     let mut log = open_log(&args.log)?;
     let line = match args.robot {
@@ -209,6 +238,7 @@ pub(crate) fn run_with(args: Args, controller: Controller) -> anyhow::Result<()>
                 &controller,
                 args.robot,
                 &mut *log,
+                rec.as_ref(),
             )?;
             let w: &HexapodWorld = node.robot();
             let p = w.body_position();
@@ -264,6 +294,7 @@ pub(crate) fn run_with(args: Args, controller: Controller) -> anyhow::Result<()>
                 &controller,
                 args.robot,
                 &mut *log,
+                rec.as_ref(),
             )?;
             let w: &SnakeWorld = node.robot();
             let m = w.mocap();
@@ -283,6 +314,15 @@ pub(crate) fn run_with(args: Args, controller: Controller) -> anyhow::Result<()>
     open.flush()?;
     if open.logged_lines() > 0 {
         println!("candump: {} frames logged", open.logged_lines());
+    }
+    if let (Some(r), Some(rx), Some(path)) = (recorder, rec, &args.mcap) {
+        rx.record(Record::Log {
+            t_ns: (args.seconds * 1e9).round() as u64,
+            level: 2,
+            message: line,
+        });
+        let st = r.finish()?;
+        println!("mcap: {}: {st}", path.display());
     }
     Ok(())
 }
@@ -349,6 +389,7 @@ impl WallStats {
 
 /// Put `world` on the opened bus and run `ticks` control ticks at `pace`, with the open-loop
 /// driver if given, logging one row per tick.
+#[allow(clippy::too_many_arguments)]
 fn run_on<S: RunSpec>(
     open: &mut OpenBus,
     spec: &S,
@@ -357,8 +398,20 @@ fn run_on<S: RunSpec>(
     controller: &Controller,
     robot: RobotKind,
     out: &mut dyn Write,
-) -> anyhow::Result<(SimNode<Endpoint, S::World>, WallStats)> {
+    rec: Option<&RecordTx>,
+) -> anyhow::Result<(SimNode<Endpoint, S::World>, WallStats)>
+where
+    S::World: 'static,
+{
     let (world, seed, ticks) = (spec.world(), spec.seed(), spec.ticks());
+    // The recording: the ground and pegs once, the robot after every tick.
+    let observer = rec.map(|r| {
+        r.record(Record::Scene {
+            t_ns: 0,
+            shapes: world.scene(),
+        });
+        robot_observer::<S::World>(r.clone())
+    });
     let driver = driver_on.then(|| spec.driver());
     let mut cfg = SimNodeConfig {
         seed,
@@ -391,6 +444,7 @@ fn run_on<S: RunSpec>(
                     };
                     let drv = open.endpoint("driver")?;
                     let node = LockstepRun::with_driver(&mem, sim, drv, world, driver, cfg)
+                        .observe(observer)
                         .run(ticks, out)?;
                     (node, None)
                 }
@@ -398,8 +452,9 @@ fn run_on<S: RunSpec>(
                     let ncfg = soft_config(robot, policy.is_some());
                     let mut banks = soft_banks(policy.as_deref());
                     let ctl = SoftController::new(ncfg, &mut banks, open.endpoint("controller")?);
-                    let (node, ctl) =
-                        LockstepRun::new(&mem, sim, ctl, world, cfg).run_both(ticks, out)?;
+                    let (node, ctl) = LockstepRun::new(&mem, sim, ctl, world, cfg)
+                        .observe(observer)
+                        .run_both(ticks, out)?;
                     let st = ctl.stats();
                     let note =
                         format!(
@@ -416,8 +471,9 @@ fn run_on<S: RunSpec>(
                     let ep = open.endpoint("controller")?;
                     let ctl =
                         ganglion_rig::pil::PilController::start(pil, &ncfg, policy.as_deref(), ep)?;
-                    let (node, ctl) =
-                        LockstepRun::new(&mem, sim, ctl, world, cfg).run_both(ticks, out)?;
+                    let (node, ctl) = LockstepRun::new(&mem, sim, ctl, world, cfg)
+                        .observe(observer)
+                        .run_both(ticks, out)?;
                     let note = pil_note(&ctl, ticks as f64 * dt);
                     let printed = ctl.finish()?;
                     (node, Some(format!("{}{note}", printed)))
@@ -448,6 +504,7 @@ fn run_on<S: RunSpec>(
     let mut sim = LoggedSim {
         node,
         out,
+        observer,
         period,
         max_late_ns: 0,
         resyncs: 0,
@@ -481,6 +538,17 @@ fn run_on<S: RunSpec>(
         controller: None,
     };
     Ok((sim.node, stats))
+}
+
+/// After each tick: the robot's snapshot to the recording, stamped with its simulated time.
+fn robot_observer<R: Logged + 'static>(r: RecordTx) -> TickObserver<R> {
+    Box::new(move |_, w: &R| {
+        let snap = w.snapshot();
+        r.record(Record::Robot {
+            t_ns: (snap.time_s * 1e9).round() as u64,
+            snap: Box::new(snap),
+        })
+    })
 }
 
 /// The node settings of a controller in the loop: SYNC ticks, learned mode with a policy.
@@ -530,6 +598,7 @@ fn pil_note<B: ganglion_protocol::frame::CanBus>(
 struct LoggedSim<'o, R: Logged> {
     node: SimNode<Endpoint, R>,
     out: &'o mut dyn Write,
+    observer: Option<TickObserver<R>>,
     period: u64,
     max_late_ns: u64,
     resyncs: u64,
@@ -551,6 +620,9 @@ impl<R: Logged> Party for LoggedSim<'_, R> {
             }
             if let Err(e) = self.node.robot().log_row(u64::from(k) + 1, self.out) {
                 self.error.get_or_insert(e);
+            }
+            if let Some(f) = self.observer.as_mut() {
+                f(u64::from(k) + 1, self.node.robot());
             }
         }
         Ok(())
