@@ -7,9 +7,30 @@
 //! pool; a job (e.g. a chunk of robots and their actions) is moved to one, worked on, and
 //! moved back.
 
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::mpsc::{channel, Receiver, RecvError, Sender, TryRecvError};
 use std::sync::Mutex;
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How long a waiting thread spins before it blocks. A blocked thread woke about 90 µs late
+/// on this 2-core VM, more than a snake tick (46 µs): a step of 2 snakes on 2 threads was
+/// slower than 1 on one. Spinning this long covers the gap between two steps of a Python
+/// loop and a worker's chunk; a thread that waits longer (the learner stopped stepping)
+/// blocks and costs nothing.
+const SPIN: Duration = Duration::from_micros(300);
+
+/// `rx.recv()`, spinning for up to [`SPIN`] first.
+fn recv_spinning<T>(rx: &Receiver<T>) -> Result<T, RecvError> {
+    let t0 = Instant::now();
+    loop {
+        match rx.try_recv() {
+            Ok(v) => return Ok(v),
+            Err(TryRecvError::Disconnected) => return Err(RecvError),
+            Err(TryRecvError::Empty) if t0.elapsed() >= SPIN => return rx.recv(),
+            Err(TryRecvError::Empty) => std::hint::spin_loop(),
+        }
+    }
+}
 
 /// A thread of the pool ended while it held a job: `work` panicked on it.
 #[derive(Debug)]
@@ -38,7 +59,7 @@ impl<T: Send + 'static> Pool<T> {
                 let (tx, done) = channel::<T>();
                 let handle = std::thread::spawn(move || {
                     // Ends when the pool drops its sender, or when the caller is gone.
-                    while let Ok(mut job) = rx.recv() {
+                    while let Ok(mut job) = recv_spinning(&rx) {
                         work(&mut job);
                         if tx.send(job).is_err() {
                             break;
@@ -79,7 +100,7 @@ impl<T: Send + 'static> Pool<T> {
         }
         for w in &self.workers[..sent] {
             let done = w.done.lock().map_err(|_| WorkerDied)?;
-            out.push(done.recv().map_err(|_| WorkerDied)?);
+            out.push(recv_spinning(&done).map_err(|_| WorkerDied)?);
         }
         for mut job in here {
             (self.work)(&mut job);
