@@ -1,11 +1,14 @@
-//! Per-episode metrics as CSV (`RUN_DIR/metrics.csv`), read back by `ganglion plot`.
+//! Per-episode metrics as CSV (`RUN_DIR/metrics.csv`), read back by `ganglion plot`, and the
+//! same values as TensorBoard scalars (`RUN_DIR/tensorboard/`, [`super::tensorboard`]).
 //!
 //! The first column is always `episode`; the others are named by the trainer. Values are
-//! written with Rust's shortest round-trip float format; a missing value is `nan`.
+//! written with Rust's shortest round-trip float format; a missing value is `nan` (and no
+//! scalar).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use super::tensorboard::EventWriter;
 use crate::error::{fs, CsvError, Error, FileOp};
 
 /// Appends rows to a metrics CSV.
@@ -16,6 +19,8 @@ pub(crate) struct MetricsWriter {
     columns: Vec<String>,
     /// Lines in the file (header included).
     lines: usize,
+    /// The TensorBoard event file beside it.
+    tb: EventWriter,
 }
 
 impl MetricsWriter {
@@ -50,6 +55,11 @@ impl MetricsWriter {
                 }
             }
         }
+        let tb_dir = path
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join("tensorboard");
+        let tb = EventWriter::create(&tb_dir).map_err(Error::io(FileOp::Create, &tb_dir))?;
         let mut file = fs::create(path)?;
         writeln!(file, "{header}")
             .and_then(|()| file.write_all(kept.as_bytes()))
@@ -59,6 +69,7 @@ impl MetricsWriter {
             path: path.to_path_buf(),
             columns: columns.iter().map(|s| s.to_string()).collect(),
             lines: count,
+            tb,
         })
     }
 
@@ -88,6 +99,19 @@ impl MetricsWriter {
             .and_then(|()| self.file.flush())
             .map_err(Error::io(FileOp::Write, &self.path))?;
         self.lines += 1;
+        let step = values.first().map_or(0, |v| *v as i64);
+        let scalars: Vec<(&str, f32)> = self
+            .columns
+            .iter()
+            .zip(values)
+            .skip(1)
+            .filter(|(_, v)| v.is_finite())
+            .map(|(c, v)| (c.as_str(), *v as f32))
+            .collect();
+        let tb_path = self.tb.path().to_path_buf();
+        self.tb
+            .scalars(step, &scalars)
+            .map_err(Error::io(FileOp::Write, &tb_path))?;
         Ok(())
     }
 }

@@ -25,6 +25,7 @@ pub mod metrics;
 pub(crate) mod plot;
 pub(crate) mod pool;
 pub(crate) mod sequence_worker;
+pub(crate) mod tensorboard;
 
 pub use a3c::{PushOutcome, Schedule, UpdateStats};
 pub use config::{Preset, PresetError};
