@@ -18,33 +18,9 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-/// CRC-32C (Castagnoli, reflected polynomial 0x82F63B78) of `data`.
+/// CRC-32C (Castagnoli) of `data`: the protocol's, which its upload transfers use.
 fn crc32c(data: &[u8]) -> u32 {
-    const fn table() -> [u32; 256] {
-        let mut t = [0u32; 256];
-        let mut i = 0;
-        while i < 256 {
-            let mut c = i as u32;
-            let mut k = 0;
-            while k < 8 {
-                c = if c & 1 != 0 {
-                    0x82F6_3B78 ^ (c >> 1)
-                } else {
-                    c >> 1
-                };
-                k += 1;
-            }
-            t[i] = c;
-            i += 1;
-        }
-        t
-    }
-    const T: [u32; 256] = table();
-    let mut c = !0u32;
-    for &b in data {
-        c = T[((c ^ u32::from(b)) & 0xFF) as usize] ^ (c >> 8);
-    }
-    !c
+    ganglion_protocol::crc::transfer_crc(data)
 }
 
 fn masked_crc(data: &[u8]) -> u32 {
