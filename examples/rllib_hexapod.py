@@ -9,7 +9,7 @@ network with the names ``ganglion.policy.export`` reads (``HexNet`` below: a res
 of six dense layers, an LSTM, heads ``policy``, ``value`` and ``aux``).
 
     python examples/rllib_hexapod.py train --terrain slope:10 --env-runners 2 --out runs/rllib
-    python examples/rllib_hexapod.py export runs/rllib/leg_state_dict.pt --out policy.gnw
+    python examples/rllib_hexapod.py export runs/rllib/checkpoint --out policy.gnw
     ganglion upload policy.gnw --bus can0
 
 ``train`` stops at the first greedy evaluation at or above ``--target`` (90 % of ``--eval-starts``
@@ -75,8 +75,9 @@ def _args():
     t.add_argument("--seed", type=int, default=1)
     t.add_argument("--address", default=None, help="a Ray cluster (auto, or HOST:PORT)")
     t.add_argument("--out", default="runs/rllib-hexapod")
-    e = sub.add_parser("export", help="a saved state dict to a policy blob")
-    e.add_argument("state_dict")
+    e = sub.add_parser("export", help="an RLlib checkpoint or a saved state dict to a policy blob")
+    e.add_argument("state_dict", metavar="CHECKPOINT_OR_STATE_DICT",
+                   help="train's checkpoint/ directory, or its leg_state_dict.pt")
     e.add_argument("--out", required=True)
     e.add_argument("--preset", default="paper-hexapod")
     return p.parse_args()
@@ -382,12 +383,29 @@ def train(a):
     print(json.dumps(summary, indent=2))
 
 
-def export(a):
+def load_policy(path):
+    """The leg policy's ``HexNet`` tensors from an RLlib checkpoint directory (``train``'s
+    ``checkpoint/``: the learner's module state, a pickle of NumPy arrays, read without Ray)
+    or from a ``torch.save``d state dict (``leg_state_dict.pt``)."""
+    if os.path.isdir(path):
+        import pickle
+
+        state = os.path.join(path, "learner_group", "learner", "rl_module", "leg",
+                             "module_state.pkl")
+        if not os.path.exists(state):
+            sys.exit(f"{path}: not an RLlib checkpoint of this script (no {state})")
+        with open(state, "rb") as f:
+            sd = pickle.load(f)
+        return {k[len("net."):]: np.asarray(v) for k, v in sd.items() if k.startswith("net.")}
     import torch
 
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def export(a):
     import ganglion.policy
 
-    sd = torch.load(a.state_dict, map_location="cpu", weights_only=True)
+    sd = load_policy(a.state_dict)
     blob, rep = ganglion.policy.export(sd, "hexapod", preset=a.preset, report=True)
     with open(a.out, "wb") as f:
         f.write(blob)
