@@ -19,8 +19,9 @@ random starts stabilized, the first of ganglion's two convergence criteria) or a
 - ``metrics.csv``: one row per RLlib iteration (training episodes so far, env steps, the
   sampled episodes' stabilized fraction and mean leg reward, the greedy evaluation when one
   ran, wall time);
-- ``leg_state_dict.pt``: the policy's PyTorch state dict (``torch.save``), and
-  ``checkpoint/``: RLlib's own checkpoint of the algorithm;
+- ``leg_state_dict.pt``: the kept policy's PyTorch state dict (``torch.save``): the one that
+  reached the target, or else the best evaluated; and ``checkpoint/``: RLlib's own checkpoint
+  of the algorithm at the end (the same weights when the run reached the target);
 - ``policy.gnw``: the blob ``ganglion.policy.export`` makes of it (int8, calibrated on greedy
   roll-outs), for ``ganglion upload``, and ``summary.json`` with the figures printed at the end,
   among them the fixed-point engine checked against PyTorch's own forward pass.
