@@ -111,3 +111,43 @@ def test_another_networks_state_dict_is_refused():
     bad["actor.0.weight"] = np.zeros((9, 6), np.float32)
     with pytest.raises(ValueError, match="shape"):
         export(bad, "snake-actor")
+
+
+def _load_example():
+    """examples/rllib_hexapod.py as a module (its top level needs only NumPy; Ray and torch
+    are imported inside the functions that use them)."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[2] / "examples" / "rllib_hexapod.py"
+    spec = importlib.util.spec_from_file_location("rllib_hexapod", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_rllib_examples_checkpoint_reader_gives_exports_state_dict(tmp_path):
+    """The RLlib example's `export CHECKPOINT` path without Ray: a checkpoint directory laid
+    out as RLlib 2.61 saves the learner's module (`module_state.pkl`, an OrderedDict of NumPy
+    arrays named `net.*`, beside the target network's `_old_net.*`) reads back as the HexNet
+    state dict, and exports to the same blob as that state dict."""
+    import collections
+    import pickle
+
+    ex = _load_example()
+    sd = hexnet_state_dict(seed=5)
+    state = collections.OrderedDict()
+    for k, v in sd.items():
+        state[f"net.{k}"] = v
+        state[f"_old_net.{k}"] = v * 0.5
+    leg = tmp_path / "checkpoint" / "learner_group" / "learner" / "rl_module" / "leg"
+    leg.mkdir(parents=True)
+    with open(leg / "module_state.pkl", "wb") as f:
+        pickle.dump(state, f)
+    got = ex.load_policy(str(tmp_path / "checkpoint"))
+    assert sorted(got) == sorted(sd)
+    for k in sd:
+        np.testing.assert_array_equal(got[k], sd[k])
+    assert export(got, "hexapod", episodes=1) == export(sd, "hexapod", episodes=1)
+    with pytest.raises(SystemExit, match="not an RLlib checkpoint"):
+        ex.load_policy(str(tmp_path))
