@@ -11,7 +11,7 @@
 //! [`Logged::snapshot`]: crate::run::Logged::snapshot
 
 use crate::hexapod::{HexapodWorld, Terrain, HEX_JOINTS};
-use crate::snake::{SnakeWorld, MODULES};
+use crate::snake::{SnakeWorld, JOINTS, MODULES};
 use ganglion_protocol::robot::HEX_LEGS;
 
 /// Red, green, blue, alpha, each in 0..=1.
@@ -78,17 +78,28 @@ pub struct Snapshot {
     pub position: [f64; 3],
     /// The base's orientation (the snake: its heading about z).
     pub rotation: [f64; 4],
-    /// Joint names, in the CSV log's order (`angle_<name>`, `tau_<name>`).
-    pub joint_names: Vec<String>,
+    /// Joint names, in the CSV log's order (`angle_<name>`, `tau_<name>`): constants, so a
+    /// snapshot taken every tick allocates no strings.
+    pub joint_names: &'static [&'static str],
     /// Joint angles, rad.
     pub angles: Vec<f64>,
     /// Joint torques, N m.
     pub torques: Vec<f64>,
     /// Named contacts (the hexapod's feet) and whether each touches the ground.
-    pub contacts: Vec<(String, bool)>,
+    pub contacts: Vec<(&'static str, bool)>,
     /// The robot's bodies to draw.
     pub shapes: Vec<Shape>,
 }
+
+/// The hexapod's joints by index (its CSV columns `angle_0` .. `angle_17`).
+const HEX_JOINT_NAMES: [&str; HEX_JOINTS] = [
+    "0", "1", "2", "3", "4", "5", "6", "7", "8", "9", "10", "11", "12", "13", "14", "15", "16",
+    "17",
+];
+/// The snake's planar joints by 0-based module index (its CSV columns `angle_0` .. `angle_14`).
+const SNAKE_JOINT_NAMES: [&str; JOINTS] = ["0", "2", "4", "6", "8", "10", "12", "14"];
+/// The hexapod's feet by leg.
+const FOOT_NAMES: [&str; HEX_LEGS] = ["foot_0", "foot_1", "foot_2", "foot_3", "foot_4", "foot_5"];
 
 const GROUND: Rgba = [0.55, 0.55, 0.5, 1.0];
 const PEG: Rgba = [0.45, 0.3, 0.2, 1.0];
@@ -223,14 +234,14 @@ pub(crate) fn hexapod_snapshot(w: &HexapodWorld) -> Snapshot {
             width: 0.01,
             color: LEG,
         });
-        contacts.push((format!("foot_{l}"), down));
+        contacts.push((FOOT_NAMES[l], down));
     }
     let joints = w.joints();
     Snapshot {
         time_s: w.time(),
         position: p,
         rotation: q,
-        joint_names: (0..HEX_JOINTS).map(|j| j.to_string()).collect(),
+        joint_names: &HEX_JOINT_NAMES,
         angles: joints.iter().map(|j| f64::from(j.p)).collect(),
         torques: joints.iter().map(|j| f64::from(j.t)).collect(),
         contacts,
@@ -285,7 +296,7 @@ pub(crate) fn snake_snapshot(w: &SnakeWorld) -> Snapshot {
         time_s: w.time(),
         position: m,
         rotation: about_z(w.heading()),
-        joint_names: (0..joints.len()).map(|j| (2 * j).to_string()).collect(),
+        joint_names: &SNAKE_JOINT_NAMES,
         angles: w.joint_angles().to_vec(),
         torques: joints.iter().map(|j| j.t).collect(),
         contacts: Vec::new(),

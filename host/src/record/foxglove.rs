@@ -409,10 +409,10 @@ mod tests {
             time_s: 0.02,
             position: [0.0, 0.0, 0.1],
             rotation: IDENTITY,
-            joint_names: vec!["0".into()],
+            joint_names: &["0"],
             angles: vec![0.5],
             torques: vec![0.1],
-            contacts: vec![("foot_0".into(), true)],
+            contacts: vec![("foot_0", true)],
             shapes: vec![Shape::Line {
                 points: vec![[0.0; 3], [0.1, 0.0, 0.0]],
                 width: 0.01,

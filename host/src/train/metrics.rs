@@ -108,10 +108,9 @@ impl MetricsWriter {
             .filter(|(_, v)| v.is_finite())
             .map(|(c, v)| (c.as_str(), *v as f32))
             .collect();
-        let tb_path = self.tb.path().to_path_buf();
         self.tb
             .scalars(step, &scalars)
-            .map_err(Error::io(FileOp::Write, &tb_path))?;
+            .map_err(Error::io(FileOp::Write, self.tb.path()))?;
         Ok(())
     }
 }
